@@ -1,0 +1,302 @@
+"""The physical world of the dry run: differential-drive robots moved by NXT motor power.
+
+Each robot has two motors (left, right) on NXT ports. A motor turns power (-100..100) into
+shaft speed through a deadband, a gain (deg/s per power unit) and a first-order lag; the shaft
+turns the wheel (`direction` -1 for a motor mounted backwards), the wheels move the robot as a
+unicycle, integrated exactly over fixed substeps (1 ms by default). Per-robot spread of gain,
+deadband and lag is drawn from a seeded generator, so the same seed gives the same world: these
+are the "hidden" parameters that motor calibration must recover.
+
+The world is advanced lazily: `advance_to(t)` integrates up to time t with the powers in force.
+All public methods take the world's lock, so bricks on their own threads can set powers while
+the camera reads poses. Shaft angles are in degrees as the NXT encoder counts them.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nxtform.geometry import Array, integrate_unicycle
+
+LEFT, RIGHT = 0, 1
+PORTS = ("A", "B", "C")
+
+
+@dataclass(frozen=True)
+class MotorModel:
+    """Nominal NXT motor: about 170 rpm unloaded at 9 V, linear in power above a deadband."""
+
+    gain_dps_per_power: float = 11.0
+    deadband_power: float = 8.0
+    lag_s: float = 0.06
+    max_power: float = 100.0
+    # Per-robot, per-motor spread (standard deviation, as a fraction for gain and lag, in power
+    # units for the deadband).
+    gain_spread: float = 0.05
+    deadband_spread: float = 1.5
+    lag_spread: float = 0.1
+
+
+@dataclass(frozen=True)
+class RobotBody:
+    """What the world needs to know of one robot: its wheels, ports and footprint."""
+
+    name: str
+    wheel_radius_m: float = 0.028
+    track_m: float = 0.12
+    radius_m: float = 0.09
+    left_port: str = "B"
+    right_port: str = "C"
+    motor_direction: int = 1
+
+
+@dataclass(frozen=True)
+class WorldParams:
+    motor: MotorModel = field(default_factory=MotorModel)
+    substep_s: float = 0.001
+    # Wheel slip: a fraction of wheel speed lost on the ground (drawn per robot, per wheel).
+    slip_fraction: float = 0.0
+    # Multiplicative noise on wheel ground speed, standard deviation per substep.
+    speed_noise: float = 0.0
+    # How much pose history to keep, for delayed pose reads.
+    history_s: float = 2.0
+    # How often robot-robot contact is checked (collisions are counted on new contacts).
+    contact_check_s: float = 0.005
+
+
+@dataclass(frozen=True)
+class HiddenMotorParams:
+    """The drawn per-motor parameters `(N, 2)`: what calibration should find."""
+
+    gain_dps_per_power: Array
+    deadband_power: Array
+    lag_s: Array
+    slip_fraction: Array
+
+
+class World:
+    """N differential-drive robots on a floor, moved by motor power; seeded and deterministic."""
+
+    def __init__(
+        self,
+        bodies: list[RobotBody],
+        start_poses: Array,
+        params: WorldParams | None = None,
+        seed: int = 0,
+        t0: float = 0.0,
+    ) -> None:
+        self.params = params or WorldParams()
+        self.bodies = list(bodies)
+        n = len(self.bodies)
+        start = np.asarray(start_poses, dtype=float).reshape(n, 3)
+        self.lock = threading.RLock()
+        self.rng = np.random.default_rng(seed)
+        m = self.params.motor
+        self.hidden = HiddenMotorParams(
+            gain_dps_per_power=m.gain_dps_per_power
+            * (1.0 + m.gain_spread * self.rng.standard_normal((n, 2))),
+            deadband_power=np.clip(
+                m.deadband_power + m.deadband_spread * self.rng.standard_normal((n, 2)), 0.0, 40.0
+            ),
+            lag_s=np.clip(m.lag_s * (1.0 + m.lag_spread * self.rng.standard_normal((n, 2))),
+                          1e-3, None),
+            slip_fraction=np.clip(
+                self.params.slip_fraction * (1.0 + 0.3 * self.rng.standard_normal((n, 2))),
+                0.0, 0.9,
+            ),
+        )
+        self.wheel_radius = np.array([b.wheel_radius_m for b in self.bodies])
+        self.track = np.array([b.track_m for b in self.bodies])
+        self.radius = np.array([b.radius_m for b in self.bodies])
+        self.direction = np.array([b.motor_direction for b in self.bodies], dtype=float)
+        self._port_to_motor = [
+            {b.left_port: LEFT, b.right_port: RIGHT} for b in self.bodies
+        ]
+        self.t = float(t0)
+        self.pose = start.copy()
+        self.power = np.zeros((n, 2))  # applied power per motor
+        self.shaft_dps = np.zeros((n, 2))  # shaft speed, deg/s (motor frame)
+        self.shaft_deg = np.zeros((n, 2))  # encoder angle, deg (motor frame)
+        self.stop_at_deg = np.full((n, 2), np.nan)  # a tacho target that coasts the motor
+        self.stopped_by_limit = np.zeros((n, 2), dtype=bool)
+        self.enabled = np.ones(n, dtype=bool)  # False: the robot is switched off (brick off)
+        # Obstacles for contact counting (circles x, y, r); walls as rectangles.
+        self.obstacles = np.zeros((0, 3))
+        self.walls = np.zeros((0, 4))
+        self.collisions = 0
+        self.obstacle_collisions = 0
+        self.min_pair_distance = np.inf
+        self.min_obstacle_clearance = np.inf
+        self._in_contact = np.zeros((n, n), dtype=bool)
+        self._in_obstacle = np.zeros(n, dtype=bool)
+        self._next_contact_check = self.t
+        hist = max(2, int(round(self.params.history_s / self.params.substep_s)))
+        self._hist_t = np.full(hist, -np.inf)
+        self._hist_pose = np.zeros((hist, n, 3))
+        self._hist_i = 0
+        self._record()
+
+    @property
+    def n(self) -> int:
+        return len(self.bodies)
+
+    # ------------------------------------------------------------------------ commanding
+
+    def motor_index(self, robot: int, port: str) -> int | None:
+        """LEFT or RIGHT for the motor wired to `port` of that robot's brick, None if no motor."""
+        return self._port_to_motor[robot].get(port)
+
+    def set_motor_power(
+        self, robot: int, motor: int, power: float, stop_at_deg: float | None = None
+    ) -> None:
+        """Apply power to one motor from now on; with `stop_at_deg` it coasts once it gets there."""
+        with self.lock:
+            p = float(np.clip(power, -self.params.motor.max_power, self.params.motor.max_power))
+            self.power[robot, motor] = p
+            self.stop_at_deg[robot, motor] = np.nan if stop_at_deg is None else stop_at_deg
+            self.stopped_by_limit[robot, motor] = False
+
+    def set_powers(self, powers: Array) -> None:
+        """Apply `(N, 2)` left/right powers to every robot at once, with no tacho limit."""
+        with self.lock:
+            m = self.params.motor.max_power
+            self.power[:] = np.clip(powers, -m, m)
+            self.stop_at_deg[:] = np.nan
+            self.stopped_by_limit[:] = False
+
+    def set_enabled(self, robot: int, enabled: bool) -> None:
+        """Switch a robot's brick on or off: off, its motors get no power."""
+        with self.lock:
+            self.enabled[robot] = enabled
+            if not enabled:
+                self.power[robot] = 0.0
+                self.stop_at_deg[robot] = np.nan
+
+    def set_obstacles(self, circles: Array, walls: Array | None = None) -> None:
+        with self.lock:
+            self.obstacles = np.asarray(circles, dtype=float).reshape(-1, 3)
+            self.walls = np.zeros((0, 4)) if walls is None else np.asarray(walls).reshape(-1, 4)
+
+    # ------------------------------------------------------------------------ reading
+
+    def poses(self) -> Array:
+        with self.lock:
+            return self.pose.copy()
+
+    def pose_at(self, t: float) -> Array:
+        """Poses at a past time t (the newest recorded sample not after t)."""
+        with self.lock:
+            valid = self._hist_t <= t + 1e-12
+            if not valid.any():
+                return self._hist_pose[np.argmin(self._hist_t)].copy()
+            idx = np.argmax(np.where(valid, self._hist_t, -np.inf))
+            return self._hist_pose[idx].copy()
+
+    def velocities(self) -> tuple[Array, Array]:
+        """Body speed v (m/s) and turn rate w (rad/s) of every robot now."""
+        with self.lock:
+            return self._body_velocity()
+
+    def shaft_angle_deg(self, robot: int, motor: int) -> float:
+        with self.lock:
+            return float(self.shaft_deg[robot, motor])
+
+    # ------------------------------------------------------------------------ physics
+
+    def _body_velocity(self, noise: Array | None = None) -> tuple[Array, Array]:
+        wheel_rad_s = np.deg2rad(self.shaft_dps) * self.direction[:, None]
+        ground = wheel_rad_s * self.wheel_radius[:, None] * (1.0 - self.hidden.slip_fraction)
+        if noise is not None:
+            ground = ground * noise
+        v = 0.5 * (ground[:, LEFT] + ground[:, RIGHT])
+        w = (ground[:, RIGHT] - ground[:, LEFT]) / self.track
+        return v, w
+
+    def advance_to(self, t: float) -> None:
+        """Integrate from the world's time up to t (whole substeps) with the powers in force."""
+        with self.lock:
+            dt = self.params.substep_s
+            steps = int(np.floor((t - self.t) / dt + 1e-9))
+            for _ in range(max(0, steps)):
+                self._substep(dt)
+
+    def _substep(self, dt: float) -> None:
+        h = self.hidden
+        p = self.power * self.enabled[:, None]
+        excess = np.maximum(np.abs(p) - h.deadband_power, 0.0)
+        target = np.sign(p) * excess * h.gain_dps_per_power
+        decay = np.exp(-dt / h.lag_s)
+        old = self.shaft_dps
+        new = target + (old - target) * decay
+        # Exact integral of the first-order response over the substep.
+        moved = target * dt + (old - target) * h.lag_s * (1.0 - decay)
+        self.shaft_dps = new
+        self.shaft_deg = self.shaft_deg + moved
+        self._apply_tacho_limits()
+        noise = None
+        if self.params.speed_noise > 0.0:
+            noise = 1.0 + self.params.speed_noise * self.rng.standard_normal(self.power.shape)
+        v, w = self._body_velocity(noise)
+        self.pose = integrate_unicycle(self.pose, v, w, dt)
+        self.t += dt
+        self._record()
+        if self.t >= self._next_contact_check - 1e-12:
+            self._check_contacts()
+            self._next_contact_check = self.t + self.params.contact_check_s
+
+    def _apply_tacho_limits(self) -> None:
+        active = ~np.isnan(self.stop_at_deg)
+        if not active.any():
+            return
+        forward = self.power >= 0
+        reached = active & np.where(
+            forward, self.shaft_deg >= self.stop_at_deg, self.shaft_deg <= self.stop_at_deg
+        )
+        if reached.any():
+            # The firmware sets run state and regulation idle: the motor coasts from here.
+            self.power[reached] = 0.0
+            self.stop_at_deg[reached] = np.nan
+            self.stopped_by_limit[reached] = True
+
+    def _check_contacts(self) -> None:
+        xy = self.pose[:, :2]
+        n = self.n
+        if n > 1:
+            d = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=-1)
+            iu = np.triu_indices(n, 1)
+            self.min_pair_distance = min(self.min_pair_distance, float(d[iu].min()))
+            contact = d < (self.radius[:, None] + self.radius[None, :])
+            np.fill_diagonal(contact, False)
+            new = contact & ~self._in_contact
+            self.collisions += int(np.triu(new, 1).sum())
+            self._in_contact = contact
+        if len(self.obstacles) or len(self.walls):
+            clearance = self.obstacle_clearance(xy) - self.radius
+            self.min_obstacle_clearance = min(self.min_obstacle_clearance, float(clearance.min()))
+            touching = clearance < 0.0
+            self.obstacle_collisions += int((touching & ~self._in_obstacle).sum())
+            self._in_obstacle = touching
+
+    def obstacle_clearance(self, xy: Array) -> Array:
+        """Distance from each point to the nearest obstacle or wall surface (negative inside)."""
+        best = np.full(len(xy), np.inf)
+        if len(self.obstacles):
+            dc = np.linalg.norm(xy[:, None, :] - self.obstacles[None, :, :2], axis=-1)
+            best = np.minimum(best, (dc - self.obstacles[None, :, 2]).min(axis=1))
+        if len(self.walls):
+            lo, hi = self.walls[None, :, :2], self.walls[None, :, 2:]
+            p = xy[:, None, :]
+            outside = np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=-1)
+            inside = np.minimum(p - lo, hi - p).min(axis=-1)
+            dist = np.where(outside > 0, outside, -inside)
+            best = np.minimum(best, dist.min(axis=1))
+        return best
+
+    def _record(self) -> None:
+        self._hist_t[self._hist_i] = self.t
+        self._hist_pose[self._hist_i] = self.pose
+        self._hist_i = (self._hist_i + 1) % len(self._hist_t)
+

@@ -1,0 +1,52 @@
+"""The `nxtform` command: finds one module per subcommand in `nxtform.commands` and runs it.
+
+Bad input (a config error, an unknown name) ends with one line on stderr and exit code 2, the
+same code argparse uses for a bad option.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from collections.abc import Sequence
+
+from nxtform import __version__, commands
+from nxtform.config import ConfigError
+
+EXIT_BAD_INPUT = 2
+
+
+class UsageError(ValueError):
+    """A value the user gave (option, name, file) that cannot be used; the message says why."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="nxtform",
+        description="Formation control of LEGO NXT robots from an overhead camera.",
+    )
+    parser.add_argument("--version", action="version", version=f"nxtform {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
+        module = importlib.import_module(f"nxtform.commands.{info.name}")
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, UsageError) as exc:
+        print(f"nxtform {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"nxtform {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""One module per `nxtform` subcommand; each has `register(subparsers)` and sets `func`."""

@@ -1,0 +1,1 @@
+"""Control: reference paths, the vector field, tracking laws, formations and avoidance."""

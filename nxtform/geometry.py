@@ -1,0 +1,59 @@
+"""SE(2) helpers on arrays of poses `(N, 3)` = x, y, theta; angles in radians, wrapped to [-pi, pi)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+
+def wrap(angle: ArrayLike) -> Array:
+    """Wrap angles to [-pi, pi)."""
+    a = np.asarray(angle, dtype=float)
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def rotation(theta: float) -> Array:
+    """2x2 rotation matrix of angle theta."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s], [s, c]])
+
+
+def to_frame(points: ArrayLike, origin: ArrayLike) -> Array:
+    """Express world points `(N, 2)` in the frame of pose `origin` (x, y, theta)."""
+    p = np.asarray(points, dtype=float)
+    o = np.asarray(origin, dtype=float)
+    d = p - o[:2]
+    c, s = np.cos(o[2]), np.sin(o[2])
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def from_frame(points: ArrayLike, origin: ArrayLike) -> Array:
+    """World coordinates of points `(N, 2)` given in the frame of pose `origin`."""
+    p = np.asarray(points, dtype=float)
+    o = np.asarray(origin, dtype=float)
+    c, s = np.cos(o[2]), np.sin(o[2])
+    return np.stack(
+        [o[0] + c * p[..., 0] - s * p[..., 1], o[1] + s * p[..., 0] + c * p[..., 1]], axis=-1
+    )
+
+
+def integrate_unicycle(pose: Array, v: ArrayLike, w: ArrayLike, dt: float) -> Array:
+    """Exact pose after moving for dt at constant (v, w): arcs, with the straight-line limit."""
+    v = np.asarray(v, dtype=float)
+    w = np.asarray(w, dtype=float)
+    th = pose[..., 2]
+    dth = w * dt
+    small = np.abs(dth) < 1e-9
+    # sin(x)/x and (1-cos(x))/x, stable near 0.
+    safe = np.where(small, 1.0, dth)
+    sinc = np.where(small, 1.0 - dth**2 / 6.0, np.sin(safe) / safe)
+    cosc = np.where(small, dth / 2.0, (1.0 - np.cos(safe)) / safe)
+    ds = v * dt
+    c, s = np.cos(th), np.sin(th)
+    out = np.empty_like(pose)
+    out[..., 0] = pose[..., 0] + ds * (c * sinc - s * cosc)
+    out[..., 1] = pose[..., 1] + ds * (s * sinc + c * cosc)
+    out[..., 2] = wrap(th + dth)
+    return out

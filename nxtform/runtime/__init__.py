@@ -1,0 +1,1 @@
+"""Runtime: the fixed-rate loop, the supervisor, telemetry and run reports."""

@@ -1,0 +1,1 @@
+"""Vision: frame sources, ArUco detection, pose tracking and camera calibration."""
