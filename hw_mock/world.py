@@ -133,7 +133,7 @@ class World:
         self._in_contact = np.zeros((n, n), dtype=bool)
         self._in_obstacle = np.zeros(n, dtype=bool)
         self._next_contact_check = self.t
-        hist = max(2, int(round(self.params.history_s / self.params.substep_s)))
+        hist = max(2, round(self.params.history_s / self.params.substep_s))
         self._hist_t = np.full(hist, -np.inf)
         self._hist_pose = np.zeros((hist, n, 3))
         self._hist_i = 0

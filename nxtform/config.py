@@ -70,7 +70,8 @@ class Section:
             expected += f" {'>' if strict_min else '>='} {min:g}"
         if max is not None:
             expected += f" and <= {max:g}" if min is not None else f" <= {max:g}"
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not number or not math.isfinite(value):
             raise self.fail(key, expected, value)
         if min is not None and (value <= min if strict_min else value < min):
             raise self.fail(key, expected, value)

@@ -1,4 +1,4 @@
-"""SE(2) helpers on arrays of poses `(N, 3)` = x, y, theta; angles in radians, wrapped to [-pi, pi)."""
+"""SE(2) helpers on pose arrays `(N, 3)` = x, y, theta; radians, wrapped to [-pi, pi)."""
 
 from __future__ import annotations
 
