@@ -147,6 +147,10 @@ class Section:
             self._read.add(key)
             yield key, self.data[key]
 
+    def done_reading_all(self) -> None:
+        """Mark every key as read: for mappings whose keys are names, not a schema."""
+        self._read.update(self.data)
+
     def done(self) -> None:
         """Reject keys that nothing read: a typo must not be silently ignored."""
         unknown = [k for k in self.data if k not in self._read]

@@ -1,0 +1,251 @@
+"""`nxtform fly`: run a formation mission; `--dry-run` flies simulated robots in hw_mock's world."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hw_mock.direct import DirectMotors, TruthSensor
+from hw_mock.world import MotorModel, RobotBody, World, WorldParams
+from nxtform.cli import UsageError
+from nxtform.config import FleetConfig, load_arena, load_fleet, mock_fleet
+from nxtform.control.formation import load_formations, min_slot_distance, slot_states
+from nxtform.control.reference import PATH_KINDS, ReferencePath, default_path, load_path
+from nxtform.control.tracking import CONTROLLERS, make_controller
+from nxtform.drive.diffdrive import DriveBases, MotorCalibration
+from nxtform.runtime.flight import Flight, FlightParts
+from nxtform.runtime.loop import FixedRateLoop, RealClock, SimClock
+from nxtform.runtime.report import RunRecorder, formation_summary, plot_trajectories, write_summary
+from nxtform.runtime.supervisor import Supervisor
+from nxtform.runtime.telemetry import TelemetryWriter
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("fly", help="fly the team in formation along a path")
+    p.add_argument("--formation", default="wedge", help="formation name from --formations")
+    p.add_argument("--dry-run", action="store_true", help="simulated robots, no hardware")
+    p.add_argument("--robots", type=int, default=4, help="team size (dry run)")
+    p.add_argument("--path", default="circle", help=f"{'|'.join(PATH_KINDS)} or a YAML file")
+    p.add_argument("--duration", type=float, default=60.0, help="seconds to fly")
+    p.add_argument("--seed", type=int, default=1, help="seed of the simulated world")
+    p.add_argument("--rate", type=float, default=30.0, help="control rate, Hz")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<time>)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--realtime", dest="fast", action="store_false", help="wall-clock time")
+    mode.add_argument("--fast", dest="fast", action="store_true", help="simulated time")
+    p.set_defaults(fast=False)
+    p.add_argument("--controller", default="vf", choices=sorted(CONTROLLERS))
+    p.add_argument("--fleet", type=Path, default=Path("configs/fleet.yaml"))
+    p.add_argument("--arena", type=Path, default=Path("configs/arena.yaml"))
+    p.add_argument("--formations", type=Path, default=Path("configs/formations.yaml"))
+    p.add_argument("--noise-mm", type=float, default=1.0, help="dry run pose noise (std)")
+    p.add_argument("--delay-ms", type=float, default=50.0, help="dry run pose delay")
+    p.add_argument("--quiet", action="store_true", help="no live progress")
+    p.set_defaults(func=run)
+
+
+def _check_args(a: argparse.Namespace) -> None:
+    if not 1 <= a.robots <= 100:
+        raise UsageError(f"--robots: expected 1 to 100, got {a.robots}")
+    if not a.duration > 0:
+        raise UsageError(f"--duration: expected seconds > 0, got {a.duration}")
+    if not 1.0 <= a.rate <= 1000.0:
+        raise UsageError(f"--rate: expected 1 to 1000 Hz, got {a.rate}")
+    if a.noise_mm < 0 or a.delay_ms < 0:
+        raise UsageError("--noise-mm and --delay-ms: expected values >= 0")
+
+
+def _path(a: argparse.Namespace, centre: tuple[float, float]) -> ReferencePath:
+    if a.path in PATH_KINDS:
+        return default_path(a.path, centre)
+    if Path(a.path).suffix in (".yaml", ".yml") or Path(a.path).exists():
+        return load_path(a.path)
+    kinds = ", ".join(PATH_KINDS)
+    raise UsageError(f"--path: expected one of {kinds} or a YAML file, got {a.path!r}")
+
+
+def _dry_fleet(a: argparse.Namespace) -> FleetConfig:
+    """The first N robots of the fleet file when it has enough, else N mock robots like them."""
+    if a.fleet.exists():
+        fleet = load_fleet(a.fleet)
+        if len(fleet.robots) >= a.robots:
+            return FleetConfig(fleet.robots[: a.robots], fleet.source)
+        r0 = fleet.robots[0]
+        return mock_fleet(
+            a.robots, wheel_radius_m=r0.wheel_radius_m, track_m=r0.track_m,
+            marker_size_m=r0.marker_size_m, marker_height_m=r0.marker_height_m,
+            radius_m=r0.radius_m,
+        )
+    return mock_fleet(a.robots)
+
+
+def start_poses(refs: np.ndarray, rng: np.random.Generator, spread_m: float = 0.08) -> np.ndarray:
+    """Robots placed by hand near their slots: a few cm off, heading within 25 degrees."""
+    n = len(refs)
+    out = refs[:, :3].copy()
+    out[:, :2] += rng.uniform(-spread_m, spread_m, (n, 2))
+    out[:, 2] += rng.uniform(-math.radians(25), math.radians(25), n)
+    return out
+
+
+class _Progress:
+    """Prints a status line about once a second from its own thread (never the loop's)."""
+
+    def __init__(self, flight: Flight, clock: Any, duration: float, quiet: bool) -> None:
+        self.flight, self.clock, self.duration = flight, clock, duration
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="progress")
+        self.quiet = quiet
+
+    def __enter__(self) -> _Progress:
+        if not self.quiet:
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(2.0)
+        if not self.quiet and sys.stderr.isatty():
+            print(file=sys.stderr)
+
+    def _run(self) -> None:
+        tty = sys.stderr.isatty()
+        while not self._stop.wait(1.0 if tty else 5.0):
+            t = self.clock.now() - self.flight.t0
+            e = self.flight.last_error * 100
+            line = (
+                f"t {t:6.1f}/{self.duration:.0f} s   slot error mean {np.mean(e):5.1f} cm"
+                f"   worst {np.max(e):5.1f} cm"
+            )
+            print(("\r" + line) if tty else line, end="" if tty else "\n", file=sys.stderr)
+
+
+def run(a: argparse.Namespace) -> int:
+    _check_args(a)
+    formations = load_formations(a.formations)
+    if a.formation not in formations:
+        raise UsageError(
+            f"--formation: expected one of {', '.join(formations)} (from {a.formations}), "
+            f"got {a.formation!r}"
+        )
+    if not a.dry_run:
+        raise UsageError(
+            "flying real bricks needs the camera-to-brick pipeline, which is not built yet; "
+            "use --dry-run"
+        )
+    arena = load_arena(a.arena)
+    path = _path(a, arena.centre)
+    spec = formations[a.formation]
+    fleet = _dry_fleet(a)
+    n = len(fleet.robots)
+    slots = spec.slots_for(n)
+    clearance = 2 * max(r.radius_m for r in fleet.robots)
+    if min_slot_distance(slots) < clearance:
+        raise UsageError(
+            f"formation {a.formation}: slots {min_slot_distance(slots):.2f} m apart, expected at "
+            f"least {clearance:.2f} m (two robot radii from {fleet.source})"
+        )
+    out = a.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+
+    rng = np.random.default_rng(a.seed)
+    refs0 = slot_states(path.state(0.0), slots)
+    bodies = [
+        RobotBody(r.name, r.wheel_radius_m, r.track_m, r.radius_m, r.left_port, r.right_port,
+                  r.motor_direction)
+        for r in fleet.robots
+    ]
+    clock: SimClock | RealClock
+    clock = SimClock(0.0) if a.fast else RealClock()
+    t0 = clock.now()
+    world = World(bodies, start_poses(refs0, rng), WorldParams(motor=MotorModel()), a.seed, t0)
+    if isinstance(clock, SimClock):
+        clock.on_advance = world.advance_to
+    parts = FlightParts(
+        supervisor=Supervisor(path, spec, n),
+        controller=make_controller(a.controller),
+        bases=DriveBases.from_fleet(fleet),
+        motors=MotorCalibration.nominal(n),
+        source=TruthSensor(world, a.noise_mm / 1000, math.radians(0.3) * (a.noise_mm > 0),
+                           a.delay_ms / 1000, a.seed),
+        sink=DirectMotors(world),
+        truth=lambda t: world.pose_at(t),
+    )
+    names = fleet.names()
+    telemetry = TelemetryWriter(out / "telemetry.csv", names)
+    recorder = RunRecorder(names)
+    flight = Flight(parts, names, t0, telemetry, recorder)
+    loop = FixedRateLoop(a.rate, clock)
+    previous = signal.signal(signal.SIGTERM, lambda *_: loop.stop())
+    status = "completed"
+    try:
+        with _Progress(flight, clock, a.duration, a.quiet):
+            loop.run(flight.tick, a.duration)
+        if loop.stop_requested:
+            status = "stopped by SIGTERM"
+    except KeyboardInterrupt:
+        status = "interrupted"
+        raise
+    except BaseException as exc:
+        status = f"failed: {type(exc).__name__}: {exc}"
+        raise
+    finally:
+        parts.sink.stop_all()
+        signal.signal(signal.SIGTERM, previous)
+        telemetry.close()
+        summary = {
+            "status": status,
+            "formation": a.formation,
+            "controller": a.controller,
+            "path": a.path,
+            "robots": n,
+            "seed": a.seed,
+            "mode": "fast" if a.fast else "realtime",
+            "duration_s": a.duration,
+            **formation_summary(recorder),
+            "min_pair_distance_m": world.min_pair_distance if n > 1 else None,
+            "collisions": world.collisions,
+            **loop.stats.summary(skip_first=min(30, loop.stats.ticks // 10)),
+            "latency_p50_ms": _pct(recorder.latency_s, 50),
+            "latency_p99_ms": _pct(recorder.latency_s, 99),
+            "telemetry_rows": telemetry.rows_written,
+            "telemetry_dropped": telemetry.dropped,
+        }
+        write_summary(out / "summary.json", summary)
+        try:
+            plot_trajectories(recorder, out / "trajectories.png",
+                              f"{a.formation}, {n} robots, {a.path}, {a.controller}")
+        except Exception as exc:  # the plot is a convenience; never lose the summary for it
+            print(f"nxtform fly: could not draw trajectories.png: {exc}", file=sys.stderr)
+    _print_summary(summary, out)
+    return 0
+
+
+def _pct(values: list[float], q: float) -> float | None:
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(np.percentile(v, q) * 1e3) if v.size else None
+
+
+def _print_summary(s: dict[str, Any], out: Path) -> None:
+    def f(key: str, scale: float = 1.0, unit: str = "") -> str:
+        v = s.get(key)
+        return "n/a" if v is None else f"{v * scale:.2f}{unit}"
+
+    print(
+        f"{s['status']}: formation RMS {f('formation_rms_m', 100, ' cm')}, "
+        f"max {f('formation_max_m', 100, ' cm')}, settled after {f('settle_time_s', 1, ' s')}, "
+        f"collisions {s['collisions']}, min pair distance {f('min_pair_distance_m', 1, ' m')}, "
+        f"loop {f('loop_rate_hz', 1, ' Hz')}, deadline misses {s['deadline_misses']}, "
+        f"tick p99 {f('tick_p99_ms', 1, ' ms')}\n"
+        f"wrote {out}/telemetry.csv, summary.json, trajectories.png"
+    )

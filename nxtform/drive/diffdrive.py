@@ -1,0 +1,157 @@
+"""Differential drive: body (v, w) <-> wheel speeds <-> NXT motor power, for a whole fleet.
+
+`DriveBase` is one robot's geometry (wheel radius, axle track), as a Pybricks DriveBase is;
+`DriveBases` holds the fleet's as arrays so the loop converts every robot at once.
+`MotorCalibration` maps wheel speed to power through each motor's gain and deadband (what
+`nxtform calibrate motors` measures), and back.
+
+Saturation scales v and w together so that no wheel exceeds its limit: the commanded curvature
+w / v is kept, where clipping each wheel on its own would bend the path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from nxtform.config import ConfigError, FleetConfig, Section, read_yaml
+from nxtform.geometry import Array
+
+LEFT, RIGHT = 0, 1
+
+
+@dataclass(frozen=True)
+class DriveBase:
+    """One robot's drive geometry: wheel radius and axle track (wheel centre to centre), m."""
+
+    wheel_radius_m: float
+    track_m: float
+
+    def wheel_speeds(self, v: float, w: float) -> tuple[float, float]:
+        """Left and right wheel angular speed (rad/s) for body speed v and turn rate w."""
+        half = 0.5 * self.track_m * w
+        return ((v - half) / self.wheel_radius_m, (v + half) / self.wheel_radius_m)
+
+    def body_velocity(self, left: float, right: float) -> tuple[float, float]:
+        """Body (v, w) for wheel angular speeds (rad/s)."""
+        r = self.wheel_radius_m
+        return (0.5 * r * (left + right), r * (right - left) / self.track_m)
+
+
+@dataclass(frozen=True)
+class DriveBases:
+    """The fleet's drive bases as arrays `(N,)`, for vectorised conversion."""
+
+    wheel_radius_m: Array
+    track_m: Array
+
+    @staticmethod
+    def of(bases: list[DriveBase]) -> DriveBases:
+        return DriveBases(
+            np.array([b.wheel_radius_m for b in bases]), np.array([b.track_m for b in bases])
+        )
+
+    @staticmethod
+    def from_fleet(fleet: FleetConfig) -> DriveBases:
+        return DriveBases.of([DriveBase(r.wheel_radius_m, r.track_m) for r in fleet.robots])
+
+    def wheel_speeds(self, v: Array, w: Array) -> Array:
+        """`(N, 2)` left/right wheel angular speeds, rad/s."""
+        half = 0.5 * self.track_m * w
+        return np.stack([(v - half), (v + half)], axis=1) / self.wheel_radius_m[:, None]
+
+    def body_velocity(self, wheels: Array) -> tuple[Array, Array]:
+        r = self.wheel_radius_m
+        return (
+            0.5 * r * (wheels[:, LEFT] + wheels[:, RIGHT]),
+            r * (wheels[:, RIGHT] - wheels[:, LEFT]) / self.track_m,
+        )
+
+    def saturate(
+        self, v: Array, w: Array, wheel_max_rad_s: Array, v_max: float | None = None
+    ) -> tuple[Array, Array, Array]:
+        """Scale (v, w) of each robot by one factor so both wheels stay within their limit.
+
+        Returns the scaled v, w and the factor (1 where nothing was limited).
+        """
+        wheels = self.wheel_speeds(v, w)
+        peak = np.abs(wheels).max(axis=1)
+        scale = np.minimum(1.0, wheel_max_rad_s / np.maximum(peak, 1e-12))
+        if v_max is not None:
+            scale = np.minimum(scale, v_max / np.maximum(np.abs(v), 1e-12))
+        return v * scale, w * scale, scale
+
+
+@dataclass(frozen=True)
+class MotorCalibration:
+    """Per-motor `(N, 2)` gain (deg/s per power unit above the deadband) and deadband (power).
+
+    Power for a wheel speed: sgn(w) (deadband + |w| / gain), zero below `min_speed_dps`.
+    """
+
+    gain_dps_per_power: Array
+    deadband_power: Array
+    max_power: float = 100.0
+    min_speed_dps: float = 2.0
+
+    @staticmethod
+    def nominal(n: int, gain: float = 11.0, deadband: float = 8.0) -> MotorCalibration:
+        return MotorCalibration(np.full((n, 2), gain), np.full((n, 2), deadband))
+
+    def max_wheel_speed_rad_s(self) -> Array:
+        """`(N,)` the speed the slower wheel of each robot reaches at full power."""
+        top = (self.max_power - self.deadband_power) * self.gain_dps_per_power
+        return np.deg2rad(top.min(axis=1))
+
+    def powers(self, wheels_rad_s: Array) -> Array:
+        """Integer power `(N, 2)` in -100..100 for wheel speeds in rad/s (robot frame)."""
+        dps = np.rad2deg(wheels_rad_s)
+        mag = self.deadband_power + np.abs(dps) / self.gain_dps_per_power
+        p = np.where(np.abs(dps) < self.min_speed_dps, 0.0, np.sign(dps) * mag)
+        return np.clip(np.rint(p), -self.max_power, self.max_power).astype(np.int64)
+
+    def wheel_speeds(self, powers: Array) -> Array:
+        """The inverse: expected wheel speed in rad/s for integer powers."""
+        p = np.asarray(powers, dtype=float)
+        excess = np.maximum(np.abs(p) - self.deadband_power, 0.0)
+        return np.deg2rad(np.sign(p) * excess * self.gain_dps_per_power)
+
+    def save(self, path: str | Path, names: list[str]) -> None:
+        data = {
+            "motors": {
+                name: {
+                    "left": {"gain_dps_per_power": float(self.gain_dps_per_power[i, 0]),
+                             "deadband_power": float(self.deadband_power[i, 0])},
+                    "right": {"gain_dps_per_power": float(self.gain_dps_per_power[i, 1]),
+                              "deadband_power": float(self.deadband_power[i, 1])},
+                }
+                for i, name in enumerate(names)
+            }
+        }
+        Path(path).write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+
+    @staticmethod
+    def load(path: str | Path, names: list[str]) -> MotorCalibration:
+        """Read calibration/motors.yaml; a robot missing from it is an error naming it."""
+        if not names:
+            raise ConfigError(f"{path}: no robots to read a calibration for")
+        top = read_yaml(path)
+        motors = top.section("motors")
+        top.done()
+        gain = np.zeros((len(names), 2))
+        dead = np.zeros((len(names), 2))
+        for i, name in enumerate(names):
+            if not motors.has(name):
+                raise motors.fail(name, f"an entry for robot {name!r} (nxtform calibrate motors)")
+            robot = motors.section(name)
+            for j, side in enumerate(("left", "right")):
+                m: Section = robot.section(side)
+                gain[i, j] = m.number("gain_dps_per_power", min=0.0, strict_min=True)
+                dead[i, j] = m.number("deadband_power", min=0.0, max=99.0)
+                m.done()
+            robot.done()
+        motors.done_reading_all()  # entries for robots not in this run are allowed
+        return MotorCalibration(gain, dead)

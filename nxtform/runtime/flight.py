@@ -1,0 +1,124 @@
+"""One flight: the tick that turns a pose reading into motor powers for every robot.
+
+    poses (at capture time) -> predicted to when the command acts -> slot references ->
+    controller (v, w) -> saturation keeping curvature -> wheel speeds -> power -> sink
+
+The pose source and the command sink are the only parts that differ between a dry run and
+hardware. Robots without a valid pose are commanded to stop.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from nxtform.control.predict import CommandPredictor
+from nxtform.control.tracking import Controller
+from nxtform.drive.diffdrive import DriveBases, MotorCalibration
+from nxtform.geometry import Array
+from nxtform.runtime.report import RunRecorder
+from nxtform.runtime.supervisor import Supervisor
+from nxtform.runtime.telemetry import TelemetryWriter
+
+
+class PoseReadingLike(Protocol):
+    poses: Array
+    t_capture: float
+    valid: Array
+
+
+class PoseSource(Protocol):
+    def read(self, t: float) -> PoseReadingLike: ...
+
+
+class CommandSink(Protocol):
+    def send(self, powers: Array, t: float) -> None: ...
+
+    def stop_all(self) -> None: ...
+
+
+@dataclass
+class FlightParts:
+    supervisor: Supervisor
+    controller: Controller
+    bases: DriveBases
+    motors: MotorCalibration
+    source: PoseSource
+    sink: CommandSink
+    # Time from handing a command to the sink to it acting on the motors.
+    link_latency_s: float = 0.0
+    # Ground truth for the metrics, when there is one (dry runs): t -> poses (N, 3).
+    truth: Callable[[float], Array] | None = None
+    v_max: float | None = 0.35
+
+
+class Flight:
+    """Holds the parts and runs one tick at a time; `t0` is mission time zero."""
+
+    def __init__(
+        self,
+        parts: FlightParts,
+        names: list[str],
+        t0: float,
+        telemetry: TelemetryWriter | None = None,
+        recorder: RunRecorder | None = None,
+    ) -> None:
+        self.p = parts
+        self.names = names
+        self.n = len(names)
+        self.t0 = t0
+        self.telemetry = telemetry
+        self.recorder = recorder
+        self.predictor = CommandPredictor(self.n)
+        self.wheel_max = parts.motors.max_wheel_speed_rad_s()
+        self.last_error: Array = np.zeros(self.n)
+
+    def tick(self, t: float) -> bool:
+        p = self.p
+        reading = p.source.read(t)
+        t_act = t + p.link_latency_s
+        poses = self.predictor.predict(reading.poses, reading.t_capture, t_act)
+        refs = p.supervisor.references(t_act - self.t0)
+        out = p.controller.compute(poses, refs)
+        v, w, scale = p.bases.saturate(out.v, out.w, self.wheel_max, p.v_max)
+        active = reading.valid & p.supervisor.active
+        v = np.where(active, v, 0.0)
+        w = np.where(active, w, 0.0)
+        powers = p.motors.powers(p.bases.wheel_speeds(v, w))
+        p.sink.send(powers, t)
+        # What the robots will really do is what the power gives, not what was asked.
+        v_eff, w_eff = p.bases.body_velocity(p.motors.wheel_speeds(powers))
+        self.predictor.record(t_act, v_eff, w_eff)
+        self._log(t, reading, refs, out, v, w, powers, scale, active)
+        return True
+
+    def _log(self, t, reading, refs, out, v, w, powers, scale, active) -> None:
+        truth = self.p.truth(t) if self.p.truth is not None else None
+        metric_poses = truth if truth is not None else reading.poses
+        slot_now = self.p.supervisor.references(t - self.t0)
+        err = np.hypot(metric_poses[:, 0] - slot_now[:, 0], metric_poses[:, 1] - slot_now[:, 1])
+        self.last_error = err
+        if self.recorder is not None:
+            tgt = self.p.supervisor.target(t - self.t0)
+            self.recorder.add(
+                t - self.t0, metric_poses, slot_now, (tgt.x, tgt.y), active, scale,
+                t - reading.t_capture,
+            )
+        if self.telemetry is not None:
+            nan = np.full(self.n, math.nan)
+            tp = truth if truth is not None else np.column_stack([nan, nan, nan])
+            self.telemetry.write(
+                t - self.t0,
+                {
+                    "active": active, "x": reading.poses[:, 0], "y": reading.poses[:, 1],
+                    "theta": reading.poses[:, 2], "x_true": tp[:, 0], "y_true": tp[:, 1],
+                    "theta_true": tp[:, 2], "slot_x": slot_now[:, 0], "slot_y": slot_now[:, 1],
+                    "slot_theta": slot_now[:, 2], "v_cmd": v, "w_cmd": w,
+                    "power_l": powers[:, 0], "power_r": powers[:, 1], "e_slot": err,
+                    "e_l": out.e_l, "e_theta": out.e_theta, "e_y": out.e_y, "saturation": scale,
+                },
+            )

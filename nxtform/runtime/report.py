@@ -1,0 +1,146 @@
+"""What a run leaves behind besides telemetry: `summary.json` figures and `trajectories.png`.
+
+`RunRecorder` keeps, per tick, the poses the metrics are computed from (ground truth in a dry
+run, the tracker's estimate on hardware), the slot references and the target. The summary's
+formation figures are distances from robots to their slots after the formation has settled.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nxtform.geometry import Array
+
+SETTLE_THRESHOLD_M = 0.05
+
+
+@dataclass
+class RunRecorder:
+    """Per-tick arrays of a run, appended by the loop (copies, a few floats per robot)."""
+
+    names: list[str]
+    t: list[float] = field(default_factory=list)
+    poses: list[Array] = field(default_factory=list)
+    slots: list[Array] = field(default_factory=list)
+    target: list[tuple[float, float]] = field(default_factory=list)
+    active: list[Array] = field(default_factory=list)
+    saturation: list[Array] = field(default_factory=list)
+    latency_s: list[float] = field(default_factory=list)
+
+    def add(
+        self,
+        t: float,
+        poses: Array,
+        slots: Array,
+        target: tuple[float, float],
+        active: Array,
+        saturation: Array,
+        latency_s: float = math.nan,
+    ) -> None:
+        self.t.append(t)
+        self.poses.append(poses[:, :3].copy())
+        self.slots.append(slots[:, :2].copy())
+        self.target.append(target)
+        self.active.append(active.copy())
+        self.saturation.append(saturation.copy())
+        self.latency_s.append(latency_s)
+
+    def slot_errors(self) -> Array:
+        """`(T, N)` distance of each robot from its slot; NaN where the robot was not active."""
+        if not self.t:
+            return np.zeros((0, len(self.names)))
+        p = np.stack(self.poses)[:, :, :2]
+        s = np.stack(self.slots)
+        err = np.linalg.norm(p - s, axis=-1)
+        return np.where(np.stack(self.active), err, np.nan)
+
+
+def settle_time(t: Array, worst: Array, threshold: float = SETTLE_THRESHOLD_M) -> float | None:
+    """First time from which the worst robot's slot error stays below threshold to the end."""
+    if len(t) == 0:
+        return None
+    above = np.nonzero(~(worst < threshold))[0]
+    if len(above) == 0:
+        return float(t[0])
+    last = above[-1]
+    if last == len(t) - 1:
+        return None
+    return float(t[last + 1])
+
+
+def formation_summary(rec: RunRecorder) -> dict[str, Any]:
+    """Formation RMS and max after settling, settle time and saturation share."""
+    t = np.asarray(rec.t)
+    err = rec.slot_errors()
+    if len(t) == 0:
+        return {"formation_rms_m": None, "formation_max_m": None, "settle_time_s": None}
+    worst = np.nanmax(np.where(np.isnan(err), -np.inf, err), axis=1)
+    ts = settle_time(t, worst)
+    window = t >= ts if ts is not None else t >= t[0] + (t[-1] - t[0]) / 2
+    e = err[window]
+    e = e[~np.isnan(e)]
+    sat = np.stack(rec.saturation)
+    return {
+        "formation_rms_m": float(np.sqrt(np.mean(e**2))) if e.size else None,
+        "formation_max_m": float(e.max()) if e.size else None,
+        "settle_time_s": None if ts is None else ts - float(t[0]),
+        "settled": ts is not None,
+        "saturated_fraction": float(np.mean(sat < 0.999)),
+    }
+
+
+def write_summary(path: str | Path, summary: dict[str, Any]) -> None:
+    Path(path).write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def plot_trajectories(rec: RunRecorder, path: str | Path, title: str = "") -> None:
+    """Paths of target, slots and robots, and each robot's slot error over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.asarray(rec.t)
+    fig, (ax, ax_err) = plt.subplots(
+        1, 2, figsize=(13, 5.5), gridspec_kw={"width_ratios": [1.2, 1]}
+    )
+    if len(t):
+        poses = np.stack(rec.poses)
+        slots = np.stack(rec.slots)
+        target = np.asarray(rec.target)
+        ax.plot(target[:, 0], target[:, 1], color="0.5", lw=1, ls=":", label="target")
+        err = rec.slot_errors()
+        for i, name in enumerate(rec.names):
+            (line,) = ax.plot(poses[:, i, 0], poses[:, i, 1], lw=1.4, label=name)
+            ax.plot(slots[:, i, 0], slots[:, i, 1], lw=0.8, ls="--", color=line.get_color())
+            ax.plot(*poses[0, i, :2], "o", ms=4, color=line.get_color())
+            ax_err.plot(t - t[0], err[:, i] * 100, lw=1, color=line.get_color(), label=name)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title or "trajectories (solid: robots, dashed: slots)")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.grid(alpha=0.3)
+    ax_err.set_xlabel("t (s)")
+    ax_err.set_ylabel("distance to slot (cm)")
+    ax_err.set_yscale("symlog", linthresh=1.0)
+    ax_err.axhline(SETTLE_THRESHOLD_M * 100, color="0.6", lw=0.8, ls="--")
+    ax_err.grid(alpha=0.3)
+    ax_err.set_title("formation error")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
