@@ -1,0 +1,86 @@
+"""`nxtform bricks`: list the fleet's bricks, connect to each, show battery, round trip, state.
+
+With `--dry-run` every robot gets a mock brick (hw_mock) on its own pty, with Bluetooth timing,
+in this process, and the links reach them through nxt-python's devfile backend.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import time
+from typing import Any
+
+from nxtform.cli import UsageError
+from nxtform.config import FleetConfig, RobotConfig, load_fleet
+from nxtform.drive.nxt_link import LinkSet, NxtLink, devfile_connector
+
+
+def register(subparsers: Any) -> None:
+    """Add the `bricks` subcommand."""
+    p = subparsers.add_parser("bricks", help="list the bricks, connect, show battery and latency",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("--fleet", default="configs/fleet.yaml",
+                   help="fleet file (default: %(default)s)")
+    p.add_argument("--dry-run", action="store_true", help="connect to mock bricks on ptys")
+    p.add_argument("--timeout", type=float, default=8.0, metavar="S",
+                   help="seconds to wait for every brick to answer (default: %(default)s)")
+    p.set_defaults(func=run)
+
+
+def _address(robot: RobotConfig) -> str:
+    b = robot.brick
+    return f"{b.kind}:{b.address}" if b.kind in ("mock", "usb") else b.address
+
+
+def _row(robot: RobotConfig, st: dict[str, Any], shown: str) -> str:
+    rtt = st["rtt_ms"]["p50"]
+    battery = st["battery_mv"]
+    lease = {True: "yes", False: "no", None: "?"}[st["lease_supported"]]
+    note = "" if st["state"] == "up" else (st["last_error"] or "")
+    return (f"{robot.name:<10} {shown:<24} {st['state']:<10} "
+            f"{'-' if battery is None else battery:>7} {'-' if rtt is None else f'{rtt:.1f}':>8} "
+            f"{lease:>5}  {note}")
+
+
+def _links(fleet: FleetConfig, paths: dict[str, str] | None, timeout: float) -> LinkSet:
+    links = []
+    for r in fleet.robots:
+        connect = devfile_connector(paths[r.name]) if paths is not None else None
+        links.append(NxtLink(r, connect=connect, connect_timeout_s=max(0.5, timeout * 0.8)))
+    return LinkSet(links)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Connect to every brick, wait for a few round trips, print one line per brick."""
+    if not args.timeout > 0:
+        raise UsageError(f"--timeout: expected a number of seconds > 0, got {args.timeout!r}")
+    fleet = load_fleet(args.fleet)
+    with contextlib.ExitStack() as stack:
+        paths = None
+        if args.dry_run:
+            from hw_mock.brick import BtTiming, MockBrickFarm, make_world
+
+            farm = stack.enter_context(MockBrickFarm(make_world(fleet), BtTiming()))
+            paths = farm.paths()
+        links = _links(fleet, paths, args.timeout)  # raises ConfigError for a mock brick
+        stack.enter_context(links)
+        t_end = time.monotonic() + args.timeout
+        while time.monotonic() < t_end and not links.up_mask().all():
+            time.sleep(0.02)
+        # A few heartbeats for the round trip (about 13 a second over Bluetooth).
+        t_rtt = min(t_end, time.monotonic() + 1.0)
+        while time.monotonic() < t_rtt and any(
+            link.up and link.stats()["rtt_ms"]["n"] < 3 for link in links
+        ):
+            time.sleep(0.02)
+        stats = links.stats()
+        src = " (dry run: mock bricks on ptys)" if args.dry_run else ""
+        print(f"{len(fleet.robots)} bricks in {fleet.source}{src}")
+        print(f"{'robot':<10} {'brick':<24} {'state':<10} {'battery':>7} {'rtt_ms':>8} "
+              f"{'lease':>5}")
+        for r in fleet.robots:
+            print(_row(r, stats[r.name], _address(r)))
+        up = int(links.up_mask().sum())
+    print(f"{up} of {len(fleet.robots)} up")
+    return 0 if up == len(fleet.robots) else 1

@@ -1,0 +1,57 @@
+"""The brick-side dead man: a tacho-limit lease renewed with every command (NXT_FACTS.md).
+
+UPDATE_RESET_COUNT (0x21) zeroes a motor's TachoCount and its tacho-limit target; a
+SETOUTPUTSTATE with limit L right after it leaves the motor L degrees to run from where it is. L is
+the distance the commanded power is expected to cover in `lease_s`, so a motor whose host falls
+silent coasts to a stop about `lease_s` later. nxt-python 3.5.1 knows the opcode
+(`Opcode.DIRECT_UPDATE_RESET_COUNT`) but has no Brick method for it: the telegram is built here
+and sent through the brick's own `_cmd` / `_cmd_noreply` (private API; nxt-python is pinned).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import nxt.brick
+import nxt.error
+from nxt.telegram import CODES, Opcode, Telegram
+
+UNKNOWN_OPCODE = CODES[0xBE]  # the exception instance nxt-python raises for status 0xBE
+
+
+@dataclass(frozen=True)
+class LeaseModel:
+    """Expected shaft speed from power (nominal NXT motor, ~170 rpm at 100) and lease bounds."""
+
+    dps_per_power: float = 10.0
+    deadband_power: float = 8.0
+    min_deg: int = 10
+    max_deg: int = 3600
+
+    def degrees(self, power: int, lease_s: float) -> int:
+        """Tacho limit for one command: expected degrees in `lease_s`, at least `min_deg`."""
+        speed = self.dps_per_power * max(abs(power) - self.deadband_power, 0.0)
+        return int(min(self.max_deg, max(self.min_deg, round(speed * lease_s))))
+
+
+def reset_count_telegram(port: int, reply: bool) -> Telegram:
+    """UPDATE_RESET_COUNT for one output port (0-2)."""
+    tgram = Telegram(Opcode.DIRECT_UPDATE_RESET_COUNT, reply_req=reply)
+    tgram.add_u8(port)
+    return tgram
+
+
+def send_reset_count(brick: nxt.brick.Brick, port: int) -> None:
+    """Send UPDATE_RESET_COUNT without a reply, under the brick's own lock."""
+    brick._cmd_noreply(reset_count_telegram(port, reply=False))
+
+
+def probe_reset_count(brick: nxt.brick.Brick, port: int) -> bool:
+    """Send UPDATE_RESET_COUNT with a reply: True if the firmware knows it, False on 0xBE."""
+    try:
+        brick._cmd(reset_count_telegram(port, reply=True))
+    except nxt.error.DirectProtocolError as exc:
+        if exc is UNKNOWN_OPCODE:
+            return False
+        raise
+    return True

@@ -1,0 +1,593 @@
+"""One link per NXT brick over nxt-python's own Brick and Motor code, never blocking the loop.
+
+Each `NxtLink` owns a daemon thread and a one-slot mailbox: `command()` only stores the newest
+powers (a stale unsent one is dropped) and wakes the thread, which sends SETOUTPUTSTATE without a
+reply. With a lease (NXT_FACTS.md, `nxtform.drive.lease`) every command is UPDATE_RESET_COUNT +
+SETOUTPUTSTATE with a tacho limit per motor, so a robot stops by itself about `lease_s` after its
+host falls silent. Liveness: a KEEPALIVE (or, every `battery_period_s`, GETBATTERYLEVEL) is sent
+with a reply every `heartbeat_s`, pipelined: the thread keeps sending commands while the reply is
+on its way, and a reply later than `reply_timeout_s`, a write or read error, or bytes nobody
+asked for mark the link down. Connecting runs in a worker with a deadline (a Bluetooth connect can
+hang); a down link reconnects with back-off. Device reads get a timeout from the tty (VMIN 0,
+VTIME) or the socket, so no nxt-python call can block forever.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import select
+import struct
+import termios
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import nxt.brick
+import nxt.error
+import nxt.locator
+import nxt.motor
+from nxt.telegram import Opcode, Telegram
+
+from nxtform.config import ConfigError, RobotConfig
+from nxtform.drive.lease import (
+    LeaseModel,
+    probe_reset_count,
+    reset_count_telegram,
+    send_reset_count,
+)
+
+Connector = Callable[[], nxt.brick.Brick]
+
+# nxt-python logs a traceback for every failed devfile open; without a handler of the
+# application's own, Python's last-resort handler would print each one on stderr.
+logging.getLogger("nxt").addHandler(logging.NullHandler())
+
+IDLE, CONNECTING, UP, DOWN, CLOSED = "idle", "connecting", "up", "down", "closed"
+# While commands flow, a due heartbeat waits this long for one to carry it.
+RIDE_WINDOW_S = 0.1
+# What a broken link raises inside nxt-python: a closed pty (OSError/EIO), a short read
+# (struct.error), a reply that does not decode (ProtocolError, ValueError from an enum).
+LINK_ERRORS: tuple[type[BaseException], ...] = (
+    OSError, struct.error, nxt.error.ProtocolError, ValueError, TimeoutError, AttributeError,
+)
+
+
+class LinkTimeoutError(TimeoutError):
+    """The brick did not answer a request in time."""
+
+
+def default_connector(robot: RobotConfig) -> Connector:
+    """How to reach `robot.brick` with nxt-python; a mock brick needs a resolved pty path."""
+    addr = robot.brick
+    if addr.kind == "bluetooth":
+        return lambda: nxt.locator.find(backends=["bluetooth"], host=addr.address, config=None)
+    if addr.kind == "devfile":
+        return devfile_connector(addr.address)
+    if addr.kind == "usb":
+        name = addr.address or None
+        return lambda: nxt.locator.find(backends=["usb"], name=name, config=None)
+    if addr.kind == "mock":
+        raise ConfigError(
+            f"robot {robot.name}: brick 'mock:{addr.address}' is a mock brick with no device to "
+            "open; run with --dry-run, or pass connect= with the mock's pty path"
+        )
+    raise ConfigError(f"robot {robot.name}: unknown brick kind {addr.kind!r}")
+
+
+def devfile_connector(path: str) -> Connector:
+    """nxt-python's devfile backend on `path` (an rfcomm device or a mock brick's pty)."""
+    return lambda: nxt.locator.find(backends=["devfile"], filename=path, config=None)
+
+
+def configure_timeouts(brick: nxt.brick.Brick, read_timeout_s: float) -> int | None:
+    """Give the brick's device a read timeout and flush stale bytes; returns its fd if any."""
+    sock = brick._sock
+    device = getattr(sock, "_device", None)  # nxt.backend.devfile.DevFileSock
+    if device is not None:
+        fd = device.fileno()
+        attrs = termios.tcgetattr(fd)
+        attrs[6][termios.VMIN] = 0
+        attrs[6][termios.VTIME] = max(1, min(255, round(read_timeout_s * 10)))
+        termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        termios.tcflush(fd, termios.TCIOFLUSH)
+        return int(fd)
+    inner = getattr(sock, "_sock", None)  # nxt.backend.bluetooth.BluetoothSock
+    if inner is not None and hasattr(inner, "settimeout"):
+        inner.settimeout(read_timeout_s)
+        return int(inner.fileno())
+    return None
+
+
+@dataclass
+class _Command:
+    """One mailbox entry: powers in the robot's frame, or a brake."""
+
+    left: int
+    right: int
+    t_issued: float
+    brake: threading.Event | None = None
+
+
+@dataclass
+class _Pending:
+    """A request on its way: what it was, when it went out, how to read its reply."""
+
+    opcode: Opcode
+    t_sent: float
+    deadline: float
+    decode: Callable[[Telegram], Any]
+
+
+@dataclass
+class _Session:
+    """A connected brick with its two motors and what was learned at connect."""
+
+    brick: nxt.brick.Brick
+    left: nxt.motor.Motor
+    right: nxt.motor.Motor
+    fd: int | None
+    lease: bool
+    battery_mv: int
+
+
+class NxtLink:
+    """The link to one robot's brick: non-blocking commands, reconnect, lease, statistics."""
+
+    def __init__(
+        self,
+        robot: RobotConfig,
+        *,
+        connect: Connector | None = None,
+        lease_s: float = 0.5,
+        connect_timeout_s: float = 5.0,
+        battery_period_s: float = 10.0,
+        heartbeat_s: float = 0.25,
+        reply_timeout_s: float = 0.4,
+        lease_model: LeaseModel | None = None,
+        backoff_s: tuple[float, float] = (0.1, 2.0),
+        keep_log: int = 0,
+    ) -> None:
+        for key, value in (("lease_s", lease_s), ("connect_timeout_s", connect_timeout_s),
+                           ("battery_period_s", battery_period_s), ("heartbeat_s", heartbeat_s),
+                           ("reply_timeout_s", reply_timeout_s)):
+            if not (isinstance(value, (int, float)) and value >= 0 and np.isfinite(value)):
+                raise ValueError(
+                    f"robot {robot.name}: {key}: expected a number >= 0, got {value!r}")
+        self.robot = robot
+        self.name = robot.name
+        self._connect = connect if connect is not None else default_connector(robot)
+        self.lease_s = float(lease_s)
+        self.lease_model = lease_model or LeaseModel()
+        self.connect_timeout_s = float(connect_timeout_s)
+        self.battery_period_s = float(battery_period_s)
+        self.heartbeat_s = float(heartbeat_s)
+        self.reply_timeout_s = float(reply_timeout_s)
+        self.backoff_s = backoff_s
+        self._ports = (nxt.motor.Port[robot.left_port], nxt.motor.Port[robot.right_port])
+        self._lock = threading.Lock()
+        self._slot: _Command | None = None
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_w, False)
+        self._closing = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._session: _Session | None = None
+        self._pending: _Pending | None = None
+        self._state = IDLE
+        self._ever_up = False
+        self._next_beat = 0.0
+        self._t_last_cmd = -1e9
+        self._next_battery = 0.0
+        # statistics
+        self.sent = 0
+        self.dropped = 0
+        self.dropped_down = 0
+        self.errors = 0
+        self.reconnects = 0
+        self.connect_failures = 0
+        self.battery_mv: int | None = None
+        self.lease_supported: bool | None = None
+        self.last_error: str | None = None
+        self.last_contact: float | None = None
+        self.t_down: float | None = None
+        self._rtt_ms: deque[float] = deque(maxlen=256)
+        self._send_ms: deque[float] = deque(maxlen=256)  # issue -> last telegram written
+        self.sent_log: deque[tuple[float, float, int, int]] = deque(maxlen=max(0, keep_log))
+
+    # ------------------------------------------------------------------------ the loop's API
+
+    def start(self) -> NxtLink:
+        """Start the link's thread; connecting happens there. Returns at once."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name=f"link-{self.name}",
+                                            daemon=True)
+            self._thread.start()
+        return self
+
+    def command(self, left_power: int, right_power: int, t_issued: float | None = None) -> None:
+        """Leave the newest powers (robot frame, + forward) for the thread; never blocks/raises."""
+        t = time.monotonic() if t_issued is None else float(t_issued)
+        cmd = _Command(_clip(left_power), _clip(right_power), t)
+        with self._lock:
+            if self._state != UP:
+                self.dropped_down += 1
+            elif self._slot is not None:
+                self.dropped += 1  # the unsent one, or this one behind a pending brake
+            if self._slot is None or self._slot.brake is None:
+                self._slot = cmd
+        self._wake()
+
+    def stop(self, timeout_s: float = 0.5) -> bool:
+        """Brake both motors (best effort, bounded): True once the brake went out."""
+        done = threading.Event()
+        with self._lock:
+            self._slot = _Command(0, 0, time.monotonic(), brake=done)
+        self._wake()
+        if self._state != UP or self._thread is None or not self._thread.is_alive():
+            return False
+        return done.wait(timeout_s)
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Brake the motors, then end the thread and close the brick; bounded by `timeout_s`."""
+        t_end = time.monotonic() + timeout_s
+        if self._state == UP and not self._closing.is_set():
+            self.stop(timeout_s * 0.5)
+        self._closing.set()
+        self._wake()
+        if self._thread is not None:
+            self._thread.join(max(0.0, t_end - time.monotonic()))
+        if self._thread is None or not self._thread.is_alive():
+            for fd in (self._wake_r, self._wake_w):
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._state = CLOSED
+
+    def __enter__(self) -> NxtLink:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def up(self) -> bool:
+        return self._state == UP
+
+    @property
+    def state(self) -> str:
+        return self._state
+
+    def stats(self) -> dict[str, Any]:
+        """JSON-serialisable link statistics."""
+        with self._lock:
+            rtt = list(self._rtt_ms)
+            send = list(self._send_ms)
+        now = time.monotonic()
+        return {
+            "state": self._state,
+            "sent": self.sent,
+            "dropped": self.dropped,
+            "dropped_while_down": self.dropped_down,
+            "errors": self.errors,
+            "reconnects": self.reconnects,
+            "connect_failures": self.connect_failures,
+            "rtt_ms": {
+                "n": len(rtt),
+                "p50": float(np.percentile(rtt, 50)) if rtt else None,
+                "p99": float(np.percentile(rtt, 99)) if rtt else None,
+            },
+            "send_delay_ms": {
+                "p50": float(np.percentile(send, 50)) if send else None,
+                "p99": float(np.percentile(send, 99)) if send else None,
+            },
+            "last_contact_age_s": None if self.last_contact is None else now - self.last_contact,
+            "battery_mv": self.battery_mv,
+            "lease_supported": self.lease_supported,
+            "lease_s": self.lease_s if self.lease_supported else None,
+            "last_error": self.last_error,
+        }
+
+    # ------------------------------------------------------------------------ the thread
+
+    def _wake(self) -> None:
+        with contextlib.suppress(OSError):
+            os.write(self._wake_w, b"x")
+
+    def _run(self) -> None:
+        backoff = self.backoff_s[0]
+        try:
+            while not self._closing.is_set():
+                if self._session is None:
+                    if self._open_session():
+                        backoff = self.backoff_s[0]
+                    else:
+                        self._closing.wait(backoff)
+                        backoff = min(backoff * 2.0, self.backoff_s[1])
+                    continue
+                try:
+                    self._serve()
+                except LINK_ERRORS as exc:
+                    self._mark_down(exc)
+        finally:
+            session, self._session = self._session, None
+            if session is not None:
+                with contextlib.suppress(*LINK_ERRORS):
+                    session.left.brake()
+                    session.right.brake()
+                with contextlib.suppress(*LINK_ERRORS):
+                    session.brick.close()
+            self._state = CLOSED
+
+    def _open_session(self) -> bool:
+        """Connect and set up in a worker, within `connect_timeout_s`; True when up."""
+        self._state = CONNECTING
+        box: dict[str, Any] = {}
+        done = threading.Event()
+        abandoned = threading.Event()
+
+        def work() -> None:
+            brick = None
+            try:
+                brick = self._connect()
+                box["session"] = self._setup(brick)
+            except BaseException as exc:
+                box["error"] = exc
+                if brick is not None:
+                    with contextlib.suppress(Exception):
+                        brick.close()
+            finally:
+                done.set()
+                if abandoned.is_set() and "session" in box:
+                    with contextlib.suppress(Exception):
+                        box["session"].brick.close()
+
+        threading.Thread(target=work, name=f"connect-{self.name}", daemon=True).start()
+        t_end = time.monotonic() + self.connect_timeout_s
+        while not done.wait(0.05):
+            if self._closing.is_set() or time.monotonic() > t_end:
+                abandoned.set()
+                if done.is_set() and "session" in box:
+                    with contextlib.suppress(Exception):
+                        box["session"].brick.close()
+                box.setdefault("error", LinkTimeoutError(
+                    f"connect did not finish within {self.connect_timeout_s:g} s"))
+                box.pop("session", None)
+                break
+        if "session" not in box:
+            exc = box.get("error", LinkTimeoutError("connect failed"))
+            self.connect_failures += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            self._state = DOWN
+            return False
+        s: _Session = box["session"]
+        now = time.monotonic()
+        self._session, self._pending = s, None
+        self.lease_supported = s.lease
+        self.battery_mv = s.battery_mv
+        self.last_contact = now
+        self._next_beat = now + self.heartbeat_s
+        self._next_battery = now + self.battery_period_s
+        with self._lock:
+            if self._slot is not None and now - self._slot.t_issued > self.lease_s:
+                self._slot = None  # too old to act on after a reconnect
+            if self._ever_up:
+                self.reconnects += 1
+            self._ever_up = True
+            self._state = UP
+        return True
+
+    def _setup(self, brick: nxt.brick.Brick) -> _Session:
+        """On a fresh brick: read timeouts, both motors, the 0x21 probe, the battery."""
+        fd = configure_timeouts(brick, self.reply_timeout_s)
+        left = nxt.motor.Motor(brick, self._ports[0])  # sends GETOUTPUTSTATE
+        right = nxt.motor.Motor(brick, self._ports[1])
+        lease = self.lease_s > 0 and probe_reset_count(brick, self._ports[0].value)
+        t0 = time.monotonic()
+        battery = brick.get_battery_level()
+        with self._lock:
+            self._rtt_ms.append((time.monotonic() - t0) * 1e3)
+        return _Session(brick, left, right, fd, lease, battery)
+
+    def _mark_down(self, exc: BaseException) -> None:
+        session, self._session = self._session, None
+        self._pending = None
+        self.errors += 1
+        self.last_error = f"{type(exc).__name__}: {exc}"
+        self.t_down = time.monotonic()
+        self._state = DOWN
+        if session is not None:
+            with contextlib.suppress(Exception):
+                session.brick.close()
+
+    def _serve(self) -> None:
+        """One turn: wait for a command, a reply or a heartbeat time; act on what came."""
+        s = self._session
+        assert s is not None
+        now = time.monotonic()
+        due = self._pending.deadline if self._pending else self._beat_due_at(s, now)
+        timeout = min(0.05, max(0.0, due - now))
+        fds = [self._wake_r] if s.fd is None else [self._wake_r, s.fd]
+        readable, _, _ = select.select(fds, [], [], timeout)
+        if self._wake_r in readable:
+            with contextlib.suppress(OSError):
+                os.read(self._wake_r, 4096)
+        if s.fd is not None and s.fd in readable:
+            self._read_reply(s)
+        with self._lock:
+            cmd, self._slot = self._slot, None
+        if cmd is not None:
+            self._send(s, cmd)
+        now = time.monotonic()
+        if self._pending is not None and now > self._pending.deadline:
+            raise LinkTimeoutError(
+                f"no reply to {self._pending.opcode.name} within {self.reply_timeout_s:g} s")
+        if self._pending is None and now >= self._beat_due_at(s, now):
+            self._heartbeat(s, now)
+
+    def _beat_due_at(self, s: _Session, now: float) -> float:
+        """When to send a heartbeat of its own: later while lease commands can carry it."""
+        ride = (s.lease and s.fd is not None and now < self._next_battery
+                and now - self._t_last_cmd < RIDE_WINDOW_S)
+        return self._next_beat + (RIDE_WINDOW_S if ride else 0.0)
+
+    def _send(self, s: _Session, cmd: _Command) -> None:
+        """Motor powers out as SETOUTPUTSTATE without reply (with a lease renewal if known)."""
+        if cmd.brake is not None:
+            s.left.brake()
+            s.right.brake()
+            cmd.brake.set()
+            return
+        d = self.robot.motor_direction
+        now = time.monotonic()
+        self._t_last_cmd = now
+        # A heartbeat due (and not a battery read) rides on this command: its first
+        # UPDATE_RESET_COUNT asks for a reply, which costs no extra telegram in the channel.
+        ride = (s.lease and s.fd is not None and self._pending is None
+                and now >= self._next_beat and now < self._next_battery)
+        for port, motor, power in ((self._ports[0], s.left, cmd.left * d),
+                                   (self._ports[1], s.right, cmd.right * d)):
+            if s.lease:
+                if ride:
+                    self._request(s, reset_count_telegram(port.value, reply=True), _decode_status)
+                    ride = False
+                else:
+                    send_reset_count(s.brick, port.value)
+                motor.weak_turn(power, self.lease_model.degrees(power, self.lease_s))
+            else:
+                motor.run(power)
+        self.sent += 1
+        t_sent = time.monotonic()
+        with self._lock:
+            self._send_ms.append((t_sent - cmd.t_issued) * 1e3)
+        if self.sent_log.maxlen:
+            self.sent_log.append((cmd.t_issued, t_sent, cmd.left, cmd.right))
+
+    def _heartbeat(self, s: _Session, now: float) -> None:
+        """Ask for KEEPALIVE, or the battery when due; pipelined unless the socket has no fd."""
+        if now >= self._next_battery:
+            self._next_battery = now + self.battery_period_s
+            opcode, decode = Opcode.DIRECT_GET_BATT_LVL, _decode_battery
+        else:
+            opcode, decode = Opcode.DIRECT_KEEP_ALIVE, _decode_keepalive
+        self._next_beat = now + self.heartbeat_s
+        if s.fd is None:  # no fd to watch: a blocking request through nxt-python's own method
+            battery = decode is _decode_battery
+            value = s.brick.get_battery_level() if battery else s.brick.keep_alive()
+            self._got_reply(decode, value, now)
+            return
+        self._request(s, Telegram(opcode), decode)
+
+    def _request(self, s: _Session, tgram: Telegram, decode: Callable[[Telegram], Any]) -> None:
+        """Send a telegram that asks for a reply and go on: the reply is read when it comes."""
+        now = time.monotonic()
+        with s.brick._lock:
+            s.brick._sock.send(tgram.to_bytes())
+        self._pending = _Pending(tgram.opcode, now, now + self.reply_timeout_s, decode)
+        self._next_beat = now + self.heartbeat_s
+
+    def _read_reply(self, s: _Session) -> None:
+        """Bytes from the brick: the pending reply, or noise that means the line is corrupt."""
+        with s.brick._lock:
+            pkt = s.brick._sock.recv()
+        pending = self._pending
+        if not pkt:
+            raise nxt.error.ProtocolError("empty read from the brick (link closed)")
+        if pending is None:
+            raise nxt.error.ProtocolError(f"unexpected bytes from the brick: {pkt[:16].hex()}")
+        tgram = Telegram(pending.opcode, pkt=pkt)
+        tgram.check_status()
+        self._pending = None
+        self._got_reply(pending.decode, pending.decode(tgram), pending.t_sent)
+
+    def _got_reply(self, decode: Callable[[Telegram], Any], value: Any, t_sent: float) -> None:
+        now = time.monotonic()
+        with self._lock:
+            self._rtt_ms.append((now - t_sent) * 1e3)
+        self.last_contact = now
+        if decode is _decode_battery:
+            self.battery_mv = int(value)
+
+
+def _decode_battery(tgram: Telegram) -> int:
+    return tgram.parse_u16()
+
+
+def _decode_status(tgram: Telegram) -> None:
+    """A reply with a status only (checked before decoding)."""
+
+
+def _decode_keepalive(tgram: Telegram) -> int:
+    return tgram.parse_u32()
+
+
+def _clip(power: Any) -> int:
+    """A power as the brick takes it: a whole number in -100..100; not a finite number → 0."""
+    try:
+        value = float(power)
+    except (TypeError, ValueError):
+        return 0
+    return int(max(-100, min(100, round(value)))) if np.isfinite(value) else 0
+
+
+class LinkSet:
+    """Many links driven together: one row of `(N, 2)` powers per link, in order."""
+
+    def __init__(self, links: Iterable[NxtLink]) -> None:
+        self.links = list(links)
+
+    def __len__(self) -> int:
+        return len(self.links)
+
+    def __iter__(self) -> Iterator[NxtLink]:
+        return iter(self.links)
+
+    def start(self) -> LinkSet:
+        for link in self.links:
+            link.start()
+        return self
+
+    def command(self, powers: np.ndarray) -> None:
+        """Hand each link its (left, right) row; one issue time for all."""
+        p = np.asarray(powers)
+        if p.shape != (len(self.links), 2):
+            raise ValueError(f"powers: expected shape ({len(self.links)}, 2), got {p.shape}")
+        t = time.monotonic()
+        for link, (left, right) in zip(self.links, p.tolist(), strict=True):
+            link.command(left, right, t)
+
+    def stop_all(self, timeout_s: float = 0.5) -> list[bool]:
+        """Brake every robot; all brakes are queued first, then waited for together."""
+        for link in self.links:
+            link.stop(0.0)
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end and any(
+            link.up and link._slot is not None for link in self.links
+        ):
+            time.sleep(0.005)
+        return [link.up and link._slot is None for link in self.links]
+
+    def close_all(self, timeout_s: float = 1.5) -> None:
+        """Stop all, then close all (threads end in parallel, bounded)."""
+        self.stop_all(min(0.5, timeout_s / 3))
+        for link in self.links:
+            link._closing.set()
+            link._wake()
+        t_end = time.monotonic() + timeout_s
+        for link in self.links:
+            link.close(max(0.05, t_end - time.monotonic()))
+
+    def up_mask(self) -> np.ndarray:
+        return np.array([link.up for link in self.links], dtype=bool)
+
+    def stats(self) -> dict[str, dict[str, Any]]:
+        return {link.name: link.stats() for link in self.links}
+
+    def __enter__(self) -> LinkSet:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close_all()

@@ -1,0 +1,348 @@
+"""NxtLink and LinkSet against mock bricks, through nxt-python's devfile backend on ptys."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import struct
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from hw_mock.brick import Applied, BtTiming, MockBrickFarm, MockBrickServer, make_world
+from hw_mock.world import LEFT, RIGHT
+from nxtform.config import ConfigError, FleetConfig, mock_fleet
+from nxtform.drive.lease import LeaseModel
+from nxtform.drive.nxt_link import LinkSet, NxtLink, devfile_connector
+
+
+def wait_for(cond, timeout: float = 5.0, step: float = 0.005) -> bool:
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        time.sleep(step)
+    return bool(cond())
+
+
+def sets(server: MockBrickServer) -> list[Applied]:
+    return [a for a in server.applied_log() if a.opcode == 0x04]
+
+
+@pytest.fixture
+def fleet() -> FleetConfig:
+    return mock_fleet(2)
+
+
+@pytest.fixture
+def farm(fleet: FleetConfig) -> Iterator[MockBrickFarm]:
+    with MockBrickFarm(make_world(fleet), BtTiming()) as f:
+        yield f
+
+
+def link_for(farm: MockBrickFarm, robot, **kw) -> NxtLink:
+    link = NxtLink(robot, connect=devfile_connector(farm.path(robot.name)), **kw)
+    link.start()
+    assert wait_for(lambda: link.up), link.stats()
+    return link
+
+
+def test_mock_robot_without_connect_is_a_clear_error(fleet):
+    with pytest.raises(ConfigError, match="robot r1: brick 'mock:r1'"):
+        NxtLink(fleet.robots[0])
+
+
+def test_lease_commands_reach_the_brick_byte_exact_with_ports_and_direction(farm, fleet):
+    robot = dataclasses.replace(fleet.robots[0], left_port="C", right_port="A",
+                                motor_direction=-1)
+    link = link_for(farm, robot, heartbeat_s=60.0)  # no heartbeat rides on this command
+    server = farm.server("r1")
+    try:
+        assert link.stats()["lease_supported"] is True
+        n0 = len(server.applied_log())
+        link.command(60, -30)
+        assert wait_for(lambda: len(server.applied_log()) >= n0 + 4)
+        got = [a.telegram for a in server.applied_log()[n0:] if a.opcode in (0x04, 0x21)][:4]
+        model = LeaseModel()
+        expect = [
+            bytes([0x80, 0x21, 2]),
+            struct.pack("<BBBbBBbBI", 0x80, 0x04, 2, -60, 0x01, 0, 0, 0x20,
+                        model.degrees(60, 0.5)),
+            bytes([0x80, 0x21, 0]),
+            struct.pack("<BBBbBBbBI", 0x80, 0x04, 0, 30, 0x01, 0, 0, 0x20,
+                        model.degrees(30, 0.5)),
+        ]
+        assert got == expect
+    finally:
+        link.close()
+
+
+def test_heartbeats_ride_on_lease_commands(farm, fleet):
+    link = link_for(farm, fleet.robots[0], heartbeat_s=0.1)
+    server = farm.server("r1")
+    try:
+        n0, rtt0 = len(server.applied_log()), link.stats()["rtt_ms"]["n"]
+        for _ in range(50):
+            link.command(40, 40)
+            time.sleep(0.02)
+        log = server.applied_log()[n0:]
+        asked = [a for a in log if a.opcode == 0x21 and a.telegram[0] == 0x00]
+        assert len(asked) >= 3  # the first 0x21 of a renewal asked for a reply
+        assert not any(a.opcode == 0x0D for a in log)  # so no KEEPALIVE was needed
+        assert link.up and link.stats()["rtt_ms"]["n"] >= rtt0 + 3
+    finally:
+        link.close()
+
+
+def test_newest_command_wins_and_stale_ones_are_dropped(farm, fleet):
+    link = link_for(farm, fleet.robots[0])
+    server = farm.server("r1")
+    try:
+        for p in range(-100, 101):
+            link.command(p, -p)
+        assert wait_for(lambda: sets(server) and sets(server)[-1].power == -100)
+        st = link.stats()
+        assert st["dropped"] > 0 and st["sent"] + st["dropped"] == 201
+        left = [a for a in sets(server) if a.port == 1]
+        assert left[-1].power == 100  # the last command, not some stale one in between
+    finally:
+        link.close()
+
+
+def test_powers_are_clipped_and_nan_means_zero(farm, fleet):
+    link = link_for(farm, fleet.robots[0], lease_s=0.0)
+    server = farm.server("r1")
+    try:
+        link.command(250.4, float("nan"))
+        assert wait_for(lambda: len(sets(server)) >= 2)
+        assert {a.port: a.power for a in sets(server)} == {1: 100, 2: 0}
+    finally:
+        link.close()
+
+
+def test_close_brakes_both_motors(farm, fleet):
+    link = link_for(farm, fleet.robots[0])
+    server = farm.server("r1")
+    link.command(50, 50)
+    assert wait_for(lambda: len(sets(server)) >= 2)
+    link.close()
+    assert link.state == "closed"
+
+    def brake(port: int) -> bytes:  # Motor.brake(): power 0, mode ON|BRAKE|REGULATED
+        return struct.pack("<BBBbBBbBI", 0x80, 0x04, port, 0, 0x07, 0x01, 0, 0x20, 0)
+
+    def last() -> dict[int, bytes]:
+        return {a.port: a.telegram for a in sets(server)}
+
+    assert wait_for(lambda: last() == {1: brake(1), 2: brake(2)}), last()
+
+
+def test_firmware_without_0x21_falls_back_to_plain_commands(fleet):
+    with MockBrickFarm(make_world(fleet), BtTiming.instant(), lease_opcode=False) as farm:
+        link = link_for(farm, fleet.robots[0])
+        try:
+            assert link.stats()["lease_supported"] is False
+            link.command(40, 40)
+            server = farm.server("r1")
+            assert wait_for(lambda: len(sets(server)) >= 2)
+            assert all(a.tacho_limit == 0 for a in sets(server))
+            assert not any(a.opcode == 0x21 and a.telegram[0] == 0x80
+                           for a in server.applied_log())
+        finally:
+            link.close()
+
+
+def test_stats_are_json_and_battery_is_read(farm, fleet):
+    link = link_for(farm, fleet.robots[0], battery_period_s=0.3)
+    try:
+        assert link.stats()["battery_mv"] == 7800  # read at connect
+        farm.server("r1").brick.info.battery_mv = 7150  # the pack runs down
+        assert wait_for(lambda: link.stats()["battery_mv"] == 7150)  # read again at its period
+        assert wait_for(lambda: link.stats()["rtt_ms"]["n"] >= 3)
+        st = json.loads(json.dumps(link.stats()))
+        assert st["state"] == "up" and st["last_contact_age_s"] < 1.0
+        assert st["send_delay_ms"]["p50"] is None  # nothing commanded yet
+        link.command(20, 20)
+        assert wait_for(lambda: link.stats()["send_delay_ms"]["p50"] is not None)
+        assert link.stats()["send_delay_ms"]["p50"] >= 0.0
+        assert st["rtt_ms"]["p50"] >= 1000 / 13 - 1  # the mock never answers sooner
+    finally:
+        link.close()
+
+
+def test_connect_that_hangs_is_abandoned_at_its_deadline(fleet):
+    release = threading.Event()
+
+    def hang():
+        release.wait(10)
+        raise OSError("never")
+
+    link = NxtLink(fleet.robots[0], connect=hang, connect_timeout_s=0.3).start()
+    try:
+        assert wait_for(lambda: link.stats()["connect_failures"] >= 1, timeout=3)
+        assert "did not finish within 0.3 s" in link.stats()["last_error"]
+        link.command(10, 10)  # never raises on a down link
+        assert link.stats()["dropped_while_down"] == 1
+        t0 = time.monotonic()
+        link.close(timeout_s=1.0)
+        assert time.monotonic() - t0 < 1.5
+    finally:
+        release.set()
+
+
+FAULTS = {
+    "drop": lambda s: s.drop(),
+    "stall": lambda s: s.stall(1.5),
+    "garbage": lambda s: s.garbage(12),
+    "brick_off": lambda s: s.switch_off(),
+}
+RESTORE = {
+    "drop": lambda s: s.restore(),
+    "stall": lambda s: None,  # a stall ends by itself
+    "garbage": lambda s: None,  # the link resyncs by reconnecting
+    "brick_off": lambda s: s.switch_on(),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault", list(FAULTS))
+def test_fault_marks_link_down_within_1s_without_slowing_the_loop(farm, fleet, fault):
+    link = link_for(farm, fleet.robots[0])
+    server = farm.server("r1")
+    calls: list[float] = []
+    t_fault = t_down = None
+    try:
+        tick, t_next = 0.02, time.monotonic()
+        t_end = t_next + 8.0
+        while time.monotonic() < t_end:
+            t0 = time.monotonic()
+            link.command(50, 50)
+            calls.append(time.monotonic() - t0)
+            now = time.monotonic()
+            if t_fault is None and now > t_end - 7.5:
+                FAULTS[fault](server)
+                t_fault = time.monotonic()
+            if t_fault is not None and t_down is None and not link.up:
+                t_down = time.monotonic()
+                RESTORE[fault](server)
+            if t_down is not None and link.up:
+                break
+            t_next += tick
+            time.sleep(max(0.0, t_next - time.monotonic()))
+        assert t_down is not None, link.stats()
+        assert t_down - t_fault < 1.0
+        # command() never waits on the link: a call that waited for a reply would take a round
+        # trip (77 ms) or the reply timeout (0.4 s); the bounds leave room for a loaded machine.
+        assert np.median(calls) < 0.001 and max(calls) < 0.05, (np.median(calls), max(calls))
+        assert link.up, link.stats()
+        assert link.stats()["reconnects"] == 1
+        n = len(sets(server))
+        assert wait_for(lambda: len(sets(server)) > n)  # commands flow again
+    finally:
+        link.close()
+
+
+@pytest.mark.slow
+def test_lease_stops_a_silent_robot_within_lease_time(farm, fleet):
+    link = link_for(farm, fleet.robots[0], lease_s=0.5)
+    brick = farm.server("r1").brick
+    world = farm.world
+    try:
+        for _ in range(40):
+            link.command(60, 60)
+            time.sleep(0.02)
+        assert wait_for(lambda: brick.ports[1].running)
+        t_last = sets(farm.server("r1"))[-1].t_applied  # silence from here on
+        stopped: dict[int, float] = {}
+        while len(stopped) < 2 and time.monotonic() < t_last + 2.0:
+            brick.counts(1)  # brings the world to now; the firmware notes a limit stop
+            for p in (1, 2):
+                if p not in stopped and not brick.ports[p].running:
+                    stopped[p] = time.monotonic()
+            time.sleep(0.002)
+        assert set(stopped) == {1, 2}
+        assert max(stopped.values()) - t_last < 0.5 + 0.05  # 0.5 s lease, 50 ms polling slack
+        time.sleep(0.4)  # coast (overshoot), then it stays put
+        a = [brick.counts(p)[0] for p in (1, 2)]
+        time.sleep(0.2)
+        assert [brick.counts(p)[0] for p in (1, 2)] == a
+        assert world.power[0, LEFT] == world.power[0, RIGHT] == 0.0
+        assert link.up  # the link stayed up: silence came from the host
+    finally:
+        link.close()
+
+
+@pytest.mark.slow
+def test_without_a_lease_a_silent_robot_keeps_running(farm, fleet):
+    link = link_for(farm, fleet.robots[0], lease_s=0.0)
+    world = farm.world
+    try:
+        assert link.stats()["lease_supported"] is False
+        link.command(60, 60)
+        assert wait_for(lambda: world.power[0, LEFT] == 60.0)
+        time.sleep(1.0)
+        world.advance_to(time.monotonic())
+        assert world.power[0, LEFT] == 60.0 and world.shaft_dps[0, LEFT] > 300
+    finally:
+        link.close()
+
+
+def test_linkset_drives_many_and_closes_all(fleet):
+    fleet3 = mock_fleet(3)
+    world = make_world(fleet3)
+    with MockBrickFarm(world, BtTiming()) as farm:
+        links = [NxtLink(r, connect=devfile_connector(farm.path(r.name))) for r in fleet3.robots]
+        with LinkSet(links) as ls:
+            assert wait_for(lambda: ls.up_mask().all())
+            ls.command(np.array([[10, 20], [30, 40], [50, 60]]))
+            for i, s in enumerate(farm):
+                assert wait_for(lambda s=s: len(sets(s)) >= 2)
+                got = {a.port: a.power for a in sets(s)}
+                assert got == {1: 10 + 20 * i, 2: 20 + 20 * i}
+            with pytest.raises(ValueError, match="shape"):
+                ls.command(np.zeros((2, 2)))
+            assert set(json.loads(json.dumps(ls.stats()))) == {"r1", "r2", "r3"}
+        assert not ls.up_mask().any()
+        for s in farm:  # braked on exit (the brakes are still on their way for ~20 ms)
+            assert wait_for(lambda s=s: sets(s)[-1].telegram[4] == 0x07)
+
+
+class PlainSock:
+    """A socket as nxt-python's Brick needs it (send, recv, close, type, bsize) with no fd."""
+
+    type = "bluetooth"
+    bsize = 118
+
+    def __init__(self, brick) -> None:
+        self._brick = brick  # kept: a Brick closes its socket when collected
+
+    def send(self, data: bytes) -> None:
+        self._brick._sock.send(data)
+
+    def recv(self) -> bytes:
+        return self._brick._sock.recv()
+
+    def close(self) -> None:
+        self._brick.close()
+
+
+def test_a_socket_without_fd_uses_blocking_heartbeats(fleet):
+    import nxt.brick
+    import nxt.locator
+
+    with MockBrickFarm(make_world(fleet), BtTiming.instant()) as farm:
+        def connect() -> nxt.brick.Brick:
+            b = nxt.locator.find(backends=["devfile"], filename=farm.path("r1"), config=None)
+            return nxt.brick.Brick(PlainSock(b))
+
+        link = NxtLink(fleet.robots[0], connect=connect, heartbeat_s=0.05).start()
+        try:
+            assert wait_for(lambda: link.up and link.stats()["rtt_ms"]["n"] >= 4), link.stats()
+            link.command(30, 30)
+            assert wait_for(lambda: len(sets(farm.server("r1"))) >= 2)
+            assert link.stats()["lease_supported"] is True
+        finally:
+            link.close()
