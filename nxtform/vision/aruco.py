@@ -1,0 +1,155 @@
+"""ArUco detection tuned for small markers, whole-frame or in windows around predictions, and
+a marker's pose on the plane of its known height (ray-plane, not per-marker PnP).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from nxtform.geometry import Array
+from nxtform.vision.calibration import CameraCalibration, intersect_plane
+from nxtform.vision.markers import dictionary, marker_corners_local
+
+
+def tuned_parameters(window: bool = False, subpix: bool = True) -> cv2.aruco.DetectorParameters:
+    """Detector parameters for markers of 15-60 px (measured: faster and 3x finer corners).
+
+    `window` is for search windows about 2-3 markers wide: one threshold pass, perimeter
+    limits set per call. `subpix` False leaves corner refinement to `refine.py`.
+    """
+    p = cv2.aruco.DetectorParameters()
+    p.adaptiveThreshWinSizeMin = 7
+    p.adaptiveThreshWinSizeMax = 17
+    p.adaptiveThreshWinSizeStep = 10
+    p.minMarkerPerimeterRate = 0.5 if window else 0.03
+    p.maxMarkerPerimeterRate = 4.0 if window else 0.3
+    if window:
+        p.adaptiveThreshWinSizeMin = p.adaptiveThreshWinSizeMax = 11
+    p.polygonalApproxAccuracyRate = 0.05
+    p.minDistanceToBorder = 1
+    p.errorCorrectionRate = 0.4  # fewer corrected bits: distractor squares must not decode
+    p.cornerRefinementMethod = (
+        cv2.aruco.CORNER_REFINE_SUBPIX if subpix else cv2.aruco.CORNER_REFINE_NONE
+    )
+    p.relativeCornerRefinmentWinSize = 0.5
+    p.cornerRefinementWinSize = 6
+    p.cornerRefinementMaxIterations = 40
+    p.cornerRefinementMinAccuracy = 0.01
+    return p
+
+
+@dataclass
+class Detections:
+    """Markers found in one image: ids (M,) and corners (M, 4, 2) in ArUco order, pixels."""
+
+    ids: Array
+    corners: Array
+
+    @staticmethod
+    def empty() -> Detections:
+        """No markers."""
+        return Detections(np.zeros(0, np.int64), np.zeros((0, 4, 2)))
+
+
+def to_gray(image: Array) -> Array:
+    """The image as one uint8 channel (BGR, BGRA and grey accepted)."""
+    if image.ndim == 2:
+        return image
+    if image.shape[2] == 4:
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+class MarkerDetector:
+    """`cv2.aruco.ArucoDetector` over the whole frame or over windows (x0, y0, x1, y1)."""
+
+    def __init__(self, params: cv2.aruco.DetectorParameters | None = None,
+                 window_params: cv2.aruco.DetectorParameters | None = None,
+                 subpix_windows: bool = True) -> None:
+        d = dictionary()
+        self.full = cv2.aruco.ArucoDetector(d, params or tuned_parameters())
+        self._window_params = window_params or tuned_parameters(True, subpix_windows)
+        self.window = cv2.aruco.ArucoDetector(d, self._window_params)
+
+    def detect(self, gray: Array) -> Detections:
+        """All markers in the frame."""
+        corners, ids, _ = self.full.detectMarkers(gray)
+        return _pack(corners, ids, 0, 0)
+
+    def detect_windows(self, gray: Array, windows: list[tuple[int, int, int, int]]) -> Detections:
+        """Markers inside the given windows (x0, y0, x1, y1), found in one detector call.
+
+        The windows are packed side by side into one mosaic with grey gaps, so the detector's
+        fixed cost is paid once; a marker seen in two windows is kept once.
+        """
+        wins = [w for w in windows if w[2] - w[0] >= 8 and w[3] - w[1] >= 8]
+        if not wins:
+            return Detections.empty()
+        gap = 6
+        width = sum(x1 - x0 for x0, _, x1, _ in wins) + gap * (len(wins) + 1)
+        height = max(y1 - y0 for _, y0, _, y1 in wins) + 2 * gap
+        mosaic = np.full((height, width), 128, np.uint8)
+        offsets = []
+        x = gap
+        for x0, y0, x1, y1 in wins:
+            mosaic[gap:gap + y1 - y0, x:x + x1 - x0] = gray[y0:y1, x0:x1]
+            offsets.append((x, x0 - x, y0 - gap))
+            x += x1 - x0 + gap
+        side_min = min(min(x1 - x0, y1 - y0) for x0, y0, x1, y1 in wins)
+        side_max = max(max(x1 - x0, y1 - y0) for x0, y0, x1, y1 in wins)
+        big = max(width, height)
+        p = self._window_params
+        # window ~3 marker sides: perimeter from 4/3 * (0.5 .. 1.5) of a window side
+        p.minMarkerPerimeterRate = 0.6 * side_min / big
+        p.maxMarkerPerimeterRate = 3.0 * side_max / big
+        self.window.setDetectorParameters(p)
+        corners, ids, _ = self.window.detectMarkers(mosaic)
+        det = _pack(corners, ids, 0, 0)
+        found: dict[int, Array] = {}
+        starts = np.array([o[0] for o in offsets])
+        for mid, c in zip(det.ids, det.corners, strict=True):
+            k = int(np.searchsorted(starts, c[:, 0].mean(), side="right") - 1)
+            _, dx, dy = offsets[max(k, 0)]
+            found.setdefault(int(mid), c + np.array([dx, dy]))
+        if not found:
+            return Detections.empty()
+        keys = sorted(found)
+        return Detections(np.array(keys), np.stack([found[k] for k in keys]))
+
+
+def _pack(corners: tuple[Array, ...], ids: Array | None, dx: int, dy: int) -> Detections:
+    """OpenCV's corner tuples and id column as Detections, shifted by (dx, dy)."""
+    if ids is None or len(ids) == 0:
+        return Detections.empty()
+    c = np.concatenate([np.asarray(k, float).reshape(1, 4, 2) for k in corners])
+    c[..., 0] += dx
+    c[..., 1] += dy
+    return Detections(np.asarray(ids).ravel().astype(np.int64), c)
+
+
+def plane_poses(
+    calib: CameraCalibration, corners: Array, sizes: Array, heights: Array
+) -> tuple[Array, Array]:
+    """Marker poses (M, 3) x, y, theta on the planes z = height from their image corners
+    (M, 4, 2), and each one's side length on that plane (M,), a size check against look-alikes.
+
+    Each corner's ray meets the plane; a square is fitted to the four points (least squares
+    rotation about their centroid). theta points from the printed bottom edge to the top.
+    """
+    c = np.asarray(corners, float).reshape(-1, 4, 2)
+    m = len(c)
+    if m == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    h = np.repeat(np.asarray(heights, float), 4)
+    world = intersect_plane(calib, c.reshape(-1, 2), h)[:, :2].reshape(m, 4, 2)
+    centre = world.mean(axis=1)
+    p = world - centre[:, None, :]
+    model = marker_corners_local(1.0)
+    phi = np.arctan2(np.sum(model[:, 0] * p[..., 1] - model[:, 1] * p[..., 0], axis=1),
+                     np.sum(model[:, 0] * p[..., 0] + model[:, 1] * p[..., 1], axis=1))
+    theta = np.arctan2(np.cos(phi), -np.sin(phi))  # phi + pi/2, wrapped
+    sides = np.linalg.norm(world - np.roll(world, -1, axis=1), axis=2).mean(axis=1)
+    return np.column_stack([centre, theta]), sides

@@ -1,0 +1,272 @@
+"""Robot poses from camera frames: detect markers (in windows around predictions, the whole
+frame periodically and after a loss), place them on their planes, filter, reject jumps, coast.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nxtform.config import FleetConfig
+from nxtform.geometry import Array, wrap
+from nxtform.vision.aruco import Detections, MarkerDetector, plane_poses, to_gray
+from nxtform.vision.calibration import CameraCalibration
+from nxtform.vision.filter import ConstantVelocityFilter
+from nxtform.vision.refine import refine_poses
+from nxtform.vision.verify import follow
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """Tuning of the tracker; the defaults suit robots of up to 1 m/s seen at 30 fps."""
+
+    coast_s: float = 0.5  # keep predicting a lost robot this long
+    full_frame_every: int = 15  # frames between whole-frame searches
+    lost_full_every: int = 3  # while a robot is lost, a whole-frame search this often
+    window_sides: float = 2.4  # search window width in marker sides
+    window_margin_m: float = 0.01  # plus this, plus a quarter of max speed x time since seen
+    max_speed_mps: float = 1.0  # widens windows and the jump gate with time since last seen
+    jump_m: float = 0.06  # a measurement this far from the prediction (plus speed) is a jump
+    accept_after: int = 3  # consistent "jumps" in a row mean the robot really moved
+    size_tolerance: float = 0.15  # fitted side vs configured side, relative
+    refine: bool = True  # edge-based sub-pixel fit on the plane (else ArUco corners only)
+    follow: bool = True  # measure robots seen last frame from their prediction (verify.py)
+
+
+@dataclass
+class TrackResult:
+    """Poses in fleet order at time `t`, with what was seen and counters since the start."""
+
+    t: float
+    poses: Array  # (N, 3) x, y, theta
+    velocities: Array  # (N, 3) vx, vy, omega
+    seen: Array  # (N,) bool: measured in this frame
+    valid: Array  # (N,) bool: seen or coasting
+    age_s: Array  # (N,) time since last seen (inf if never)
+    unknown_ids: int = 0  # detections of ids not in the fleet (cumulative)
+    rejected_jumps: int = 0  # measurements refused as jumps (cumulative)
+    rejected_size: int = 0  # detections refused for a wrong apparent size (cumulative)
+    full_frame: bool = False  # this frame was searched whole
+    unknown_by_id: dict[int, int] = field(default_factory=dict)
+
+
+class Tracker:
+    """Tracks the fleet's markers in frames; call `update` per frame, `predict` any time."""
+
+    def __init__(self, fleet: FleetConfig, calib: CameraCalibration,
+                 params: TrackerParams | None = None,
+                 detector: MarkerDetector | None = None) -> None:
+        self.fleet = fleet
+        self.calib = calib
+        self.params = params or TrackerParams()
+        self.detector = detector or MarkerDetector(subpix_windows=not self.params.refine)
+        self.ids = np.array([r.marker_id for r in fleet.robots])
+        self.sizes = np.array([r.marker_size_m for r in fleet.robots])
+        self.heights = np.array([r.marker_height_m for r in fleet.robots])
+        self._index = {int(m): i for i, m in enumerate(self.ids)}
+        n = len(self.ids)
+        self.filter = ConstantVelocityFilter(n)
+        self.last_seen = np.full(n, -np.inf)
+        self._pending = [0] * n  # consecutive rejected jumps
+        self._pending_pose: list[Array | None] = [None] * n
+        self._frames = 0
+        self._since_full = 10**9
+        self._seen_last = np.zeros(n, bool)
+        self.unknown_ids = 0
+        self.unknown_by_id: dict[int, int] = {}
+        self.rejected_jumps = 0
+        self.rejected_size = 0
+
+    # ------------------------------------------------------------------ public
+    def predict(self, t: float) -> TrackResult:
+        """Poses extrapolated to time t with the filter's velocities (nothing is measured)."""
+        return self._result(t, np.zeros(len(self.ids), bool), False)
+
+    def update(self, image: Array, t_capture: float) -> TrackResult:
+        """Measure the robots in `image` (grey or BGR) captured at `t_capture`."""
+        gray = to_gray(image)
+        h, w = gray.shape[:2]
+        if (w, h) != self.calib.image_size:
+            cw, ch = self.calib.image_size
+            raise ValueError(f"frame is {w}x{h} but the camera calibration is for {cw}x{ch}")
+        p = self.params
+        valid = self._valid(t_capture)
+        lost = ~self._seen_last
+        full = (
+            self._since_full >= p.full_frame_every
+            or (bool(np.any(lost)) and self._since_full >= p.lost_full_every)
+            or not bool(np.any(valid))
+        )
+        seen = np.zeros(len(self.ids), bool)
+        if full:
+            det = self.detector.detect(gray)
+            self._since_full = 0
+        else:
+            search = valid.copy()
+            if p.follow and p.refine:
+                seen = self._follow(gray, t_capture, valid & self._seen_last)
+                search &= ~seen
+            det = self.detector.detect_windows(gray, self._windows(t_capture, search))
+        self._since_full += 1
+        self._frames += 1
+        seen |= self._ingest(gray, det, t_capture, exclude=seen)
+        missed = valid & ~seen
+        if not full and np.any(missed):
+            # A loss: search the whole frame now for the robots that the windows missed.
+            full = True
+            self._since_full = 1
+            det = self.detector.detect(gray)
+            keep = np.isin(det.ids, self.ids[missed])
+            seen |= self._ingest(gray, Detections(det.ids[keep], det.corners[keep]), t_capture,
+                                 exclude=seen)
+        self._seen_last = seen
+        return self._result(t_capture, seen, full)
+
+    # ------------------------------------------------------------------ internals
+    def _valid(self, t: float) -> Array:
+        """Robots seen within the coasting time before t."""
+        return (t - self.last_seen) <= self.params.coast_s
+
+    def _windows(self, t: float, valid: Array) -> list[tuple[int, int, int, int]]:
+        """Search windows (x0, y0, x1, y1) around the predicted marker of each valid robot."""
+        idx = np.flatnonzero(valid)
+        if len(idx) == 0:
+            return []
+        pred = self.filter.predicted(t)[idx]
+        h = self.heights[idx]
+        s = self.sizes[idx]
+        dt = np.clip(t - self.last_seen[idx], 0.0, self.params.coast_s)
+        reach = (s * self.params.window_sides / 2 + self.params.window_margin_m
+                 + 0.25 * self.params.max_speed_mps * dt)
+        pts = np.concatenate([
+            np.column_stack([pred[:, 0], pred[:, 1], h]),
+            np.column_stack([pred[:, 0] + reach, pred[:, 1], h]),
+            np.column_stack([pred[:, 0], pred[:, 1] + reach, h]),
+        ])
+        uv = self.calib.project(pts).reshape(3, len(idx), 2)
+        rad = np.maximum(np.linalg.norm(uv[1] - uv[0], axis=1),
+                         np.linalg.norm(uv[2] - uv[0], axis=1))
+        w, hgt = self.calib.image_size
+        out = []
+        for (u, v), r in zip(uv[0], rad, strict=True):
+            if not (np.isfinite(u) and np.isfinite(v) and np.isfinite(r)):
+                continue
+            x0, y0 = max(int(u - r), 0), max(int(v - r), 0)
+            x1, y1 = min(int(u + r) + 1, w), min(int(v + r) + 1, hgt)
+            if x1 - x0 >= 8 and y1 - y0 >= 8:
+                out.append((x0, y0, x1, y1))
+        return out
+
+    def _follow(self, gray: Array, t: float, which: Array) -> Array:
+        """Measure robots `which` from their predicted poses, verified by their pattern."""
+        seen = np.zeros(len(self.ids), bool)
+        idx = np.flatnonzero(which)
+        if len(idx) == 0:
+            return seen
+        pred = self.filter.predicted(t)[idx]
+        poses, side, ok = follow(gray, self.calib, pred, self.ids[idx], self.sizes[idx],
+                                 self.heights[idx])
+        ok &= np.abs(side / self.sizes[idx] - 1) <= self.params.size_tolerance
+        if np.any(ok):
+            self.filter.update(idx[ok], poses[ok], t)
+            self.last_seen[idx[ok]] = t
+            seen[idx[ok]] = True
+        return seen
+
+    def _ingest(self, gray: Array, det: Detections, t: float,
+                exclude: Array | None = None) -> Array:
+        """Turn detections into measurements, gate them and update the filter (robots in
+        `exclude` were measured already in this frame)."""
+        n = len(self.ids)
+        seen = np.zeros(n, bool)
+        rows, robots = [], []
+        for k, mid in enumerate(det.ids):
+            i = self._index.get(int(mid))
+            if i is None:
+                self.unknown_ids += 1
+                self.unknown_by_id[int(mid)] = self.unknown_by_id.get(int(mid), 0) + 1
+                continue
+            if exclude is not None and exclude[i]:
+                continue
+            rows.append(k)
+            robots.append(i)
+        if not rows:
+            return seen
+        corners = det.corners[rows]
+        ri = np.array(robots)
+        init, side = plane_poses(self.calib, corners, self.sizes[ri], self.heights[ri])
+        poses = init
+        if self.params.refine:
+            fine, fine_side = refine_poses(gray, self.calib, corners, init, self.sizes[ri],
+                                           self.heights[ri])
+            near = np.linalg.norm(fine[:, :2] - init[:, :2], axis=1) < 0.25 * self.sizes[ri]
+            good = np.all(np.isfinite(fine), axis=1) & near
+            poses = np.where(good[:, None], fine, init)
+            side = np.where(good, fine_side, side)
+        ok = np.all(np.isfinite(poses), axis=1) & (
+            np.abs(side / self.sizes[ri] - 1) <= self.params.size_tolerance)
+        self.rejected_size += int(np.count_nonzero(~ok))
+        upd_i, upd_p = [], []
+        for j in np.flatnonzero(ok):
+            i = int(ri[j])
+            verdict = self._gate(i, poses[j], t)
+            if verdict == "update":
+                upd_i.append(i)
+                upd_p.append(poses[j])
+            if verdict != "reject":
+                seen[i] = True
+                self.last_seen[i] = t
+        if upd_i:
+            self.filter.update(np.array(upd_i), np.array(upd_p), t)
+        return seen
+
+    def _gate(self, i: int, pose: Array, t: float) -> str:
+        """"update", "reset" (track restarted at `pose`) or "reject" (a jump) for robot i.
+
+        A measurement is a jump if it lies further from the prediction than the robot could
+        have gone; `accept_after` consistent jumps in a row mean it really moved (was carried).
+        """
+        p = self.params
+        if not self._valid(t)[i] or not self.filter.initialised[i]:
+            self.filter.reset(i, pose, t)
+            self._pending[i] = 0
+            return "reset"
+        pred = self.filter.predicted(t)[i]
+        dt = max(t - self.last_seen[i], 0.0)
+        if np.hypot(*(pose[:2] - pred[:2])) > p.jump_m + p.max_speed_mps * dt:
+            prev = self._pending_pose[i]
+            consistent = prev is not None and np.hypot(*(pose[:2] - prev[:2])) < p.jump_m
+            self._pending[i] = self._pending[i] + 1 if consistent else 1
+            self._pending_pose[i] = pose
+            if self._pending[i] >= p.accept_after:
+                self.filter.reset(i, pose, t)
+                self._pending[i] = 0
+                self._pending_pose[i] = None
+                return "reset"
+            self.rejected_jumps += 1
+            return "reject"
+        self._pending[i] = 0
+        self._pending_pose[i] = None
+        return "update"
+
+    def _result(self, t: float, seen: Array, full: bool) -> TrackResult:
+        """The filter's state at time t as a TrackResult."""
+        valid = self._valid(t) & self.filter.initialised
+        poses = self.filter.predicted(t)
+        # A pose measured in this very frame is reported as filtered at that time.
+        vel = self.filter.v.copy()
+        poses[:, 2] = wrap(poses[:, 2])
+        return TrackResult(
+            t=t,
+            poses=poses,
+            velocities=vel,
+            seen=seen,
+            valid=valid,
+            age_s=t - self.last_seen,
+            unknown_ids=self.unknown_ids,
+            rejected_jumps=self.rejected_jumps,
+            rejected_size=self.rejected_size,
+            full_frame=full,
+            unknown_by_id=dict(self.unknown_by_id),
+        )
