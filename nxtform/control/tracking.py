@@ -69,7 +69,7 @@ class VectorFieldController:
     # `creep_offset_m` or more off the path, so that it still gets onto the path quickly.
     # Set reverse_allowed for the seed's unclipped law.
     creep: float = 0.2
-    creep_offset_m: float = 0.2
+    creep_offset_m: float = 0.4
     reverse_allowed: bool = False
     # "arc": V1 = s^2 / 2 on the arc length s from the target along the follower's concentric
     # circle (docs/control.md); "seed": V1 = e_l^2 / 2 on the straight distance (the paper's).

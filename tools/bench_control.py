@@ -1,0 +1,127 @@
+"""Time one controller tick for 1, 10 and 100 robots, against a per-robot Python loop baseline.
+
+A tick here is what the loop does between a pose reading and the powers: slot references for
+the formation, the vector-field law, saturation and wheel power. The baseline computes the same
+law robot by robot with `math` (as a straightforward port would); both results are compared
+so the figures are for the same work.
+
+    python tools/bench_control.py [--repeat 2000]
+
+Last line: {"bench": "control", "us_per_tick": {...}, "baseline_us_per_tick": {...}}
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import math
+import time
+
+import numpy as np
+
+from nxtform.control.formation import FormationSpec, slot_states
+from nxtform.control.reference import CirclePath
+from nxtform.control.tracking import VectorFieldController
+from nxtform.drive.diffdrive import DriveBases, MotorCalibration
+
+
+def vector_tick(ctrl, bases, motors, wheel_max, path, slots, poses, t):
+    refs = slot_states(path.state(t), slots)
+    out = ctrl.compute(poses, refs)
+    v, w, _ = bases.saturate(out.v, out.w, wheel_max, 0.35)
+    return motors.powers(bases.wheel_speeds(v, w))
+
+
+def loop_tick(ctrl, radius, track, gain, dead, path, slots, poses, t):
+    """The same tick, one robot at a time in plain Python."""
+    tg = path.state(t)
+    out = []
+    for i in range(len(poses)):
+        a, lat = slots[i]
+        c, s = math.cos(tg.theta), math.sin(tg.theta)
+        rx, ry = tg.x + c * a - s * lat, tg.y + s * a + c * lat
+        u, q = tg.v - tg.w * lat, tg.w * a
+        rv = math.hypot(u, q)
+        rth = tg.theta + (math.atan2(q, u) if rv > 1e-6 else 0.0)
+        rw = tg.w
+        x, y, th = poses[i]
+        ex, ey = x - rx, y - ry
+        cr, sr = math.cos(rth), math.sin(rth)
+        dx, dy = cr * ex + sr * ey, -sr * ex + cr * ey
+        k = rw / rv if abs(rv) > 1e-6 else 0.0
+        aa, bb = k * dx, 1 - k * dy
+        d = math.hypot(aa, bb)
+        tau = math.atan2(aa, bb)
+        e_y = (2 * dy - k * (dx * dx + dy * dy)) / (1 + d)
+        th_d = rth + tau - math.atan(ctrl.k_r * e_y)
+        s_arc = tau / k if abs(k) > 1e-9 else dx
+        cq = math.cos(th - rth - tau)
+        v = d * (rv - ctrl.k_l * s_arc) * cq / max(cq * cq, ctrl.cos_floor**2)
+        off = min(1.0, abs(e_y) / ctrl.creep_offset_m)
+        v = max(v, rv * (ctrl.creep + (1 - ctrl.creep) * off))
+        e_th = (th - th_d + math.pi) % (2 * math.pi) - math.pi
+        g = ctrl.k_r / (1 + (ctrl.k_r * e_y) ** 2)
+        ddx = v * math.cos(th - rth) - rv + rw * dy
+        ddy = v * math.sin(th - rth) - rw * dx
+        dth = rw + (k * bb / d**2 + g * aa / d) * ddx + (k * aa / d**2 - g * bb / d) * ddy
+        w = dth - ctrl.k_theta * e_th
+        wl, wr = (v - 0.5 * track * w) / radius, (v + 0.5 * track * w) / radius
+        top = math.radians((100 - dead) * gain)
+        scale = min(1.0, top / max(abs(wl), abs(wr), 1e-12), 0.35 / max(abs(v), 1e-12))
+        powers = []
+        for wheel in (wl * scale, wr * scale):
+            dps = math.degrees(wheel)
+            p = 0 if abs(dps) < 2.0 else math.copysign(dead + abs(dps) / gain, dps)
+            powers.append(int(max(-100, min(100, round(p)))))
+        out.append(powers)
+    return np.array(out)
+
+
+def time_it(fn, repeat: int) -> float:
+    """Median of `repeat` calls, microseconds (median: robust to the other core's load)."""
+    samples = np.empty(repeat)
+    for i in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        samples[i] = time.perf_counter() - t0
+    return float(np.median(samples) * 1e6)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=2000)
+    args = ap.parse_args()
+    ctrl = VectorFieldController()
+    path = CirclePath((0.0, 0.0), 3.0, 0.15)
+    rng = np.random.default_rng(0)
+    result: dict[str, dict[str, float]] = {"us_per_tick": {}, "baseline_us_per_tick": {}}
+    for n in (1, 10, 100):
+        side = math.ceil(math.sqrt(n))
+        spec = FormationSpec("grid", "custom", slots=tuple(
+            (-0.3 * (i // side), 0.3 * (i % side) - 0.15 * side) for i in range(n)
+        ))
+        slots = spec.slots_for(n)
+        refs = slot_states(path.state(1.0), slots)
+        poses = refs[:, :3] + rng.normal(0, 0.05, (n, 3))
+        bases = DriveBases(np.full(n, 0.028), np.full(n, 0.12))
+        motors = MotorCalibration.nominal(n)
+        wheel_max = motors.max_wheel_speed_rad_s()
+        vec = vector_tick(ctrl, bases, motors, wheel_max, path, slots, poses, 1.0)
+        ref = loop_tick(ctrl, 0.028, 0.12, 11.0, 8.0, path, slots, poses, 1.0)
+        mismatch = int(np.abs(vec - ref).max())
+        if mismatch > 1:
+            raise SystemExit(f"vectorised and loop ticks disagree by {mismatch} power units")
+        vec_args = (ctrl, bases, motors, wheel_max, path, slots, poses, 1.0)
+        loop_args = (ctrl, 0.028, 0.12, 11.0, 8.0, path, slots, poses, 1.0)
+        us = time_it(functools.partial(vector_tick, *vec_args), args.repeat)
+        base = time_it(functools.partial(loop_tick, *loop_args), max(50, args.repeat // 10))
+        result["us_per_tick"][str(n)] = round(us, 1)
+        result["baseline_us_per_tick"][str(n)] = round(base, 1)
+        print(f"{n:4d} robots: {us:8.1f} us/tick vectorised, {base:9.1f} us/tick Python loop "
+              f"({base / us:5.1f}x)")
+    print(json.dumps({"bench": "control", **result}))
+
+
+if __name__ == "__main__":
+    main()
