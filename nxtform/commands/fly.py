@@ -87,13 +87,19 @@ def _dry_fleet(a: argparse.Namespace) -> FleetConfig:
     return mock_fleet(a.robots)
 
 
-def start_poses(refs: np.ndarray, rng: np.random.Generator, spread_m: float = 0.08) -> np.ndarray:
-    """Robots placed by hand near their slots: a few cm off, heading within 25 degrees."""
+def start_poses(
+    refs: np.ndarray, rng: np.random.Generator, min_gap_m: float, spread_m: float = 0.08
+) -> np.ndarray:
+    """Robots placed by hand near their slots: a few cm off, heading within 25 degrees, and
+    never closer than `min_gap_m` centre to centre (a person would not place them touching)."""
     n = len(refs)
-    out = refs[:, :3].copy()
-    out[:, :2] += rng.uniform(-spread_m, spread_m, (n, 2))
-    out[:, 2] += rng.uniform(-math.radians(25), math.radians(25), n)
-    return out
+    for _ in range(200):
+        out = refs[:, :3].copy()
+        out[:, :2] += rng.uniform(-spread_m, spread_m, (n, 2))
+        out[:, 2] += rng.uniform(-math.radians(25), math.radians(25), n)
+        if min_slot_distance(out[:, :2]) >= min_gap_m:
+            return out
+    return refs[:, :3].copy()
 
 
 class _Progress:
@@ -154,6 +160,7 @@ def run(a: argparse.Namespace) -> int:
             f"formation {a.formation}: slots {min_slot_distance(slots):.2f} m apart, expected at "
             f"least {clearance:.2f} m (two robot radii from {fleet.source})"
         )
+    _warn_if_too_fast(path, slots, a.duration, a.formation)
     out = a.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
 
@@ -167,7 +174,8 @@ def run(a: argparse.Namespace) -> int:
     clock: SimClock | RealClock
     clock = SimClock(0.0) if a.fast else RealClock()
     t0 = clock.now()
-    world = World(bodies, start_poses(refs0, rng), WorldParams(motor=MotorModel()), a.seed, t0)
+    starts = start_poses(refs0, rng, clearance + 0.02)
+    world = World(bodies, starts, WorldParams(motor=MotorModel()), a.seed, t0)
     if isinstance(clock, SimClock):
         clock.on_advance = world.advance_to
     parts = FlightParts(
@@ -228,6 +236,21 @@ def run(a: argparse.Namespace) -> int:
             print(f"nxtform fly: could not draw trajectories.png: {exc}", file=sys.stderr)
     _print_summary(summary, out)
     return 0
+
+
+def _warn_if_too_fast(path: ReferencePath, slots: np.ndarray, duration: float, name: str) -> None:
+    """Say so when a slot must go faster than the robots can: the formation cannot hold."""
+    v_max = FlightParts.v_max or math.inf
+    fastest = max(
+        float(slot_states(path.state(t), slots)[:, 3].max())
+        for t in np.linspace(0.0, duration, 200)
+    )
+    if fastest > 0.9 * v_max:
+        print(
+            f"nxtform fly: warning: formation {name} on this path needs slot speeds up to "
+            f"{fastest:.2f} m/s, the robots are limited to {v_max:.2f} m/s: expect it to stretch",
+            file=sys.stderr,
+        )
 
 
 def _pct(values: list[float], q: float) -> float | None:

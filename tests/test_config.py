@@ -1,0 +1,77 @@
+"""Config files: every error names the file, the key and what was expected."""
+
+import pytest
+
+from nxtform.config import ConfigError, load_arena, load_fleet
+
+ROBOT = (
+    "{name: %s, marker_id: %d, marker_size_m: 0.08, marker_height_m: 0.12, brick: '%s', "
+    "wheel_radius_m: 0.028, track_m: 0.12}"
+)
+
+
+def fleet_file(tmp_path, *robots):
+    p = tmp_path / "fleet.yaml"
+    p.write_text("robots:\n" + "".join(f"  - {r}\n" for r in robots))
+    return p
+
+
+def test_shipped_configs_load():
+    fleet = load_fleet("configs/fleet.yaml")
+    assert [r.name for r in fleet.robots][:2] == ["r1", "r2"]
+    arena = load_arena("configs/arena.yaml")
+    assert arena.size == (4.0, 3.0) and len(arena.reference_markers) == 6
+
+
+def test_brick_kinds(tmp_path):
+    p = fleet_file(tmp_path, ROBOT % ("a", 1, "00:16:53:0a:0b:0c"),
+                   ROBOT % ("b", 2, "/dev/rfcomm1"), ROBOT % ("c", 3, "usb"),
+                   ROBOT % ("d", 4, "mock:d"))
+    kinds = [r.brick.kind for r in load_fleet(p).robots]
+    assert kinds == ["bluetooth", "devfile", "usb", "mock"]
+
+
+@pytest.mark.parametrize(
+    ("robots", "message"),
+    [
+        ([ROBOT % ("a", 1, "mock:a"), ROBOT % ("a", 2, "mock:b")],
+         r"robots\[1\]\.name: expected a value not used by another entry, got 'a'"),
+        ([ROBOT % ("a", 1, "mock:a"), ROBOT % ("b", 1, "mock:b")],
+         r"robots\[1\]\.marker_id: expected a value not used by another entry, got 1"),
+        ([ROBOT % ("a", 1, "mock:a"), ROBOT % ("b", 2, "mock:a")],
+         r"robots\[1\]\.brick: expected a value not used by another entry"),
+        ([ROBOT % ("a", 1, "bluetooth-please")], r"robots\[0\]\.brick: expected a Bluetooth"),
+        (["{name: a, marker_id: 1}"], r"robots\[0\]\.brick: expected this key"),
+        ([ROBOT.replace("}", ", left_port: D}") % ("a", 1, "mock:a")],
+         r"robots\[0\]\.left_port: expected one of A, B, C, got 'D'"),
+        ([ROBOT.replace("}", ", colour: red}") % ("a", 1, "mock:a")],
+         r"robots\[0\]\.colour: unknown key"),
+        ([ROBOT.replace("track_m: 0.12", "track_m: wide") % ("a", 1, "mock:a")],
+         r"robots\[0\]\.track_m: expected a number > 0 and <= 2, got 'wide'"),
+    ],
+)
+def test_fleet_errors(tmp_path, robots, message):
+    with pytest.raises(ConfigError, match=r"fleet\.yaml: " + message):
+        load_fleet(fleet_file(tmp_path, *robots))
+
+
+def test_missing_and_broken_files(tmp_path):
+    with pytest.raises(ConfigError, match=r"nope\.yaml: file not found"):
+        load_fleet(tmp_path / "nope.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("robots: [\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml: not valid YAML at line"):
+        load_fleet(bad)
+    bad.write_text("- just\n- a list\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml: <top level>: expected a mapping"):
+        load_fleet(bad)
+
+
+def test_arena_errors(tmp_path):
+    p = tmp_path / "arena.yaml"
+    p.write_text("bounds: {min: [0, 0], max: [0, 3]}\n")
+    with pytest.raises(ConfigError, match=r"arena\.yaml: bounds\.max: expected both"):
+        load_arena(p)
+    p.write_text("bounds: {min: [0, 0], max: [4, 3]}\nobstacles: [{centre: [1, 1]}]\n")
+    with pytest.raises(ConfigError, match=r"obstacles\[0\]\.radius_m: expected this key"):
+        load_arena(p)

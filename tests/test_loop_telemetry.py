@@ -1,0 +1,65 @@
+"""The fixed-rate loop's timing accounting, the predictor, and telemetry that survives a crash."""
+
+import numpy as np
+import pytest
+
+from nxtform.control.predict import CommandPredictor
+from nxtform.geometry import integrate_unicycle
+from nxtform.runtime.loop import FixedRateLoop, SimClock
+from nxtform.runtime.telemetry import TelemetryWriter
+
+
+def test_sim_clock_loop_ticks_on_the_grid():
+    clock = SimClock()
+    seen = []
+    stats = FixedRateLoop(50.0, clock).run(lambda t: seen.append(t) or True, duration_s=1.0)
+    assert stats.ticks == 51 and stats.deadline_misses == 0
+    assert np.allclose(np.diff(seen), 0.02)
+
+
+def test_overrun_is_counted_and_skipped_not_burst():
+    clock = SimClock()
+    seen = []
+
+    def tick(t):
+        seen.append(t)
+        if len(seen) == 3:
+            clock.t += 0.05  # this tick takes 2.5 periods
+        return True
+
+    stats = FixedRateLoop(50.0, clock).run(tick, duration_s=0.2)
+    assert stats.deadline_misses == 1 and stats.skipped_slots == 2
+    assert np.isclose(seen[3] - seen[2], 0.06)  # resumes on the grid, no burst of late ticks
+
+
+def test_tick_can_end_the_loop():
+    stats = FixedRateLoop(10.0, SimClock()).run(lambda t: t < 0.3)
+    assert stats.ticks == 4
+
+
+def test_predictor_integrates_the_commands_in_force():
+    pred = CommandPredictor(2)
+    pred.record(0.0, np.array([0.1, 0.0]), np.array([0.0, 1.0]))
+    pred.record(0.5, np.array([0.2, 0.1]), np.array([0.5, 0.0]))
+    start = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
+    got = pred.predict(start, 0.25, 0.75)
+    expect = integrate_unicycle(start, np.array([0.1, 0.0]), np.array([0.0, 1.0]), 0.25)
+    expect = integrate_unicycle(expect, np.array([0.2, 0.1]), np.array([0.5, 0.0]), 0.25)
+    assert np.allclose(got, expect)
+    assert np.allclose(pred.predict(start, 0.5, 0.5), start)
+
+
+def test_telemetry_keeps_rows_when_the_run_dies(tmp_path):
+    path = tmp_path / "t.csv"
+    writer = TelemetryWriter(path, ["a", "b"])
+    with pytest.raises(RuntimeError):
+        try:
+            for k in range(20):
+                writer.write(k * 0.1, {"x": np.array([k, -k]), "e_slot": np.array([0.1, 0.2])})
+            raise RuntimeError("the loop died")
+        finally:
+            writer.close()
+    lines = path.read_text().splitlines()
+    assert len(lines) == 1 + 40
+    assert lines[0].startswith("t,robot,active,x,y")
+    assert lines[-1].startswith("1.9000,b,1,-19,")
