@@ -106,6 +106,17 @@ def test_straight_line_and_standing_target():
     assert np.isfinite(out.v).all() and np.isfinite(out.w).all()
 
 
+def test_robot_past_a_standing_target_backs_up_to_it():
+    # End of a waypoint path: target stopped; a robot 20 cm past it must come back.
+    ctrl = VectorFieldController()
+    pose = np.array([[0.2, 0.0, 0.0]])
+    ref = np.array([[0.0, 0.0, 0.0, 0.0, 0.0]])
+    for _ in range(1500):
+        out = ctrl.compute(pose, ref)
+        pose = integrate_unicycle(pose, out.v, out.w, DT)
+    assert out.e_l[0] < 0.01
+
+
 def test_reversing_target_is_followed_backwards():
     ctrl = VectorFieldController()
     # Target moving backwards along -x with heading 0; robot behind it in travel (at +x).

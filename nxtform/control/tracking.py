@@ -52,11 +52,13 @@ def _offsets(poses: Array, refs: Array) -> tuple[Array, Array, Array, Array]:
 class VectorFieldController:
     """The seed's vector-field law.
 
-    v_c = (v_t cos q_t + k_l e_l) / cos q_c gives dV1/dt = -k_l e_l^2; the division is made safe
-    as cos q_c / max(cos^2 q_c, cos_floor^2), which is the exact law wherever |cos q_c| >=
-    cos_floor and goes smoothly to zero speed where the robot looks across its line of sight
-    (it turns first, then drives). w_c = dtheta_d/dt - k_theta e_theta gives dV2/dt = -k_theta
-    e_theta^2, with dtheta_d/dt computed exactly from the field's partial derivatives.
+    Speed from V1 (`speed_law`): "arc" (default) v_c = D (v_t - k_l s) / cos(theta_c - theta_t -
+    tau) on the arc length s along the follower's concentric circle, or the seed's v_c = (v_t
+    cos q_t + k_l e_l) / cos q_c on the straight distance e_l. Either division is made safe as
+    cos / max(cos^2, cos_floor^2): the exact law wherever |cos| >= cos_floor, going smoothly to
+    zero there (the creep floor below then keeps a moving robot moving). w_c = dtheta_d/dt -
+    k_theta e_theta gives dV2/dt = -k_theta e_theta^2, with dtheta_d/dt from the field's partial
+    derivatives for a constant curvature (a changing curvature's term is left out).
     """
 
     k_l: float = 1.0
@@ -113,7 +115,10 @@ class VectorFieldController:
             v_c = f.radius_ratio * (speed_t - self.k_l * s_arc) * inv_cos
         if not self.reverse_allowed:
             off = np.minimum(1.0, np.abs(f.e_y) / self.creep_offset_m)
-            v_c = np.maximum(v_c, speed_t * (self.creep + (1.0 - self.creep) * off))
+            floor = speed_t * (self.creep + (1.0 - self.creep) * off)
+            # A standing target (end of a path) is reached backwards if the robot overshot it.
+            standing = speed_t < vectorfield.V_STILL
+            v_c = np.where(standing, v_c, np.maximum(v_c, floor))
 
         # V2: heading error to the field, and the field's rate along the robot's motion.
         e_theta = wrap(theta_c - f.theta_d)

@@ -63,7 +63,7 @@ def field(dx: Array, dy: Array, theta_t: Array, kappa: Array, k_r: float) -> Fie
     d_safe = np.where(at_centre, 1.0, d)
     d2_safe = d_safe * d_safe
     tau = np.arctan2(a, b)
-    e_y = (2.0 * dy - kappa * (dx * dx + dy * dy)) / (1.0 + d_safe)
+    e_y = (2.0 * dy - kappa * (dx * dx + dy * dy)) / (1.0 + d)  # 1 + d >= 1: always safe
     theta_d = theta_t + tau - np.arctan(k_r * e_y)
     # Partial derivatives (docs/control.md): d tau / d(dx, dy) and d e_y / d(dx, dy).
     gain = k_r / (1.0 + (k_r * e_y) ** 2)
