@@ -49,6 +49,17 @@ def register(sub: Any) -> None:
     p.add_argument("--noise-mm", type=float, default=1.0, help="dry run pose noise (std)")
     p.add_argument("--delay-ms", type=float, default=50.0, help="dry run pose delay")
     p.add_argument("--quiet", action="store_true", help="no live progress")
+    p.add_argument(
+        "--sim", choices=("direct", "full"), default="direct",
+        help="dry run: 'direct' reads true poses with noise and delay and sets motor power in "
+             "process; 'full' runs hw_mock as its own process (camera frames, mock bricks on "
+             "ptys) and the whole camera-to-brick pipeline",
+    )
+    p.add_argument("--camera", type=Path, default=Path("calibration/camera.yaml"))
+    p.add_argument("--motors", type=Path, default=Path("calibration/motors.yaml"))
+    p.add_argument("--view", type=int, default=None, metavar="PORT",
+                   help="serve the annotated camera view as MJPEG on 127.0.0.1:PORT")
+    p.add_argument("--video", type=Path, default=None, help="write the annotated view to FILE")
     p.set_defaults(func=run)
 
 
@@ -143,11 +154,14 @@ def run(a: argparse.Namespace) -> int:
             f"--formation: expected one of {', '.join(formations)} (from {a.formations}), "
             f"got {a.formation!r}"
         )
-    if not a.dry_run:
-        raise UsageError(
-            "flying real bricks needs the camera-to-brick pipeline, which is not built yet; "
-            "use --dry-run"
-        )
+    if not a.dry_run or a.sim == "full":
+        try:
+            from nxtform.runtime.whole_loop import run_whole_loop
+        except ImportError:
+            raise UsageError(
+                "the camera-to-brick pipeline is not built yet; use --dry-run --sim direct"
+            ) from None
+        return run_whole_loop(a, formations)
     arena = load_arena(a.arena)
     path = _path(a, arena.centre)
     spec = formations[a.formation]
