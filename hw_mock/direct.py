@@ -35,6 +35,7 @@ class TruthSensor:
         self.noise_rad = noise_rad
         self.delay_s = delay_s
         self.rng = np.random.default_rng(seed + 7919)
+        self.hidden = np.zeros(world.n, dtype=bool)  # markers covered (a lost robot)
 
     def read(self, t: float) -> PoseReading:
         self.world.advance_to(t)
@@ -43,7 +44,7 @@ class TruthSensor:
         n = len(p)
         p[:, :2] += self.noise_m * self.rng.standard_normal((n, 2))
         p[:, 2] = wrap(p[:, 2] + self.noise_rad * self.rng.standard_normal(n))
-        return PoseReading(p, t_cap, np.ones(n, dtype=bool))
+        return PoseReading(p, t_cap, ~self.hidden)
 
 
 class DirectMotors:

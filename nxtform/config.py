@@ -372,6 +372,21 @@ class ArenaConfig:
     walls: tuple[RectObstacle, ...] = ()
     reference_markers: tuple[ReferenceMarker, ...] = ()
     source: str = "<built in>"
+    # Passages narrower than a formation may be: regions (rectangles) where the supervisor
+    # switches to a narrow formation; their width is the rectangle's shorter side.
+    corridors: tuple[RectObstacle, ...] = ()
+
+    def circles_array(self) -> Any:
+        """Circular obstacles as an `(M, 3)` array x, y, radius."""
+        import numpy as np
+
+        return np.array([(o.x, o.y, o.radius) for o in self.obstacles]).reshape(-1, 3)
+
+    def walls_array(self) -> Any:
+        """Walls as an `(K, 4)` array x_min, y_min, x_max, y_max."""
+        import numpy as np
+
+        return np.array([(w.x_min, w.y_min, w.x_max, w.y_max) for w in self.walls]).reshape(-1, 4)
 
     @property
     def centre(self) -> tuple[float, float]:
@@ -394,13 +409,8 @@ def parse_arena(top: Section) -> ArenaConfig:
         x, y = sec.vector("centre", 2)
         obstacles.append(CircleObstacle(x, y, sec.number("radius_m", min=0.0, strict_min=True)))
         sec.done()
-    walls = []
-    for sec in top.sections("walls", []):
-        (ax, ay), (bx, by) = sec.vector("min", 2), sec.vector("max", 2)
-        if bx <= ax or by <= ay:
-            raise sec.fail("max", "both coordinates greater than min")
-        walls.append(RectObstacle(ax, ay, bx, by))
-        sec.done()
+    walls = [_rect(sec) for sec in top.sections("walls", [])]
+    corridors = [_rect(sec) for sec in top.sections("corridors", [])]
     markers = []
     marker_secs = top.sections("reference_markers", [])
     for sec in marker_secs:
@@ -418,8 +428,17 @@ def parse_arena(top: Section) -> ArenaConfig:
     unique(marker_secs, "marker_id", [m.marker_id for m in markers])
     top.done()
     return ArenaConfig(
-        x_min, y_min, x_max, y_max, tuple(obstacles), tuple(walls), tuple(markers), top.source
+        x_min, y_min, x_max, y_max, tuple(obstacles), tuple(walls), tuple(markers), top.source,
+        tuple(corridors),
     )
+
+
+def _rect(sec: Section) -> RectObstacle:
+    (ax, ay), (bx, by) = sec.vector("min", 2), sec.vector("max", 2)
+    if bx <= ax or by <= ay:
+        raise sec.fail("max", f"both coordinates greater than min ({ax:g}, {ay:g})")
+    sec.done()
+    return RectObstacle(ax, ay, bx, by)
 
 
 def load_arena(path: str | Path) -> ArenaConfig:

@@ -21,10 +21,18 @@ from nxtform.control.formation import load_formations, min_slot_distance, slot_s
 from nxtform.control.reference import PATH_KINDS, ReferencePath, default_path, load_path
 from nxtform.control.tracking import CONTROLLERS, make_controller
 from nxtform.drive.diffdrive import DriveBases, MotorCalibration
+from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.flight import Flight, FlightParts
 from nxtform.runtime.loop import FixedRateLoop, RealClock, SimClock
-from nxtform.runtime.report import RunRecorder, formation_summary, plot_trajectories, write_summary
-from nxtform.runtime.supervisor import Supervisor
+from nxtform.runtime.mission import Mission, MissionEvent, check_robot_names, load_mission
+from nxtform.runtime.report import (
+    RunRecorder,
+    closest_approach_after,
+    formation_summary,
+    plot_trajectories,
+    write_summary,
+)
+from nxtform.runtime.supervisor import Supervisor, finite_or_none, transition_summary
 from nxtform.runtime.telemetry import TelemetryWriter
 
 
@@ -49,6 +57,10 @@ def register(sub: Any) -> None:
     p.add_argument("--noise-mm", type=float, default=1.0, help="dry run pose noise (std)")
     p.add_argument("--delay-ms", type=float, default=50.0, help="dry run pose delay")
     p.add_argument("--quiet", action="store_true", help="no live progress")
+    p.add_argument("--mission", type=Path, default=None,
+                   help="mission YAML (path, arena, team, formation, timeline of events)")
+    p.add_argument("--no-avoidance", dest="avoidance", action="store_false",
+                   help="fly the bare law: no obstacle field, no safety filter")
     p.add_argument(
         "--sim", choices=("direct", "full"), default="direct",
         help="dry run: 'direct' reads true poses with noise and delay and sets motor power in "
@@ -162,10 +174,12 @@ def run(a: argparse.Namespace) -> int:
                 "the camera-to-brick pipeline is not built yet; use --dry-run --sim direct"
             ) from None
         return run_whole_loop(a, formations)
-    arena = load_arena(a.arena)
-    path = _path(a, arena.centre)
+    mission = _mission(a, formations)
+    arena, path = mission.arena, mission.path
+    a.formation, a.robots, a.duration = mission.formation, mission.robots, mission.duration_s
     spec = formations[a.formation]
     fleet = _dry_fleet(a)
+    check_robot_names(mission, fleet.names())
     n = len(fleet.robots)
     slots = spec.slots_for(n)
     clearance = 2 * max(r.radius_m for r in fleet.robots)
@@ -192,15 +206,24 @@ def run(a: argparse.Namespace) -> int:
     world = World(bodies, starts, WorldParams(motor=MotorModel()), a.seed, t0)
     if isinstance(clock, SimClock):
         clock.on_advance = world.advance_to
+    world.set_obstacles(arena.circles_array(), arena.walls_array())
+    sensor = TruthSensor(world, a.noise_mm / 1000, math.radians(0.3) * (a.noise_mm > 0),
+                         a.delay_ms / 1000, a.seed)
+    radius = np.array([r.radius_m for r in fleet.robots])
+    controller = make_controller(a.controller)
     parts = FlightParts(
-        supervisor=Supervisor(path, spec, n),
-        controller=make_controller(a.controller),
+        supervisor=Supervisor(path, formations, a.formation, n, arena, mission.corridor_formation,
+                              float(radius.max())),
+        controller=controller,
         bases=DriveBases.from_fleet(fleet),
         motors=MotorCalibration.nominal(n),
-        source=TruthSensor(world, a.noise_mm / 1000, math.radians(0.3) * (a.noise_mm > 0),
-                           a.delay_ms / 1000, a.seed),
+        source=sensor,
         sink=DirectMotors(world),
         truth=lambda t: world.pose_at(t),
+        avoidance=AvoidanceStage(radius, arena, getattr(controller, "k_theta", 3.0))
+        if a.avoidance else None,
+        events=mission.events,
+        on_world_event=lambda ev: _act_out(ev, world, sensor, fleet.names()),
     )
     names = fleet.names()
     telemetry = TelemetryWriter(out / "telemetry.csv", names)
@@ -226,6 +249,7 @@ def run(a: argparse.Namespace) -> int:
         telemetry.close()
         summary = {
             "status": status,
+            "mission": mission.name,
             "formation": a.formation,
             "controller": a.controller,
             "path": a.path,
@@ -235,7 +259,16 @@ def run(a: argparse.Namespace) -> int:
             "duration_s": a.duration,
             **formation_summary(recorder),
             "min_pair_distance_m": world.min_pair_distance if n > 1 else None,
-            "collisions": world.collisions,
+            "collisions": world.collisions + world.obstacle_collisions,
+            "robot_collisions": world.collisions,
+            "obstacle_collisions": world.obstacle_collisions,
+            "min_obstacle_clearance_m": finite_or_none(world.min_obstacle_clearance),
+            **transition_summary(parts.supervisor.transitions),
+            "last_event_s": mission.events[-1].at_s if mission.events else 0.0,
+            "closest_to_slots_after_last_event_m": closest_approach_after(
+                recorder, mission.events[-1].at_s if mission.events else 0.0
+            ),
+            "safety_limited_ticks": flight.limited_ticks,
             **loop.stats.summary(skip_first=min(30, loop.stats.ticks // 10)),
             "latency_p50_ms": _pct(recorder.latency_s, 50),
             "latency_p99_ms": _pct(recorder.latency_s, 99),
@@ -245,7 +278,7 @@ def run(a: argparse.Namespace) -> int:
         write_summary(out / "summary.json", summary)
         try:
             plot_trajectories(recorder, out / "trajectories.png",
-                              f"{a.formation}, {n} robots, {a.path}, {a.controller}")
+                              f"{mission.name}: {a.formation}, {n} robots, {a.controller}")
         except Exception as exc:  # the plot is a convenience; never lose the summary for it
             print(f"nxtform fly: could not draw trajectories.png: {exc}", file=sys.stderr)
     _print_summary(summary, out)
@@ -265,6 +298,25 @@ def _warn_if_too_fast(path: ReferencePath, slots: np.ndarray, duration: float, n
             f"{fastest:.2f} m/s, the robots are limited to {v_max:.2f} m/s: expect it to stretch",
             file=sys.stderr,
         )
+
+
+def _mission(a: argparse.Namespace, formations: dict) -> Mission:
+    """The mission file, or a one-line mission made of the command's options."""
+    if a.mission is not None:
+        return load_mission(a.mission, formations)
+    arena = load_arena(a.arena)
+    return Mission("cli", _path(a, arena.centre), arena, a.robots, a.formation, a.duration)
+
+
+def _act_out(ev: MissionEvent, world: World, sensor: TruthSensor, names: list[str]) -> None:
+    """What a mission event does to the simulated world (a dry run only)."""
+    if ev.kind in ("lose", "restore"):
+        i = names.index(ev.target)
+        world.set_enabled(i, ev.kind == "restore")
+        sensor.hidden[i] = ev.kind == "lose"
+    elif ev.kind == "add_obstacle" and ev.obstacle is not None:
+        o = ev.obstacle
+        world.set_obstacles(np.vstack([world.obstacles, [o.x, o.y, o.radius]]), world.walls)
 
 
 def _pct(values: list[float], q: float) -> float | None:

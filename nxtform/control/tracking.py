@@ -72,6 +72,8 @@ class VectorFieldController:
     # Set reverse_allowed for the seed's unclipped law.
     creep: float = 0.2
     creep_offset_m: float = 0.4
+    # Within this distance of a standing target a robot only turns to its heading.
+    park_tol_m: float = 0.01
     reverse_allowed: bool = False
     # "arc": V1 = s^2 / 2 on the arc length s from the target along the follower's concentric
     # circle (docs/control.md); "seed": V1 = e_l^2 / 2 on the straight distance (the paper's).
@@ -113,11 +115,10 @@ class VectorFieldController:
             cq = np.cos(theta_c - theta_t - f.tau)
             inv_cos = cq / np.maximum(cq * cq, self.cos_floor**2)
             v_c = f.radius_ratio * (speed_t - self.k_l * s_arc) * inv_cos
+        standing = speed_t < vectorfield.V_STILL
         if not self.reverse_allowed:
             off = np.minimum(1.0, np.abs(f.e_y) / self.creep_offset_m)
             floor = speed_t * (self.creep + (1.0 - self.creep) * off)
-            # A standing target (end of a path) is reached backwards if the robot overshot it.
-            standing = speed_t < vectorfield.V_STILL
             v_c = np.where(standing, v_c, np.maximum(v_c, floor))
 
         # V2: heading error to the field, and the field's rate along the robot's motion.
@@ -128,7 +129,19 @@ class VectorFieldController:
         dtheta_d = w_t + f.dtheta_ddx * ddx + f.dtheta_ddy * ddy
         dtheta_d = np.where(f.at_centre, 0.0, dtheta_d)
         w_c = dtheta_d - self.k_theta * e_theta
-        return ControlOutput(sign * v_c, w_c, e_l, e_theta, sign * f.e_y)
+        v_c = sign * v_c
+        if standing.any():
+            # A standing target (the end of a path) is a point to park on, where a field that
+            # needs motion to pull a robot onto the line cannot: drive to the point, forwards
+            # or backwards whichever faces it, then turn to the target's heading.
+            toward = np.cos(poses[:, 2] - phi)
+            face = np.where(toward >= 0.0, phi, phi + np.pi)
+            far = e_l > self.park_tol_m
+            e_park = wrap(poses[:, 2] - np.where(far, face, refs[:, THETA]))
+            v_c = np.where(standing, self.k_l * e_l * toward * far, v_c)
+            w_c = np.where(standing, w_t - self.k_theta * e_park, w_c)
+            e_theta = np.where(standing, e_park, e_theta)
+        return ControlOutput(v_c, w_c, e_l, e_theta, sign * f.e_y)
 
 
 @dataclass

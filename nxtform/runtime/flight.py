@@ -20,6 +20,8 @@ from nxtform.control.predict import CommandPredictor
 from nxtform.control.tracking import Controller
 from nxtform.drive.diffdrive import DriveBases, MotorCalibration
 from nxtform.geometry import Array
+from nxtform.runtime.avoidance_stage import AvoidanceStage
+from nxtform.runtime.mission import MissionEvent
 from nxtform.runtime.report import RunRecorder
 from nxtform.runtime.supervisor import Supervisor
 from nxtform.runtime.telemetry import TelemetryWriter
@@ -54,6 +56,11 @@ class FlightParts:
     # Ground truth for the metrics, when there is one (dry runs): t -> poses (N, 3).
     truth: Callable[[float], Array] | None = None
     v_max: float | None = 0.35
+    # Obstacles and the safety filter; None flies the bare law.
+    avoidance: AvoidanceStage | None = None
+    # The mission's timeline; `on_world_event` acts out lose/restore/add_obstacle in a dry run.
+    events: tuple[MissionEvent, ...] = ()
+    on_world_event: Callable[[MissionEvent], None] | None = None
 
 
 class Flight:
@@ -76,16 +83,43 @@ class Flight:
         self.predictor = CommandPredictor(self.n)
         self.wheel_max = parts.motors.max_wheel_speed_rad_s()
         self.last_error: Array = np.zeros(self.n)
+        self.last_seen: Array | None = None
+        self.limited_ticks = 0
+        self._next_event = 0
+
+    def _run_events(self, t_rel: float) -> None:
+        p = self.p
+        while self._next_event < len(p.events) and p.events[self._next_event].at_s <= t_rel:
+            ev = p.events[self._next_event]
+            self._next_event += 1
+            if ev.kind == "switch":
+                p.supervisor.switch(ev.target)
+            if ev.kind == "add_obstacle" and ev.obstacle is not None and p.avoidance is not None:
+                p.avoidance.add_obstacle(ev.obstacle.x, ev.obstacle.y, ev.obstacle.radius)
+            if ev.kind != "switch" and p.on_world_event is not None:
+                p.on_world_event(ev)
 
     def tick(self, t: float) -> bool:
         p = self.p
+        self._run_events(t - self.t0)
         reading = p.source.read(t)
+        if self.last_seen is None:
+            self.last_seen = reading.poses.copy()
+        self.last_seen[reading.valid] = reading.poses[reading.valid]
+        measured = self.last_seen
+        p.supervisor.update(t - self.t0, measured, reading.valid)
         t_act = t + p.link_latency_s
-        poses = self.predictor.predict(reading.poses, reading.t_capture, t_act)
+        poses = self.predictor.predict(measured, reading.t_capture, t_act)
         refs = p.supervisor.references(t_act - self.t0)
         out = p.controller.compute(poses, refs)
-        v, w, scale = p.bases.saturate(out.v, out.w, self.wheel_max, p.v_max)
         active = reading.valid & p.supervisor.active
+        v, w = out.v, out.w
+        if p.avoidance is not None:
+            v, w = p.avoidance.steer(poses, out, active)
+        v, w, scale = p.bases.saturate(v, w, self.wheel_max, p.v_max)
+        if p.avoidance is not None:
+            v, w, limited = p.avoidance.guard(poses, v, w, active)
+            self.limited_ticks += int(limited.any())
         v = np.where(active, v, 0.0)
         w = np.where(active, w, 0.0)
         powers = p.motors.powers(p.bases.wheel_speeds(v, w))
@@ -98,15 +132,15 @@ class Flight:
 
     def _log(self, t, reading, refs, out, v, w, powers, scale, active) -> None:
         truth = self.p.truth(t) if self.p.truth is not None else None
-        metric_poses = truth if truth is not None else reading.poses
+        metric_poses = truth if truth is not None else self.last_seen
         slot_now = self.p.supervisor.references(t - self.t0)
         err = np.hypot(metric_poses[:, 0] - slot_now[:, 0], metric_poses[:, 1] - slot_now[:, 1])
         self.last_error = err
         if self.recorder is not None:
             tgt = self.p.supervisor.target(t - self.t0)
             self.recorder.add(
-                t - self.t0, metric_poses, slot_now, (tgt.x, tgt.y), active, scale,
-                t - reading.t_capture,
+                t - self.t0, metric_poses, slot_now, (tgt.x, tgt.y), self.p.supervisor.active,
+                scale, t - reading.t_capture,
             )
         if self.telemetry is not None:
             nan = np.full(self.n, math.nan)

@@ -95,6 +95,17 @@ def formation_summary(rec: RunRecorder) -> dict[str, Any]:
     }
 
 
+def closest_approach_after(rec: RunRecorder, t_from: float) -> float | None:
+    """Smallest, over ticks from t_from on, of the worst present robot's slot error: below
+    5 cm means the team got back into formation after the last event (not stuck)."""
+    t = np.asarray(rec.t)
+    if len(t) == 0 or t[-1] < t_from:
+        return None
+    err = rec.slot_errors()[t >= t_from]
+    worst = np.nanmax(np.where(np.isnan(err), -np.inf, err), axis=1)
+    return float(worst.min())
+
+
 def write_summary(path: str | Path, summary: dict[str, Any]) -> None:
     Path(path).write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
 

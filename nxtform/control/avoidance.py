@@ -1,0 +1,433 @@
+"""Avoidance: the modified vector field around obstacles, and a safety filter on the commands.
+
+Two layers, as in DESIGN.md ("Obstacles (modified field)"):
+
+- `ObstacleField` bends the path field's desired heading theta_d around static obstacles
+  (circles, and axis-aligned rectangles through their nearest point). Around each obstacle it
+  lays an orbit field on the circle of radius R_a = obstacle + robot radius + margin, written in
+  the same form as the path field (tangent plus atan(k e) toward R_a), turning the side that the
+  path passes on, and blends it with theta_d by a smooth weight: 1 inside R_a, 0 beyond the
+  influence radius R_a + influence_m, and 0 once the obstacle is behind the robot's desired
+  heading. It shapes the motion; it guarantees nothing by itself.
+- `SafetyFilter` runs after the controller and is the hard guarantee: it scales down each
+  robot's forward speed so that, with the commands held for one horizon, no pair of robots
+  and no robot and obstacle come closer than d_min (a pair already closer may only separate).
+  Turning is never limited. A priority rule and a turn bias keep robots that block each other
+  from freezing for good.
+
+Both are vectorised over robots and obstacles: arrays `(N, M)` over robot/obstacle pairs and
+`(N, N)` over robot pairs, with no Python loop over either.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nxtform.control.tracking import ControlOutput
+from nxtform.geometry import Array, wrap
+
+_EMPTY3 = np.zeros((0, 3))
+_EMPTY4 = np.zeros((0, 4))
+
+
+def _as_obstacles(circles: Array | None, rects: Array | None) -> tuple[Array, Array]:
+    """Validated `(M, 3)` circles (x, y, r) and `(K, 4)` rectangles (xmin, ymin, xmax, ymax)."""
+    c = _EMPTY3 if circles is None else np.asarray(circles, dtype=float).reshape(-1, 3)
+    r = _EMPTY4 if rects is None else np.asarray(rects, dtype=float).reshape(-1, 4)
+    if not (np.all(np.isfinite(c)) and np.all(np.isfinite(r))):
+        raise ValueError("obstacles must be finite numbers")
+    if np.any(c[:, 2] <= 0.0):
+        raise ValueError(f"circle radii must be positive, got {c[:, 2].tolist()}")
+    if np.any(r[:, 2] < r[:, 0]) or np.any(r[:, 3] < r[:, 1]):
+        raise ValueError("rectangles must be given as xmin, ymin, xmax, ymax with min <= max")
+    return c, r
+
+
+class Obstacles:
+    """Circles and axis-aligned rectangles as one list of rounded boxes, for vectorised queries.
+
+    A circle is a box of zero size with its radius, a rectangle a box with radius 0, so both
+    take the same nearest-point computation: clamp the point to the box, then subtract the
+    radius from the distance. Every obstacle is convex, so the half-plane through the nearest
+    surface point, facing the query point, holds none of it: for any other point q the
+    distance to the obstacle is at least s + u . (p - q), with s the surface distance and u the
+    unit vector from p toward the nearest point. The safety filter relies on that bound.
+    """
+
+    def __init__(self, circles: Array | None, rects: Array | None) -> None:
+        c, r = _as_obstacles(circles, rects)
+        self.circles, self.rects = c, r
+        # Corners as (1, J, 2) x, y pairs: the clamp then works on both axes at once, and its
+        # (N, J, 2) result reads as complex x + iy without a copy.
+        self.lo = np.concatenate([c[:, :2], r[:, :2]])[None, :, :]
+        self.hi = np.concatenate([c[:, :2], r[:, 2:]])[None, :, :]
+        self.rad = np.concatenate([c[:, 2], np.zeros(len(r))])[None, :]
+        self.n = len(c) + len(r)
+
+    def offsets(self, xy: Array) -> Array:
+        """`(N, J)` complex offsets from each point to each obstacle's nearest box point."""
+        p = xy[:, None, :2]
+        return (np.minimum(np.maximum(p, self.lo), self.hi) - p).view(np.complex128)[..., 0]
+
+    def nearest(self, xy: Array) -> tuple[Array, Array]:
+        """Per point and obstacle `(N, J)`: unit vector toward the nearest point (complex x + iy)
+        and the distance from the point to the surface (negative inside).
+
+        A point inside a rectangle's box, or at a circle's centre, points toward the nearest edge
+        of the box (for a circle: toward +x) and gets minus its depth.
+        """
+        z = self.offsets(xy)
+        d = np.abs(z)
+        if d.min() > 1e-12:
+            return z / d, d - self.rad
+        return self._inside(xy, z, d)
+
+    def _inside(self, xy: Array, z: Array, d: Array) -> tuple[Array, Array]:
+        """`nearest` where some points sit inside a box (d = 0): the nearest edge decides."""
+        inside = d <= 1e-12
+        u = z / np.where(inside, 1.0, d)
+        p = xy[:, None, :2]
+        lo = self.lo
+        hi = self.hi
+        # Depth to each edge (left, right, bottom, top), and the direction out through it.
+        depth = np.stack([p[..., 0] - lo[..., 0], hi[..., 0] - p[..., 0],
+                          p[..., 1] - lo[..., 1], hi[..., 1] - p[..., 1]], -1)
+        out_dir = np.array([-1.0, 1.0, -1j, 1j])[np.argmin(depth, axis=-1)]
+        u = np.where(inside, -out_dir, u)
+        s = np.where(inside, -depth.min(axis=-1), d) - self.rad
+        return u, s
+
+
+def _as_xy(poses: Array) -> Array:
+    """Poses as float64 whose x, y columns can be read as complex numbers without a copy."""
+    p = np.asarray(poses, dtype=np.float64)
+    return p if p.strides[-1] == 8 else np.ascontiguousarray(p)
+
+
+def obstacle_clearance(xy: Array, circles: Array | None, rects: Array | None) -> Array:
+    """Distance from each point to the nearest obstacle surface, `(N,)` (inf with none)."""
+    obs = Obstacles(circles, rects)
+    if obs.n == 0:
+        return np.full(len(xy), np.inf)
+    return obs.nearest(_as_xy(xy))[1].min(axis=1)
+
+
+def _smoothstep(x: Array) -> Array:
+    """0 for x <= 0, 1 for x >= 1, and 3x^2 - 2x^3 between: C1, so headings blend without kinks."""
+    t = np.minimum(np.maximum(x, 0.0), 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+class ObstacleField:
+    """The path field modified around static obstacles (DESIGN.md, "Obstacles").
+
+    For robot i and obstacle j, with n the outward normal at the nearest obstacle point,
+    gamma its angle and e = (surface distance) - (robot radius + margin) the radial error to the
+    orbit (e = r_c - R_a for a circle), the orbit heading is
+
+        theta_o = gamma + side (pi/2 + atan(k e))
+
+    the path field's form (eq 7) about the obstacle: tangent on R_a, turning inward outside it
+    and outward inside it. side = +1 orbits counter-clockwise. It is chosen from the sign of
+    h x u (h the desired heading, u toward the obstacle: obstacle on the left -> pass it on the
+    right, counter-clockwise; exactly ahead -> counter-clockwise) when the pair engages, and is
+    then held per pair while it stays engaged, flipping only if h x u points the other way by
+    more than `side_hysteresis` (a sine), so noise on a head-on approach cannot make it chatter.
+
+    The weight of obstacle j is smoothstep(1 - e / influence_m) * smoothstep(cos b /
+    release_band), with b the obstacle's bearing from the desired heading: 1 inside R_a, 0 at
+    the influence radius R_a + influence_m, and 0 once the obstacle is behind (|b| >= 90
+    degrees), when following the path no longer closes on it. Several obstacles combine as the
+    w^2-weighted mean of their orbit headings, blended with theta_d by the largest weight.
+    """
+
+    def __init__(
+        self,
+        circles: Array | None,
+        rects: Array | None,
+        robot_radius: Array,
+        margin_m: float = 0.05,
+        influence_m: float = 0.35,
+        k: float = 4.0,
+        side_hysteresis: float = 0.5,
+        release_band: float = 0.2,
+    ) -> None:
+        if margin_m < 0 or influence_m <= 0 or k <= 0 or release_band <= 0:
+            raise ValueError("margin must be >= 0; influence, k and release band > 0")
+        self.obstacles = Obstacles(circles, rects)
+        self.robot_radius = np.asarray(robot_radius, dtype=float).reshape(-1)
+        self.margin_m = float(margin_m)
+        self.influence_m = float(influence_m)
+        self.k = float(k)
+        self.side_hysteresis = float(side_hysteresis)
+        self.release_band = float(release_band)
+        # Surface distance of the orbit R_a, per robot/obstacle pair.
+        self._orbit = np.broadcast_to(
+            (self.robot_radius + self.margin_m)[:, None], (len(self.robot_radius),
+                                                           self.obstacles.n)).copy()
+        # Per robot/obstacle pair: +1 counter-clockwise, -1 clockwise, 0 not engaged.
+        self.side = np.zeros((len(self.robot_radius), self.obstacles.n))
+
+    def reset(self) -> None:
+        """Forget every pair's chosen side (e.g. after robots were moved by hand)."""
+        self.side[:] = 0.0
+
+    def blend(self, poses: Array, theta_d: Array) -> tuple[Array, Array]:
+        """Desired headings bent around the obstacles, and each robot's blend weight in [0, 1].
+
+        `poses` (N, 3), `theta_d` (N,) the path field's headings. Updates the per-pair side.
+        Headings come back in [-pi, pi]; where the weight is 0 they are theta_d's (to rounding).
+        """
+        theta_d = np.asarray(theta_d, dtype=float)
+        n = len(theta_d)
+        if n != len(self.robot_radius):
+            raise ValueError(f"expected {len(self.robot_radius)} robots, got {n}")
+        if self.obstacles.n == 0:
+            return theta_d.copy(), np.zeros(n)
+        u, s = self.obstacles.nearest(_as_xy(poses))
+        e = s - self._orbit
+        hc = np.exp(-1j * theta_d)  # conj(h), h the desired heading
+        z = u * hc[:, None]  # real: h . u = cos(bearing); imag: h x u
+        cross = z.imag
+        weight = _smoothstep(1.0 - e * (1.0 / self.influence_m)) * _smoothstep(
+            z.real * (1.0 / self.release_band)
+        )
+        big = weight.max(axis=1)
+        if big.max() <= 0.0:
+            self.side[:] = 0.0
+            return theta_d.copy(), big
+        prev = self.side
+        # A fresh pair takes the side of h x u; a held one flips only past the hysteresis
+        # (when it flips, the new side is the fresh one); a released pair forgets it.
+        renew = (prev * cross < -self.side_hysteresis) | (prev == 0.0)
+        side = np.where(renew, np.copysign(1.0, cross), prev) * (weight > 0.0)
+        self.side = side
+        # Orbit heading: outward normal -u rotated by side (pi/2 + atan(k e)), without trig:
+        # cos(pi/2 + a) = -sin(a), sin(pi/2 + a) = cos(a), a = atan(g) -> (-g, 1) / sqrt(1 + g^2).
+        g = self.k * e
+        orbit = u * ((g - 1j * side) / np.sqrt(1.0 + g * g))
+        m = (weight * weight * orbit).sum(axis=1)
+        # 1e-9 of h keeps the blend defined where the orbit points exactly against the path.
+        blended = hc.conj() * (1.0 + 1e-9 - big) + big * (m / (np.abs(m) + 1e-300))
+        return np.arctan2(blended.imag, blended.real), big
+
+
+def steer_to_heading(
+    out: ControlOutput, poses: Array, theta_new: Array, weight: Array, k_theta: float = 3.0
+) -> tuple[Array, Array]:
+    """Commands that follow the blended heading, from the path controller's own output.
+
+    The path law's turn rate is dtheta_d/dt - k_theta e_theta; its feed-forward part
+    (out.w + k_theta out.e_theta) is kept with weight (1 - weight) and the feedback is taken
+    on the blended heading instead, so with weight 0 this returns exactly (out.v, out.w). The
+    forward speed is scaled by cos of the new heading error where the obstacle field rules,
+    so a robot turns onto its orbit before it drives along it. `k_theta` must be the
+    controller's.
+    """
+    err = wrap(poses[:, 2] - theta_new)
+    w = (1.0 - weight) * (out.w + k_theta * out.e_theta) - k_theta * err
+    v = out.v * (1.0 - weight + weight * np.maximum(np.cos(err), 0.0))
+    return v, w
+
+
+class SafetyFilter:
+    """Hard minimum distance between robots and from obstacles, after the controller.
+
+    d_min is r_i + r_j + d_margin between robots i and j (centre to centre) and r_i + d_margin
+    from robot centre to obstacle surface; d_margin has to cover the pose noise. The model is the
+    unicycle holding (v, w) for `horizon_s` = T. Along the unit vector u from robot i to a
+    neighbour (or to an obstacle's nearest point), i's approach over any t <= T is at most
+    T |v| c_max, with c_max the largest cos between u and its travel direction over the turn it
+    makes in T (1 if the turn sweeps across u). Since a distance is never less than its
+    projection on u (and, for a convex obstacle, on its normal), the distance stays above d_min
+    over the whole horizon if each robot's approach stays within its share of the slack
+    s = d - d_min: i's forward speed is scaled by the smallest share / approach over its
+    constraints. A pair already closer than d_min gets no slack: each may only stop, turn, or
+    move apart. Robots moving away from everything near are never slowed; turning is never
+    limited; saturating (v, w) together afterwards (DriveBases.saturate) keeps the guarantee,
+    and so does any tick shorter than T.
+
+    Shares: a robot whose neighbour does not close on it gets the whole slack. When both
+    close, the one with higher priority gets 1 - yield_share and the other yields with
+    yield_share; default priority is the index (the lower index yields), or pass a priority
+    array (e.g. how far each robot is behind its slot, so the laggard goes first).
+
+    Deadlocks: a robot slowed to a fraction f of its speed has its turn rate blended as
+    f w + (1 - f) w_bias, turning away from the constraint that binds it (to its right unless
+    that constraint is clearly to its right, so two robots head-on both turn right and slide
+    past each other) until it moves tangentially. There is no bias when the binding neighbour
+    drives away from the robot: that is following, which resolves itself, and turning away
+    would keep the follower from crossing behind it. The bias is chosen on the commands as
+    given, then the speed limits are computed again with the turn rates as sent, so the
+    guarantee is for the commands returned.
+    """
+
+    def __init__(
+        self,
+        radius: Array,
+        d_margin: float = 0.03,
+        horizon_s: float = 0.3,
+        turn_bias: float = 1.5,
+        yield_share: float = 0.25,
+        ahead_sin: float = 0.26,
+    ) -> None:
+        if d_margin < 0 or horizon_s <= 0 or not 0.0 <= yield_share <= 0.5:
+            raise ValueError("expected d_margin >= 0, horizon_s > 0 and 0 <= yield_share <= 0.5")
+        self.radius = np.asarray(radius, dtype=float).reshape(-1)
+        self.d_margin = float(d_margin)
+        self.horizon_s = float(horizon_s)
+        self.turn_bias = float(turn_bias)
+        self.yield_share = float(yield_share)
+        self.ahead_sin = float(ahead_sin)
+        n = len(self.radius)
+        self.pair_min = self.radius[:, None] + self.radius[None, :] + self.d_margin
+        self._rows = np.arange(n)
+        self._inv_share_by_index = self._shares(self._rows.astype(float))
+        self._obstacle_key: tuple[bytes, bytes] | None = None
+        self._set_obstacles(Obstacles(None, None))
+
+    def _set_obstacles(self, obs: Obstacles) -> None:
+        """Precompute d_min for every constraint column: the N robots first, then the K
+        obstacles, with -inf on the diagonal so that a robot's slack to itself is +inf."""
+        n = len(self.radius)
+        self._obstacles = obs
+        eye = np.eye(n, obs.n + n)
+        obstacle_min = (self.radius + self.d_margin)[:, None] + obs.rad
+        self._min_all = np.where(eye > 0, -np.inf, np.concatenate([self.pair_min, obstacle_min], 1))
+        self._eye = eye
+
+    def _shares(self, prio: Array) -> Array:
+        """`(N, N)` 1 / (robot i's share of a pair's slack when both close), by priority."""
+        first = prio[:, None] > prio[None, :]
+        share = np.where(first, 1.0 - self.yield_share, self.yield_share)
+        return 1.0 / np.maximum(share, 1e-300)
+
+    def _obstacles_for(self, circles: Array | None, rects: Array | None) -> None:
+        """Use these obstacles; rebuilt (and validated) only when their numbers change."""
+        c = _EMPTY3 if circles is None else np.asarray(circles, dtype=float)
+        r = _EMPTY4 if rects is None else np.asarray(rects, dtype=float)
+        key = (c.tobytes() + bytes(c.shape), r.tobytes() + bytes(r.shape))
+        if key != self._obstacle_key:
+            self._set_obstacles(Obstacles(c, r))
+            self._obstacle_key = key
+
+    def _geometry(self, poses: Array) -> tuple[Array, Array]:
+        """conj(u) toward every neighbour and obstacle `(N, N + K)`, and max(d - d_min, 0)."""
+        z = poses[:, :2].view(np.complex128)[:, 0]
+        dz = z[None, :] - z[:, None]
+        obs = self._obstacles
+        if obs.n:
+            dz = np.concatenate((dz, obs.offsets(poses)), axis=1)
+        d = np.abs(dz)
+        slack = d - self._min_all
+        denom = d + self._eye  # 1 on the diagonal, where dz = 0 gives u = 0
+        if denom.min() >= 1e-12:
+            return dz.conj() / denom, np.maximum(slack, 0.0)
+        # Coincident robots: fall back to +-x, antisymmetric so that u_ji = -u_ij; a robot
+        # inside an obstacle's box: the obstacle's own nearest-edge rule.
+        n = len(z)
+        same = denom < 1e-12
+        sign = np.sign(np.arange(dz.shape[1])[None, :] - self._rows[:, None]).astype(float)
+        u = np.where(same, sign, dz / np.where(same, 1.0, denom))
+        if obs.n:
+            uo, so = obs.nearest(poses)
+            u[:, n:] = uo
+            slack[:, n:] = so - (self.radius + self.d_margin)[:, None]
+        return u.conj(), np.maximum(slack, 0.0)
+
+    def _overrun(self, need: Array, inv_room: Array, inv_share: Array) -> Array:
+        """need / room per robot/constraint: above 1 where the approach would eat into d_min.
+
+        `inv_room` is 1 / (room + 1e-300). A pair where both robots close counts each one's
+        room as its share only. Robots with room 0 (too close already) get a huge ratio
+        wherever they approach at all, 0 where they stand or move tangentially and a negative
+        one where they move away.
+        """
+        n = len(need)
+        ratio = need * inv_room
+        closing = need[:, :n] > 0.0
+        ratio[:, :n] *= np.where(closing & closing.T, inv_share, 1.0)
+        return ratio
+
+    def apply(
+        self,
+        poses: Array,
+        v: Array,
+        w: Array,
+        active: Array,
+        circles: Array | None = None,
+        rects: Array | None = None,
+        priority: Array | None = None,
+    ) -> tuple[Array, Array, Array]:
+        """Filtered (v, w) and a flag per robot whose command the filter changed.
+
+        `active` False marks a robot the loop does not command (lost, disabled): it is kept as
+        an obstacle at its pose, standing still, and its command is returned as zero. A robot
+        whose pose is not finite (NaN: not seen) is stopped too and is no obstacle to anyone.
+        `priority` (N,): a larger value takes the larger share of the slack (default: index,
+        ties broken by index). Obstacles are validated and laid out again only when their
+        numbers change, so passing the arena's arrays every tick costs nothing extra.
+        """
+        v_in = np.asarray(v, dtype=float)
+        w_in = np.asarray(w, dtype=float)
+        n = len(v_in)
+        if n != len(self.radius):
+            raise ValueError(f"expected {len(self.radius)} robots, got {n}")
+        active = np.asarray(active, dtype=bool)
+        poses = _as_xy(poses)
+        if not np.isfinite(poses.sum()):
+            # A robot with no pose (NaN) is stopped, and parked far away, out of everyone's way.
+            known = np.isfinite(poses).all(axis=1)
+            active = active & known
+            far = np.column_stack([1e6 * (1.0 + self._rows), np.full((n, 2), 0.0)])
+            poses = np.where(known[:, None], poses, far)
+        v0 = v_in * active
+        w0 = w_in * active
+        self._obstacles_for(circles, rects)
+        uc, room = self._geometry(poses)
+        reach = np.abs(v0) * self.horizon_s
+        # Fast exit: nobody can use up even a yielding share of its smallest slack.
+        if (room.min(axis=1) * self.yield_share > reach).all():
+            return v0, w0, (v0 != v_in) | (w0 != w_in)
+        inv_share = self._inv_share_by_index if priority is None else self._shares(
+            np.asarray(priority, dtype=float) + 1e-9 * self._rows
+        )
+        inv_room = 1.0 / (room + 1e-300)
+        th = poses[:, 2]
+        # Travel direction (heading, or heading + pi when reversing), against each u:
+        # z0 = exp(i delta0), delta0 = travel angle - angle of u.
+        z0 = uc * (np.exp(1j * th) * np.copysign(1.0, v0))[:, None]
+        s0 = z0.imag
+        reach = reach[:, None]
+
+        def overrun(w: Array) -> Array:
+            """need / room for each robot/constraint with turn rate w (see `_overrun`).
+
+            Over the horizon the travel direction sweeps an arc of half-width |w| T / 2 about
+            delta_m = delta0 + w T / 2; the largest cos on it is cos(max(|delta_m| - |w| T / 2,
+            0)), 1 when the arc passes over u (any arc length, no special case for big turns).
+            """
+            half = (0.5 * self.horizon_s) * w
+            zm = z0 * np.exp(1j * half)[:, None]
+            mid = np.abs(np.arctan2(zm.imag, zm.real))
+            cmax = np.cos(np.maximum(mid - np.abs(half)[:, None], 0.0))
+            return self._overrun(cmax * reach, inv_room, inv_share)  # need: most i closes in T
+
+        ratio = overrun(w0)
+        worst = ratio.max(axis=1)
+        if worst.max() <= 1.0:
+            return v0, w0, (v0 != v_in) | (w0 != w_in)
+        # Speed factor f = room / need of the binding constraint (within 1e-300 m of it).
+        f = 1.0 / np.maximum(worst, 1.0)
+        j = ratio.argmax(axis=1)
+        # Turn away: right (negative) unless the binding constraint is clearly on the right
+        # (h x u = -s0 < -ahead_sin); robots not limited (f = 1) keep w.
+        side = np.where(s0[self._rows, j] > self.ahead_sin, self.turn_bias, -self.turn_bias)
+        # No bias behind a neighbour that drives away (its own need toward i is negative): that
+        # is following, not a deadlock, and turning away would keep i from getting past it.
+        receding = (j < n) & (ratio[np.minimum(j, n - 1), self._rows] < 0.0)
+        w1 = w0 + np.where(receding, 0.0, 1.0 - f) * (side - w0)
+        worst = overrun(w1).max(axis=1)
+        # Room 0 (closer than d_min already) leaves a factor of about 1e-300: make it a stop.
+        v1 = np.where(worst < 1e250, v0 / np.maximum(worst, 1.0), 0.0)
+        return v1, w1, (v1 != v_in) | (w1 != w_in)

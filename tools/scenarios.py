@@ -1,0 +1,161 @@
+"""Seeded random missions in the fast dry run: collisions, stuck runs, switch and recovery times.
+
+Each scenario draws a team (3-5 robots), a path (circle, figure-eight or a looped waypoint
+path), a formation, 1-3 posts near the path, one or two formation switches and, in every
+other scenario, a robot lost for a while and brought back. A run is stuck when its robots never
+come within 5 cm of their slots after its last event.
+
+    python tools/scenarios.py --count 50 [--seed 0] [--duration 60] [--keep DIR]
+
+Last line: {"bench": "scenarios", "runs": .., "collisions": .., "stuck": .., ...}
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import math
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from nxtform.cli import main as nxtform_main
+from nxtform.control.formation import load_formations, slot_states
+from nxtform.control.reference import default_path
+from nxtform.runtime.flight import FlightParts
+
+FORMATIONS = ("wedge", "column", "row", "diamond", "echelon")
+FORMATION_SPECS = load_formations("configs/formations.yaml")
+V_MAX = FlightParts.v_max or 0.35
+STUCK_M = 0.05
+ARENA = {"bounds": {"min": [0.0, 0.0], "max": [4.0, 3.0]}}
+
+
+def _posts(rng: np.random.Generator, path_kind: str, count: int) -> list[dict[str, Any]]:
+    """Posts near the target's path (not on its first seconds, where the team starts)."""
+    path = default_path(path_kind, (2.0, 1.5))
+    posts: list[dict[str, Any]] = []
+    for t in rng.uniform(12.0, 50.0, count):
+        s = path.state(float(t))
+        off = rng.uniform(-0.5, 0.5)
+        x, y = s.x - off * math.sin(s.theta), s.y + off * math.cos(s.theta)
+        if 0.2 < x < 3.8 and 0.2 < y < 2.8:
+            posts.append({"centre": [round(x, 3), round(y, 3)],
+                          "radius_m": round(float(rng.uniform(0.05, 0.09)), 3)})
+    return posts
+
+
+def feasible(path_kind: str, formation: str, robots: int, duration: float) -> bool:
+    """A formation the team can fly on that path: slots slower than 80 % of the robots' top
+    speed and inside the arena with a robot's radius to spare, all along the path."""
+    path = default_path(path_kind, (2.0, 1.5))
+    slots = FORMATION_SPECS[formation].slots_for(robots)
+    for t in np.linspace(0.0, duration, 120):
+        refs = slot_states(path.state(float(t)), slots)
+        if refs[:, 3].max() > 0.8 * V_MAX:
+            return False
+        if (refs[:, 0].min() < 0.12 or refs[:, 0].max() > 3.88
+                or refs[:, 1].min() < 0.12 or refs[:, 1].max() > 2.88):
+            return False
+    return True
+
+
+def make_mission(k: int, seed: int, duration: float) -> dict[str, Any]:
+    """Scenario k as a mission mapping (what configs/missions/*.yaml hold)."""
+    rng = np.random.default_rng([seed, k])
+    robots = int(rng.integers(3, 6))
+    path_kind = str(rng.choice(["circle", "circle", "figure8"]))
+    # Formations the team can fly there (a 5-robot echelon on a 0.9 m circle cannot: its far
+    # end would need more than the robots' top speed and leave the arena).
+    choices = [f for f in FORMATIONS if feasible(path_kind, f, robots, duration)]
+    formation = str(rng.choice(choices))
+    events: list[dict[str, Any]] = []
+    for t in sorted(rng.uniform(10.0, duration * 0.6, int(rng.integers(1, 3)))):
+        events.append({"at_s": round(float(t), 1), "switch": str(rng.choice(choices))})
+    if k % 2 == 1:
+        lost = f"r{int(rng.integers(1, robots + 1))}"
+        t_lose = float(rng.uniform(12.0, duration * 0.45))
+        events.append({"at_s": round(t_lose, 1), "lose": lost})
+        events.append({"at_s": round(t_lose + float(rng.uniform(8.0, 14.0)), 1),
+                       "restore": lost})
+    arena = dict(ARENA, obstacles=_posts(rng, path_kind, int(rng.integers(1, 4))))
+    return {
+        "name": f"scenario-{k}", "robots": robots, "formation": formation,
+        "duration_s": duration, "path": path_kind, "arena": arena,
+        "events": sorted(events, key=lambda e: e["at_s"]),
+    }
+
+
+def run_one(mission: dict[str, Any], folder: Path, seed: int) -> dict[str, Any]:
+    """Fly one mission in the fast dry run; its summary.json."""
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "mission.yaml"
+    path.write_text(yaml.safe_dump(mission, sort_keys=False))
+    with contextlib.redirect_stdout(io.StringIO()):
+        code = nxtform_main(["fly", "--mission", str(path), "--dry-run", "--fast", "--quiet",
+                             "--seed", str(seed), "--out", str(folder / "run")])
+    if code != 0:
+        raise SystemExit(f"{path}: nxtform fly exited {code}")
+    return json.loads((folder / "run" / "summary.json").read_text())
+
+
+def _median(values: list[float]) -> float | None:
+    return round(statistics.median(values), 3) if values else None
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--count", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--keep", type=Path, default=None, help="keep each run's folder here")
+    args = ap.parse_args()
+    root = args.keep or Path(tempfile.mkdtemp(prefix="nxtform-scenarios-"))
+    rows = []
+    t0 = time.perf_counter()
+    for k in range(args.count):
+        s = run_one(make_mission(k, args.seed, args.duration), root / f"{k:03d}", args.seed + k)
+        closest = s["closest_to_slots_after_last_event_m"]
+        stuck = closest is None or closest > STUCK_M
+        rows.append((s, stuck))
+        clearance = s["min_obstacle_clearance_m"]
+        print(
+            f"{k:3d} {s['mission']:>12} robots {s['robots']} {s['formation']:>8} collisions "
+            f"{s['collisions']} min pair {s['min_pair_distance_m']:.3f} m clearance "
+            f"{clearance if clearance is not None else math.nan:.3f} m rms "
+            f"{100 * (s['formation_rms_m'] or 0):.1f} cm switch {s['switch_time_s']} "
+            f"recovery {s['recovery_time_s']}{'  STUCK' if stuck else ''}",
+            file=sys.stderr,
+        )
+    summaries = [s for s, _ in rows]
+    switches = [x for s in summaries for x in s["switch_time_s"] if x is not None]
+    recoveries = [x for s in summaries for x in s["recovery_time_s"] if x is not None]
+    clearances = [s["min_obstacle_clearance_m"] for s in summaries
+                  if s["min_obstacle_clearance_m"] is not None]
+    result = {
+        "bench": "scenarios",
+        "runs": len(rows),
+        "collisions": sum(s["collisions"] for s in summaries),
+        "stuck": sum(stuck for _, stuck in rows),
+        "min_pair_distance_m": round(min(s["min_pair_distance_m"] for s in summaries), 4),
+        "min_obstacle_clearance_m": round(min(clearances), 4) if clearances else None,
+        "formation_rms_m_median": _median([s["formation_rms_m"] for s in summaries
+                                           if s["formation_rms_m"] is not None]),
+        "switch_time_s_median": _median(switches),
+        "switches_unsettled": sum(x is None for s in summaries for x in s["switch_time_s"]),
+        "recovery_time_s_median": _median(recoveries),
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
