@@ -1,0 +1,261 @@
+"""The live view: frame annotation, the loopback MJPEG server and the video file sink."""
+
+from __future__ import annotations
+
+import contextlib
+import http.client
+import re
+import threading
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from hw_mock.camera import CameraEffects, SyntheticCamera
+from nxtform.config import load_arena, mock_fleet
+from nxtform.runtime.view import (
+    COAST_BGR,
+    SEEN_BGR,
+    SLOT_BGR,
+    MjpegServer,
+    VideoSink,
+    VideoSinkError,
+    ViewAnnotator,
+)
+from nxtform.vision.calibration import default_camera
+
+TIMEOUT = 5.0
+CALIB = default_camera()
+FLEET = mock_fleet(3)
+HEIGHTS = np.array([r.marker_height_m for r in FLEET.robots])
+POSES = np.array([[1.2, 1.0, 0.3], [2.0, 1.6, -2.0], [2.9, 2.0, 1.0]])
+SLOTS = POSES[:, :2] + np.array([[0.25, 0.0], [0.0, -0.3], [-0.2, 0.2]])
+SEEN = np.array([True, False, True])
+HISTORY = np.column_stack([np.linspace(1.0, 2.5, 30), np.full(30, 2.6)])
+
+
+@pytest.fixture(scope="module")
+def frame() -> np.ndarray:
+    """A synthetic grey frame of the three robots at POSES."""
+    fx = CameraEffects(noise_std=0.0, clutter=0, distractors=0)
+    cam = SyntheticCamera(CALIB, FLEET, load_arena("configs/arena.yaml"), fx, seed=3)
+    img, _ = cam.render(POSES, 0.0)
+    return img
+
+
+def _annotate(img: np.ndarray) -> np.ndarray:
+    ann = ViewAnnotator(CALIB, FLEET.names(), HEIGHTS)
+    err = np.linalg.norm(POSES[:, :2] - SLOTS, axis=1)
+    return ann.draw(img, POSES, SEEN, SLOTS, HISTORY, err, 12.5, "flying")
+
+
+def _px(xy: np.ndarray, z: np.ndarray) -> np.ndarray:
+    return np.rint(CALIB.project(np.column_stack([xy, z]))).astype(int)
+
+
+def test_annotation_draws_robots_and_slots_where_the_camera_sees_them(
+        frame: np.ndarray) -> None:
+    before = frame.copy()
+    out = _annotate(frame)
+    assert out.shape == (720, 1280, 3) and out.dtype == np.uint8
+    assert np.array_equal(frame, before)  # input left alone
+    base = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+    robots, slots = _px(POSES[:, :2], HEIGHTS), _px(SLOTS, HEIGHTS)
+    for i in range(3):
+        (u, v), (su, sv) = robots[i], slots[i]
+        want = SEEN_BGR if SEEN[i] else COAST_BGR
+        assert tuple(out[v, u]) == want  # filled centre dot, colour by seen/coasting
+        assert tuple(out[sv, su]) == SLOT_BGR  # the cross's centre
+        for cu, cv_ in ((u, v), (su, sv)):
+            win = (slice(cv_ - 8, cv_ + 9), slice(cu - 8, cu + 9))
+            assert np.any(out[win] != base[win], axis=2).sum() > 20
+    # the text bar at the top, untouched floor far from everything
+    assert np.any(out[:20] != base[:20])
+    assert np.array_equal(out[650:700, 50:100], base[650:700, 50:100])
+
+
+def test_annotation_takes_bgr_skips_nan_and_checks_shapes(frame: np.ndarray) -> None:
+    ann = ViewAnnotator(CALIB, FLEET.names(), HEIGHTS)
+    bgr = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+    poses = POSES.copy()
+    poses[1] = np.nan  # never seen
+    err = np.array([0.1, np.nan, 0.2])
+    out = ann.draw(bgr, poses, SEEN, SLOTS, np.zeros((0, 2)), err, 0.0, "waiting")
+    assert out.shape == bgr.shape and out is not bgr
+    with pytest.raises(ValueError, match="poses"):
+        ann.draw(frame, POSES[:2], SEEN, SLOTS, HISTORY, err, 0.0, "x")
+    with pytest.raises(ValueError, match="calibration is for 1280x720"):
+        ann.draw(frame[:100], POSES, SEEN, SLOTS, HISTORY, err, 0.0, "x")
+
+
+# ---------------------------------------------------------------------- MJPEG server
+
+def _read_part(resp: http.client.HTTPResponse) -> np.ndarray:
+    """The next JPEG part of a multipart stream, decoded."""
+    line = resp.readline()
+    while line.strip() == b"":
+        line = resp.readline()
+    assert line.strip() == b"--frame"
+    headers = {}
+    while (line := resp.readline().strip()) != b"":
+        k, v = line.decode().split(":", 1)
+        headers[k.strip().lower()] = v.strip()
+    assert headers["content-type"] == "image/jpeg"
+    data = resp.read(int(headers["content-length"]))
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    assert img is not None
+    return img
+
+
+def test_mjpeg_server_serves_page_frame_and_stream() -> None:
+    srv = MjpegServer(port=0, max_fps=50).start()
+    stop = threading.Event()
+    try:
+        assert srv.port > 0 and srv.url == f"http://127.0.0.1:{srv.port}/"
+        with urllib.request.urlopen(srv.url, timeout=TIMEOUT) as r:
+            assert b"<img src='/stream'" in r.read()
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(srv.url + "frame.jpg", timeout=TIMEOUT)
+        assert e.value.code == 503
+        e.value.close()
+
+        img = np.zeros((240, 320, 3), np.uint8)
+        cv2.rectangle(img, (100, 80), (220, 160), (0, 0, 255), -1)
+        srv.publish(img)
+        with urllib.request.urlopen(srv.url + "frame.jpg", timeout=TIMEOUT) as r:
+            assert r.headers["Content-Type"] == "image/jpeg"
+            got = cv2.imdecode(np.frombuffer(r.read(), np.uint8), cv2.IMREAD_COLOR)
+        assert got.shape == (240, 320, 3)
+        assert got[120, 160, 2] > 200 and got[120, 160, 0] < 60  # red survived the JPEG
+
+        def publisher() -> None:
+            k = 0
+            while not stop.wait(0.01):
+                k += 1
+                srv.publish(np.full((180, 200), k % 256, np.uint8))
+
+        threading.Thread(target=publisher, daemon=True).start()
+        conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=TIMEOUT)
+        try:
+            conn.request("GET", "/stream")
+            resp = conn.getresponse()
+            assert resp.status == 200
+            assert resp.headers["Content-Type"].startswith("multipart/x-mixed-replace")
+            assert "boundary=frame" in resp.headers["Content-Type"]
+            # the first part may be the frame cached by /frame.jpg; then the new ones follow
+            parts = [_read_part(resp) for _ in range(3)]
+            assert parts[0].shape[:2] in ((240, 320), (180, 200))
+            assert all(p.shape[:2] == (180, 200) for p in parts[1:])
+            assert parts[1][90, 100, 0] != parts[2][90, 100, 0]  # two different frames
+            assert srv.clients == 1
+            resp.close()
+        finally:
+            conn.close()
+        t0 = time.monotonic()
+        srv.close()
+        assert time.monotonic() - t0 < 3.0
+    finally:
+        stop.set()
+        srv.close()
+    with pytest.raises(OSError):
+        urllib.request.urlopen(srv.url + "frame.jpg", timeout=1.0)
+
+
+def test_close_cuts_a_connected_stream_client() -> None:
+    srv = MjpegServer().start()
+    srv.publish(np.zeros((64, 64), np.uint8))
+    conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=TIMEOUT)
+    try:
+        conn.request("GET", "/stream")
+        resp = conn.getresponse()
+        _read_part(resp)
+        t0 = time.monotonic()
+        srv.close(timeout=2.0)
+        with contextlib.suppress(OSError):
+            resp.read()  # the stream ends: no waiting for the socket timeout
+        assert time.monotonic() - t0 < 3.0
+        resp.close()
+    finally:
+        conn.close()
+    assert not any(th.is_alive() for th in srv._threads)
+
+
+def test_publish_never_waits_for_anyone() -> None:
+    img = np.zeros((720, 1280, 3), np.uint8)
+    with MjpegServer() as srv:
+        for _ in range(1000):
+            srv.publish(img)
+        assert srv.frames_published == 1000
+        assert srv.frames_encoded == 0  # nobody watches: nothing was encoded
+    with pytest.raises(ValueError, match="uint8"):
+        srv.publish(np.zeros((8, 8), np.float32))
+    unstarted = MjpegServer()
+    unstarted.publish(img)  # fine before start() too
+    unstarted.close()
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "192.168.1.20", "::", "example.com", ""])
+def test_only_loopback_hosts_are_accepted(host: str) -> None:
+    with pytest.raises(ValueError, match=re.escape(repr(host))):
+        MjpegServer(host=host)
+    MjpegServer(host="localhost").close()
+    MjpegServer(host="127.0.0.2").close()
+
+
+# ---------------------------------------------------------------------- video sink
+
+def _count_frames(path: Path) -> tuple[int, tuple[int, int]]:
+    cap = cv2.VideoCapture(str(path))
+    assert cap.isOpened()
+    n, size = 0, (0, 0)
+    try:
+        while True:
+            ok, img = cap.read()
+            if not ok:
+                break
+            n += 1
+            size = (img.shape[1], img.shape[0])
+    finally:
+        cap.release()
+    return n, size
+
+
+def test_video_sink_writes_every_frame(tmp_path: Path) -> None:
+    path = tmp_path / "run.avi"
+    sink = VideoSink(path, 10, (320, 240), queue_size=64)
+    for k in range(12):
+        img = np.full((240, 320), 20 * k, np.uint8)
+        sink.write(img if k % 2 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+    sink.close()
+    assert sink.written == 12 and sink.dropped == 0
+    assert _count_frames(path) == (12, (320, 240))
+    with pytest.raises(RuntimeError, match="closed"):
+        sink.write(np.zeros((240, 320), np.uint8))
+
+
+def test_video_sink_drops_instead_of_blocking(tmp_path: Path) -> None:
+    path = tmp_path / "fast.avi"
+    with VideoSink(path, 30, (640, 480), queue_size=1) as sink:
+        img = np.zeros((480, 640, 3), np.uint8)
+        for _ in range(200):
+            sink.write(img)
+    assert sink.written + sink.dropped == 200 and sink.written >= 1
+    assert _count_frames(path)[0] == sink.written
+    with pytest.raises(ValueError, match="frame is 10x10 but the video is 640x480"):
+        VideoSink(tmp_path / "b.avi", 30, (640, 480)).write(np.zeros((10, 10), np.uint8))
+
+
+def test_video_sink_errors_name_the_file(tmp_path: Path) -> None:
+    missing = tmp_path / "no" / "such" / "run.avi"
+    with pytest.raises(VideoSinkError, match=str(missing)):
+        VideoSink(missing, 10, (64, 64))
+    with pytest.raises(ValueError, match=r"run\.mov.*\.avi"):
+        VideoSink(tmp_path / "run.mov", 10, (64, 64))
+    proc = Path("/proc/nxtform-view-test.avi")
+    if Path("/proc/self").is_dir():  # a folder not even root can write: OpenCV refuses
+        with pytest.raises(VideoSinkError, match=f"{proc}: OpenCV cannot open a video writer"):
+            VideoSink(proc, 10, (64, 64))
