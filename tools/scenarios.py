@@ -39,15 +39,18 @@ STUCK_M = 0.05
 ARENA = {"bounds": {"min": [0.0, 0.0], "max": [4.0, 3.0]}}
 
 
-def _posts(rng: np.random.Generator, path_kind: str, count: int) -> list[dict[str, Any]]:
-    """Posts near the target's path (not on its first seconds, where the team starts)."""
+def _posts(
+    rng: np.random.Generator, path_kind: str, count: int, start_slots: np.ndarray
+) -> list[dict[str, Any]]:
+    """Posts near the target's path, kept 0.4 m clear of where the team starts."""
     path = default_path(path_kind, (2.0, 1.5))
     posts: list[dict[str, Any]] = []
     for t in rng.uniform(12.0, 50.0, count):
         s = path.state(float(t))
         off = rng.uniform(-0.5, 0.5)
         x, y = s.x - off * math.sin(s.theta), s.y + off * math.cos(s.theta)
-        if 0.2 < x < 3.8 and 0.2 < y < 2.8:
+        near_start = np.hypot(start_slots[:, 0] - x, start_slots[:, 1] - y).min() < 0.4
+        if 0.2 < x < 3.8 and 0.2 < y < 2.8 and not near_start:
             posts.append({"centre": [round(x, 3), round(y, 3)],
                           "radius_m": round(float(rng.uniform(0.05, 0.09)), 3)})
     return posts
@@ -86,7 +89,9 @@ def make_mission(k: int, seed: int, duration: float) -> dict[str, Any]:
         events.append({"at_s": round(t_lose, 1), "lose": lost})
         events.append({"at_s": round(t_lose + float(rng.uniform(8.0, 14.0)), 1),
                        "restore": lost})
-    arena = dict(ARENA, obstacles=_posts(rng, path_kind, int(rng.integers(1, 4))))
+    start = slot_states(default_path(path_kind, (2.0, 1.5)).state(0.0),
+                        FORMATION_SPECS[formation].slots_for(robots))
+    arena = dict(ARENA, obstacles=_posts(rng, path_kind, int(rng.integers(1, 4)), start))
     return {
         "name": f"scenario-{k}", "robots": robots, "formation": formation,
         "duration_s": duration, "path": path_kind, "arena": arena,

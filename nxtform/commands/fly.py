@@ -8,6 +8,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -111,18 +112,28 @@ def _dry_fleet(a: argparse.Namespace) -> FleetConfig:
 
 
 def start_poses(
-    refs: np.ndarray, rng: np.random.Generator, min_gap_m: float, spread_m: float = 0.08
+    refs: np.ndarray,
+    rng: np.random.Generator,
+    min_gap_m: float,
+    spread_m: float = 0.08,
+    clearance: Callable[[np.ndarray], np.ndarray] | None = None,
+    radius_m: float = 0.09,
 ) -> np.ndarray:
-    """Robots placed by hand near their slots: a few cm off, heading within 25 degrees, and
-    never closer than `min_gap_m` centre to centre (a person would not place them touching)."""
+    """Robots placed by hand near their slots: a few cm off, heading within 25 degrees, never
+    closer than `min_gap_m` centre to centre and never on an obstacle (a person would not place
+    them touching). `clearance(xy)` gives the distance to the nearest obstacle surface."""
     n = len(refs)
     for _ in range(200):
         out = refs[:, :3].copy()
         out[:, :2] += rng.uniform(-spread_m, spread_m, (n, 2))
         out[:, 2] += rng.uniform(-math.radians(25), math.radians(25), n)
-        if min_slot_distance(out[:, :2]) >= min_gap_m:
+        free = clearance is None or bool((clearance(out[:, :2]) > radius_m + 0.03).all())
+        if min_slot_distance(out[:, :2]) >= min_gap_m and free:
             return out
-    return refs[:, :3].copy()
+    raise UsageError(
+        "cannot place the robots near their starting slots: an obstacle or wall is in the way "
+        "of the formation at t = 0 (move the obstacle, or start the path elsewhere)"
+    )
 
 
 class _Progress:
@@ -202,7 +213,10 @@ def run(a: argparse.Namespace) -> int:
     clock: SimClock | RealClock
     clock = SimClock(0.0) if a.fast else RealClock()
     t0 = clock.now()
-    starts = start_poses(refs0, rng, clearance + 0.02)
+    placed = World(bodies, refs0[:, :3], WorldParams(), a.seed)
+    placed.set_obstacles(arena.circles_array(), arena.walls_array())
+    starts = start_poses(refs0, rng, clearance + 0.02, clearance=placed.obstacle_clearance,
+                         radius_m=clearance / 2)
     world = World(bodies, starts, WorldParams(motor=MotorModel()), a.seed, t0)
     if isinstance(clock, SimClock):
         clock.on_advance = world.advance_to
