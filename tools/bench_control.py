@@ -7,7 +7,13 @@ so the figures are for the same work.
 
     python tools/bench_control.py [--repeat 2000]
 
-Last line: {"bench": "control", "us_per_tick": {...}, "baseline_us_per_tick": {...}}
+The avoidance layer (obstacle field + safety filter, tools/bench_avoidance.py's busy scene)
+is timed for 4, 20 and 50 robots too, against the usual alternative: a barrier-certificate
+quadratic program over all pairs (as the Robotarium's `si_barrier_cert`), solved here with
+scipy's SLSQP on the same scene.
+
+Last line: {"bench": "control", "us_per_tick": {...}, "baseline_us_per_tick": {...},
+            "avoidance_ms_per_tick": {...}, "qp_baseline_ms_per_tick": {...}}
 """
 
 from __future__ import annotations
@@ -16,7 +22,9 @@ import argparse
 import functools
 import json
 import math
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -24,6 +32,9 @@ from nxtform.control.formation import FormationSpec, slot_states
 from nxtform.control.reference import CirclePath
 from nxtform.control.tracking import VectorFieldController
 from nxtform.drive.diffdrive import DriveBases, MotorCalibration
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_avoidance  # the avoidance scene and its tick
 
 
 def vector_tick(ctrl, bases, motors, wheel_max, path, slots, poses, t):
@@ -78,6 +89,59 @@ def loop_tick(ctrl, radius, track, gain, dead, path, slots, poses, t):
     return np.array(out)
 
 
+def qp_barrier(poses, v, d_min: float, gamma: float = 100.0):
+    """The barrier-certificate QP: the single-integrator velocities closest to the nominal
+    ones (speed v along each heading) with dh/dt >= -gamma h for h = |p_i - p_j|^2 - d^2."""
+    from scipy.optimize import minimize
+
+    n = len(poses)
+    x = poses[:, :2]
+    u_nom = np.stack([v * np.cos(poses[:, 2]), v * np.sin(poses[:, 2])], axis=1).ravel()
+    i, j = np.triu_indices(n, 1)
+    dx = x[i] - x[j]
+    h = np.einsum("ij,ij->i", dx, dx) - d_min**2
+    jac = np.zeros((len(i), 2 * n))
+    rows = np.arange(len(i))
+    for k in range(2):
+        jac[rows, 2 * i + k] = 2 * dx[:, k]
+        jac[rows, 2 * j + k] = -2 * dx[:, k]
+    cons = {"type": "ineq", "fun": lambda u: jac @ u + gamma * h, "jac": lambda u: jac}
+    res = minimize(lambda u: float(np.sum((u - u_nom) ** 2)), u_nom,
+                   jac=lambda u: 2 * (u - u_nom), constraints=[cons], method="SLSQP")
+    return res.x
+
+
+def avoidance_figures(repeat: int) -> tuple[dict[str, float], dict[str, float]]:
+    """ms a tick for 4, 20, 50 robots: nxtform's avoidance layer and the QP baseline."""
+    from nxtform.control.avoidance import ObstacleField, SafetyFilter
+
+    rng = np.random.default_rng(0)
+    ours: dict[str, float] = {}
+    qp: dict[str, float] = {}
+    for n in (4, 20, 50):
+        radius = np.full(n, 0.09)
+        field = ObstacleField(bench_avoidance.CIRCLES, bench_avoidance.RECTS, radius)
+        safety = SafetyFilter(radius)
+        poses, v, w = bench_avoidance.scene(n, rng)
+        active = np.ones(n, dtype=bool)
+        theta_d = poses[:, 2] + rng.normal(0.0, 0.1, n)
+
+        def tick(poses=poses, v=v, w=w, active=active, theta_d=theta_d, field=field,
+                 safety=safety):
+            field.blend(poses, theta_d)
+            return safety.apply(poses, v, w, active, bench_avoidance.CIRCLES,
+                                bench_avoidance.RECTS)
+
+        ours[str(n)] = round(time_it(tick, repeat) / 1e3, 4)
+        qp[str(n)] = round(
+            time_it(functools.partial(qp_barrier, poses, v, 0.21), max(5, repeat // 200)) / 1e3,
+            3,
+        )
+        print(f"{n:4d} robots: avoidance {ours[str(n)]:8.4f} ms/tick, barrier QP (SLSQP) "
+              f"{qp[str(n)]:8.3f} ms/tick")
+    return ours, qp
+
+
 def time_it(fn, repeat: int) -> float:
     """Median of `repeat` calls, microseconds (median: robust to the other core's load)."""
     samples = np.empty(repeat)
@@ -120,7 +184,9 @@ def main() -> None:
         result["baseline_us_per_tick"][str(n)] = round(base, 1)
         print(f"{n:4d} robots: {us:8.1f} us/tick vectorised, {base:9.1f} us/tick Python loop "
               f"({base / us:5.1f}x)")
-    print(json.dumps({"bench": "control", **result}))
+    ours, qp = avoidance_figures(args.repeat)
+    print(json.dumps({"bench": "control", **result, "avoidance_ms_per_tick": ours,
+                      "qp_baseline_ms_per_tick": qp}))
 
 
 if __name__ == "__main__":
