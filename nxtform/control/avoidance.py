@@ -8,7 +8,10 @@ Two layers, as in DESIGN.md ("Obstacles (modified field)"):
   the same form as the path field (tangent plus atan(k e) toward R_a), turning the side that the
   path passes on, and blends it with theta_d by a smooth weight: 1 inside R_a, 0 beyond the
   influence radius R_a + influence_m, and 0 once the obstacle is behind the robot's desired
-  heading. It shapes the motion; it guarantees nothing by itself.
+  heading. Posts closer together than a robot can pass between form a cluster, passed on one
+  side per robot. It shapes the motion; it guarantees nothing by itself.
+- `NeighbourField` does the same around the other robots, as moving obstacles, for robots on
+  a collision course only, so that robots route around each other instead of being braked.
 - `SafetyFilter` runs after the controller and is the hard guarantee: it scales down each
   robot's forward speed so that, with the commands held for one horizon, no pair of robots
   and no robot and obstacle come closer than d_min (a pair already closer may only separate).
@@ -112,6 +115,30 @@ def obstacle_clearance(xy: Array, circles: Array | None, rects: Array | None) ->
     return obs.nearest(_as_xy(xy))[1].min(axis=1)
 
 
+def obstacle_clusters(circles: Array, gap_m: float) -> Array:
+    """Cluster label per circle `(M,)`: circles whose surfaces are closer than `gap_m`, directly
+    or through a chain of such circles, share a label (the lowest index among them).
+
+    A robot cannot pass between two posts closer than its own width (plus margins), so the
+    field must treat them as one obstacle when it picks the side to pass on: per-post choices
+    made at different moments can disagree and steer a robot into the gap between them.
+    The closure is computed by squaring the (M, M) reachability matrix, log2(M) times at most.
+    """
+    c = np.asarray(circles, dtype=float).reshape(-1, 3)
+    m = len(c)
+    if m == 0:
+        return np.zeros(0, dtype=int)
+    gap = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
+    reach = (gap - c[:, None, 2] - c[None, :, 2]) < gap_m
+    reach |= np.eye(m, dtype=bool)
+    while True:
+        nxt = (reach.astype(np.int64) @ reach.astype(np.int64)) > 0
+        if np.array_equal(nxt, reach):
+            break
+        reach = nxt
+    return np.argmax(reach, axis=1)
+
+
 def _smoothstep(x: Array) -> Array:
     """0 for x <= 0, 1 for x >= 1, and 3x^2 - 2x^3 between: C1, so headings blend without kinks."""
     t = np.minimum(np.maximum(x, 0.0), 1.0)
@@ -134,6 +161,13 @@ class ObstacleField:
     then held per pair while it stays engaged, flipping only if h x u points the other way by
     more than `side_hysteresis` (a sine), so noise on a head-on approach cannot make it chatter.
 
+    Clusters: circles whose surfaces are closer than `cluster_gap_m` (default: a robot's
+    width plus both orbit margins, i.e. their orbits overlap), directly or through a chain,
+    share one side per robot, chosen as above with u toward the cluster's area-weighted
+    centre. Chosen post by post, at the different moments each pair engaged, the sides could
+    disagree: the two orbits then steer the robot into the gap between the posts, where the
+    safety filter holds it for good (two posts 4 cm apart held robots for 40 s).
+
     The weight of obstacle j is smoothstep(1 - e / influence_m) * smoothstep(cos b /
     release_band), with b the obstacle's bearing from the desired heading: 1 inside R_a, 0 at
     the influence radius R_a + influence_m, and 0 once the obstacle is behind (|b| >= 90
@@ -151,6 +185,7 @@ class ObstacleField:
         k: float = 4.0,
         side_hysteresis: float = 0.5,
         release_band: float = 0.2,
+        cluster_gap_m: float | None = None,
     ) -> None:
         if margin_m < 0 or influence_m <= 0 or k <= 0 or release_band <= 0:
             raise ValueError("margin must be >= 0; influence, k and release band > 0")
@@ -167,10 +202,47 @@ class ObstacleField:
                                                            self.obstacles.n)).copy()
         # Per robot/obstacle pair: +1 counter-clockwise, -1 clockwise, 0 not engaged.
         self.side = np.zeros((len(self.robot_radius), self.obstacles.n))
+        # Clusters: circles a robot cannot pass between (orbits that overlap, by default)
+        # share one side per robot; every rectangle is a cluster of its own.
+        n_c = len(self.obstacles.circles)
+        gap = (2.0 * (float(self.robot_radius.max(initial=0.0)) + self.margin_m)
+               if cluster_gap_m is None else float(cluster_gap_m))
+        first = np.concatenate([obstacle_clusters(self.obstacles.circles, gap),
+                                n_c + np.arange(len(self.obstacles.rects))])
+        roots, self.label = np.unique(first, return_inverse=True)
+        self.label = self.label.reshape(-1)
+        self.member = self.label[:, None] == np.arange(len(roots))[None, :]  # (J, C)
+        size = self.member.sum(axis=0)
+        self._grouped = size[self.label] > 1  # (J,) obstacles sharing their cluster
+        # Area-weighted centre of each cluster of circles: the side is chosen toward it.
+        area = np.concatenate([self.obstacles.circles[:, 2] ** 2,
+                               np.zeros(len(self.obstacles.rects))])
+        centre = np.concatenate([self.obstacles.circles[:, :2] @ np.array([1.0, 1j]),
+                                 np.zeros(len(self.obstacles.rects), dtype=complex)])
+        wsum = (area[:, None] * self.member).sum(axis=0)
+        self._centre = (area * centre) @ self.member / np.where(wsum > 0, wsum, 1.0)
+        # Per robot/cluster: the side every obstacle of the cluster is passed on.
+        self.cluster_side = np.zeros((len(self.robot_radius), len(roots)))
+        # Per robot: blends left during which a side forced by `flip` is not renewed.
+        self._hold = np.zeros(len(self.robot_radius), dtype=int)
 
     def reset(self) -> None:
         """Forget every pair's chosen side (e.g. after robots were moved by hand)."""
         self.side[:] = 0.0
+        self.cluster_side[:] = 0.0
+        self._hold[:] = 0
+
+    def flip(self, robots: Array, hold: int = 90) -> None:
+        """Pass every cluster these robots (bool `(N,)`) are engaged with on the other side,
+        held for `hold` blends whatever h x u says (a released cluster still forgets it).
+
+        The way out of a trap the side rule walked into (a post next to a wall, a gap too
+        narrow for the robot): the stage calls it for a robot that the safety filter has held
+        without progress toward its slot for a while.
+        """
+        robots = np.asarray(robots, dtype=bool)
+        self.cluster_side[robots] *= -1.0
+        self._hold[robots] = hold
 
     def blend(self, poses: Array, theta_d: Array) -> tuple[Array, Array]:
         """Desired headings bent around the obstacles, and each robot's blend weight in [0, 1].
@@ -195,13 +267,9 @@ class ObstacleField:
         big = weight.max(axis=1)
         if big.max() <= 0.0:
             self.side[:] = 0.0
+            self.cluster_side[:] = 0.0
             return theta_d.copy(), big
-        prev = self.side
-        # A fresh pair takes the side of h x u; a held one flips only past the hysteresis
-        # (when it flips, the new side is the fresh one); a released pair forgets it.
-        renew = (prev * cross < -self.side_hysteresis) | (prev == 0.0)
-        side = np.where(renew, np.copysign(1.0, cross), prev) * (weight > 0.0)
-        self.side = side
+        side = self._choose_sides(poses, hc, cross, weight)
         # Orbit heading: outward normal -u rotated by side (pi/2 + atan(k e)), without trig:
         # cos(pi/2 + a) = -sin(a), sin(pi/2 + a) = cos(a), a = atan(g) -> (-g, 1) / sqrt(1 + g^2).
         g = self.k * e
@@ -210,6 +278,178 @@ class ObstacleField:
         # 1e-9 of h keeps the blend defined where the orbit points exactly against the path.
         blended = hc.conj() * (1.0 + 1e-9 - big) + big * (m / (np.abs(m) + 1e-300))
         return np.arctan2(blended.imag, blended.real), big
+
+    def _choose_sides(self, poses: Array, hc: Array, cross: Array, weight: Array) -> Array:
+        """Per pair side `(N, J)` from the per robot/cluster side, which it updates.
+
+        The side of a cluster is chosen from h x u with u toward the cluster's centre (toward
+        the nearest point for an obstacle alone), when the robot engages any of its members,
+        and held as long as one stays engaged, flipping only past the hysteresis (the new
+        side is then the fresh one); a released cluster forgets it.
+        """
+        if self._grouped.any():
+            zc = self._centre[None, :] - _as_xy(poses)[:, :2].view(np.complex128)
+            zc = zc * hc[:, None]
+            cross_c = zc.imag / (np.abs(zc) + 1e-300)  # (N, C)
+            cross = np.where(self._grouped, cross_c[:, self.label], cross)
+        # Per cluster: its weight is its members' largest, its cross that of its strongest
+        # member (all members carry the centre's cross when grouped).
+        wm = np.where(self.member[None, :, :], weight[:, :, None], -1.0)  # (N, J, C)
+        strongest = wm.argmax(axis=1)  # (N, C)
+        w_c = np.take_along_axis(weight, strongest, axis=1)
+        cross_cl = np.take_along_axis(cross, strongest, axis=1)
+        prev = self.cluster_side
+        renew = (prev * cross_cl < -self.side_hysteresis) | (prev == 0.0)
+        held = self._hold > 0
+        if held.any():
+            renew &= ~held[:, None] | (prev == 0.0)
+            self._hold = np.maximum(self._hold - 1, 0)
+        side_c = np.where(renew, np.copysign(1.0, cross_cl), prev) * (w_c > 0.0)
+        self.cluster_side = side_c
+        self.side = side_c[:, self.label] * (weight > 0.0)
+        return self.side
+
+
+class NeighbourField:
+    """The other robots as moving obstacles in the field: robots route around each other.
+
+    Without it a robot meets another only in the safety filter, which brakes it (and turns it
+    by its bias) but never changes where the field sends it, so robots whose paths cross keep
+    aiming at each other and hold each other up (four robots crossing through one point take
+    three times as long). Here robot j is, for robot i, a circle of radius r_j at j's pose with
+    the static field's orbit law around it (centre distance r_i + r_j + margin_m, the same
+    tangent plus atan(k e) form), and a weight that is the product of
+
+    - smoothstep(1 - e / influence_m) on the orbit error e: 1 on the orbit, 0 beyond it;
+    - a conflict: with i moving along its desired heading at its commanded speed and j along
+      its pose heading at its own, their closest approach must come within the orbit distance
+      (smoothly, over `miss_band_m`) and within `horizon_s`. Robots flying abreast, following
+      at the same speed, parting, or that have already given way are not deflected;
+    - smoothstep(closing / closing_ref): i closes on j;
+    - smoothstep(cos b / release_band), b the bearing of j from i's desired heading: j ahead.
+
+    Side: the one i's motion relative to j already takes (vrel x u, u from i toward j: j on
+    the left -> keep it on the left, counter-clockwise about j); where that is unclear
+    (|vrel x u| < ahead_sin) behind j, the side whose orbit tangent runs against j's motion,
+    so a robot crossing a neighbour's lane drops back behind it instead of being carried
+    along abeam; with j standing or head-on, to the right (counter-clockwise), the filter's
+    convention, so both give way the same way. It is taken afresh each tick by default
+    (side_hysteresis 0): a pair of neighbours can stay engaged for many seconds, and a side
+    held since the moment it engaged kept a robot from ever crossing into its own lane.
+    Like the static field it shapes the motion; the safety filter still guarantees distances.
+    """
+
+    def __init__(
+        self,
+        robot_radius: Array,
+        margin_m: float = 0.05,
+        influence_m: float = 0.3,
+        k: float = 4.0,
+        closing_ref: float = 0.05,
+        release_band: float = 0.2,
+        ahead_sin: float = 0.26,
+        side_hysteresis: float = 0.0,
+        horizon_s: float = 3.0,
+        miss_band_m: float = 0.05,
+    ) -> None:
+        if margin_m < 0 or min(influence_m, k, closing_ref, release_band, horizon_s,
+                               miss_band_m) <= 0:
+            raise ValueError("margin must be >= 0; the other parameters > 0")
+        self.horizon_s = float(horizon_s)
+        self.miss_band_m = float(miss_band_m)
+        self.radius = np.asarray(robot_radius, dtype=float).reshape(-1)
+        n = len(self.radius)
+        self.margin_m = float(margin_m)
+        self.influence_m = float(influence_m)
+        self.k = float(k)
+        self.closing_ref = float(closing_ref)
+        self.release_band = float(release_band)
+        self.ahead_sin = float(ahead_sin)
+        self.side_hysteresis = float(side_hysteresis)
+        # Surface distance of the orbit about j, per pair: r_i + r_j + margin centre to centre.
+        self._orbit = self.radius[:, None] + self.radius[None, :] + self.margin_m
+        self._not_self = ~np.eye(n, dtype=bool)
+        # Per pair: +1 counter-clockwise about j, -1 clockwise, 0 not engaged.
+        self.side = np.zeros((n, n))
+
+    def reset(self) -> None:
+        """Forget every pair's side."""
+        self.side[:] = 0.0
+
+    def blend(
+        self, poses: Array, theta: Array, weight: Array, speed: Array, active: Array
+    ) -> tuple[Array, Array]:
+        """Headings `theta` (N,) (the static field's, with its weights `weight`) bent around
+        the other active robots, and the combined weight (the larger of the two).
+
+        `speed` (N,) is each robot's forward speed command (signed), `active` which robots
+        are flown; an inactive robot, or one without a finite pose, neither routes nor is
+        routed around here (the stage maps lost robots as static obstacles).
+        """
+        theta = np.asarray(theta, dtype=float)
+        n = len(theta)
+        if n != len(self.radius):
+            raise ValueError(f"expected {len(self.radius)} robots, got {n}")
+        p = _as_xy(poses)
+        ok = np.asarray(active, dtype=bool) & np.isfinite(p).all(axis=1)
+        pair = self._not_self & ok[:, None] & ok[None, :]
+        if not pair.any():
+            self.side[:] = 0.0
+            return theta.copy(), np.asarray(weight, dtype=float)
+        z = np.where(ok, p[:, 0] + 1j * p[:, 1], 0.0)
+        dz = z[None, :] - z[:, None]  # from i to j
+        d = np.abs(dz)
+        u = np.where(pair & (d > 1e-12), dz / np.where(d > 1e-12, d, 1.0), 1.0)
+        e = d - self._orbit
+        h = np.exp(1j * theta)
+        speed = np.where(ok, np.asarray(speed, dtype=float), 0.0)
+        # Closing rate of i on j: (v_i - v_j) . u, with v_i along i's desired heading (the
+        # way it is about to go) and v_j along j's pose heading (all that i can know of j).
+        vel_i = speed * h
+        vel_j = speed * np.exp(1j * np.where(ok, p[:, 2], 0.0))
+        vrel = vel_i[:, None] - vel_j[None, :]
+        closing = (vrel * u.conj()).real
+        # Closest approach if both hold these velocities: at t* = dz . vrel / |vrel|^2, with
+        # the miss distance |dz - vrel t*|. A pair that would pass clear (or only after the
+        # horizon) is no conflict, however close it is now: robots that have already given
+        # way, or fly side by side, or follow at the same speed, go on as they are.
+        v2 = (vrel * vrel.conj()).real
+        t_star = np.where(v2 > 1e-12, (dz * vrel.conj()).real / np.maximum(v2, 1e-12), np.inf)
+        miss = np.abs(dz - vrel * np.where(np.isfinite(t_star), t_star, 0.0))
+        conflict = _smoothstep((self._orbit + self.miss_band_m - miss) * (1.0 / self.miss_band_m))
+        soon = _smoothstep(2.0 - t_star * (2.0 / self.horizon_s))
+        zh = u * h.conj()[:, None]  # real: cos(bearing of j from h); imag: h x u
+        wgt = (
+            _smoothstep(1.0 - e * (1.0 / self.influence_m))
+            * _smoothstep(closing * (1.0 / self.closing_ref))
+            * _smoothstep(zh.real * (1.0 / self.release_band))
+            * conflict
+            * soon
+            * pair
+        )
+        big = wgt.max(axis=1)
+        if big.max() <= 0.0:
+            self.side[:] = 0.0
+            return theta.copy(), np.asarray(weight, dtype=float)
+        # The side to pass j on is the one i's motion relative to j already takes (vrel x u:
+        # j left of the relative velocity -> keep it on the left, counter-clockwise). Where
+        # that is unclear (|vrel x u| < ahead_sin: i closes straight on j), behind j: the
+        # side whose orbit tangent runs against j's velocity, so a robot that has to cross
+        # the lane of one flying beside it drops back and crosses behind it instead of being
+        # carried along abeam; with j standing or head-on, to the right (counter-clockwise).
+        cross = (u * vrel.conj()).imag / (np.abs(vrel) + 1e-12)
+        ccw_along_j = (-1j * u * vel_j.conj()[None, :]).real / (np.abs(vel_j)[None, :] + 1e-12)
+        tie = np.where(ccw_along_j > self.ahead_sin, -1.0, 1.0)
+        fresh = np.where(np.abs(cross) < self.ahead_sin, tie, np.sign(cross))
+        prev = self.side
+        renew = (prev * cross < -self.side_hysteresis) | (prev == 0.0)
+        side = np.where(renew, fresh, prev) * (wgt > 0.0)
+        self.side = side
+        g = self.k * e
+        orbit = u * ((g - 1j * side) / np.sqrt(1.0 + g * g))
+        m = (wgt * wgt * orbit).sum(axis=1)
+        blended = h * (1.0 + 1e-9 - big) + big * (m / (np.abs(m) + 1e-300))
+        return np.arctan2(blended.imag, blended.real), np.maximum(weight, big)
 
 
 def steer_to_heading(

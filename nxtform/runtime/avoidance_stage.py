@@ -3,7 +3,8 @@
 It keeps nxtform's map of obstacles (the arena's circles and walls, obstacles added during a
 mission, and robots that were lost, at their last known position) and rebuilds the obstacle
 field only when that map changes, so the field's per-pair choice of side is kept while nothing
-moves on the map.
+moves on the map. The other robots are moving obstacles in the field too (`NeighbourField`):
+robots on a collision course turn away from each other before the safety filter has to brake.
 """
 
 from __future__ import annotations
@@ -11,13 +12,24 @@ from __future__ import annotations
 import numpy as np
 
 from nxtform.config import ArenaConfig
-from nxtform.control.avoidance import ObstacleField, SafetyFilter, steer_to_heading
+from nxtform.control.avoidance import (
+    NeighbourField,
+    ObstacleField,
+    SafetyFilter,
+    steer_to_heading,
+)
 from nxtform.control.tracking import ControlOutput
 from nxtform.geometry import Array
 
 
 class AvoidanceStage:
-    """Obstacle field + safety filter for N robots of radii `radius`."""
+    """Obstacle field (posts clustered), neighbour field and safety filter for N robots of
+    radii `radius`, with a deadlock breaker: a robot the filter holds without progress toward
+    its slot for `stall_ticks` ticks passes the obstacles it is engaged with the other way.
+
+    `neighbours` False leaves the other robots to the filter alone; `cluster_gap_m` and
+    `stall_ticks` are there to turn the clustering and the breaker off in comparisons.
+    """
 
     def __init__(
         self,
@@ -26,10 +38,17 @@ class AvoidanceStage:
         k_theta: float,
         margin_m: float = 0.05,
         d_margin_m: float = 0.03,
+        cluster_gap_m: float | None = None,
+        neighbours: bool = True,
+        stall_ticks: int = 90,
+        progress_m: float = 0.05,
     ) -> None:
         self.radius = np.asarray(radius, dtype=float)
         self.k_theta = k_theta
         self.margin_m = margin_m
+        # Posts closer than this (surface to surface) are passed on one side as one obstacle;
+        # None: the field's default, a robot's width plus both orbit margins.
+        self.cluster_gap_m = cluster_gap_m
         self.circles = arena.circles_array() if arena is not None else np.zeros((0, 3))
         self.walls = arena.walls_array() if arena is not None else np.zeros((0, 4))
         if arena is not None:
@@ -40,8 +59,21 @@ class AvoidanceStage:
                      (x0 - 1, y0, x0, y1), (x1, y0, x1 + 1, y1)]
             self.walls = np.vstack([self.walls, np.array(edges)])
         self.safety = SafetyFilter(self.radius, d_margin=d_margin_m)
+        # The other robots as moving obstacles in the field (None: only the filter keeps
+        # robots apart, braking them without changing where they are sent).
+        self.neighbours = NeighbourField(self.radius) if neighbours else None
         self._field: ObstacleField | None = None
         self._field_key: bytes | None = None
+        # Deadlock breaker: a robot off its slot by more than `progress_m`, held by the safety
+        # filter for `stall_ticks` ticks in which its slot error did not fall by `progress_m`,
+        # passes the obstacles it is engaged with on their other side.
+        n = len(self.radius)
+        self.stall_ticks = int(stall_ticks)
+        self.progress_m = float(progress_m)
+        self._best = np.full(n, np.inf)
+        self._stall = np.zeros(n, dtype=int)
+        self._limited = np.zeros(n, dtype=bool)
+        self.flips = 0
 
     def add_obstacle(self, x: float, y: float, r: float) -> None:
         self.circles = np.vstack([self.circles, [x, y, r]])
@@ -53,21 +85,52 @@ class AvoidanceStage:
         return np.vstack([self.circles, robots])
 
     def steer(self, poses: Array, out: ControlOutput, active: Array) -> tuple[Array, Array]:
-        """(v, w) with each robot's heading bent around obstacles near it."""
-        circles = self._map(poses, active)
-        if len(circles) == 0 and len(self.walls) == 0:
-            return out.v, out.w
-        key = np.round(circles, 3).tobytes() + self.walls.tobytes()
-        if key != self._field_key:
-            self._field = ObstacleField(circles, self.walls, self.radius, margin_m=self.margin_m)
-            self._field_key = key
-        assert self._field is not None
+        """(v, w) with each robot's heading bent around obstacles and other robots near it."""
         theta_d = poses[:, 2] - out.e_theta
-        theta_new, weight = self._field.blend(poses, theta_d)
-        return steer_to_heading(out, poses, theta_new, weight, self.k_theta)
+        theta, weight = theta_d, np.zeros(len(theta_d))
+        circles = self._map(poses, active)
+        if len(circles) or len(self.walls):
+            key = np.round(circles, 3).tobytes() + self.walls.tobytes()
+            if key != self._field_key:
+                self._field = ObstacleField(circles, self.walls, self.radius,
+                                            margin_m=self.margin_m,
+                                            cluster_gap_m=self.cluster_gap_m)
+                self._field_key = key
+            assert self._field is not None
+            self._break_deadlocks(out.e_l, active)
+            theta, weight = self._field.blend(poses, theta_d)
+        if self.neighbours is not None and len(theta_d) > 1:
+            theta, weight = self.neighbours.blend(poses, theta, weight, out.v, active)
+        if weight.max() <= 0.0:
+            return out.v, out.w
+        return steer_to_heading(out, poses, theta, weight, self.k_theta)
+
+    def _break_deadlocks(self, e_l: Array, active: Array) -> None:
+        """Count, per robot, the filter-limited ticks since its slot error last fell by
+        `progress_m`; at `stall_ticks`, flip the sides of the clusters it is engaged with.
+
+        Only flown robots count: a lost one is held still by the filter while its slot moves
+        on, which is no deadlock, and it starts counting afresh when it is flown again.
+        """
+        assert self._field is not None
+        e = np.asarray(e_l, dtype=float)
+        flown = np.asarray(active, dtype=bool)
+        progressed = (e < self._best - self.progress_m) | ~flown
+        self._best = np.where(progressed, e, self._best)
+        held = self._limited & (e > self.progress_m)
+        self._stall = np.where(progressed, 0, self._stall + held)
+        stuck = (self._stall >= self.stall_ticks) & (np.abs(self._field.cluster_side) > 0).any(1)
+        if stuck.any():
+            self._field.flip(stuck, hold=self.stall_ticks)
+            self._stall[stuck] = 0
+            self._best[stuck] = e[stuck]
+            self.flips += int(stuck.sum())
 
     def guard(
         self, poses: Array, v: Array, w: Array, active: Array, priority: Array | None = None
     ) -> tuple[Array, Array, Array]:
         """Safety filter: no pair closer than r_i + r_j + margin, no robot into an obstacle."""
-        return self.safety.apply(poses, v, w, active, self.circles, self.walls, priority)
+        v, w, limited = self.safety.apply(poses, v, w, active, self.circles, self.walls,
+                                          priority)
+        self._limited = np.asarray(limited, dtype=bool).copy()
+        return v, w, limited

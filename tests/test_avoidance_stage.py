@@ -1,0 +1,249 @@
+"""The avoidance stage in closed loop: clustered posts, and robots that route around each other.
+
+The deadlock these tests pin down: two posts closer together than a robot's width, each with
+its own side held per robot since the moment it engaged, can be passed on opposite sides; the
+two orbits then steer the robot into the gap between them, where the safety filter holds it
+for good (tools/scenarios.py scenario 2: robots held for 40 s). The field now picks one side
+per robot for a cluster of posts.
+"""
+
+
+import math
+
+import numpy as np
+import pytest
+
+from nxtform.control.avoidance import (
+    NeighbourField,
+    ObstacleField,
+    obstacle_clearance,
+    obstacle_clusters,
+)
+from nxtform.control.formation import FormationSpec, slot_states
+from nxtform.control.reference import LinePath
+from nxtform.control.tracking import ControlOutput, VectorFieldController
+from nxtform.drive.diffdrive import DriveBases
+from nxtform.geometry import integrate_unicycle, wrap
+from nxtform.runtime.avoidance_stage import AvoidanceStage
+
+R = 0.09  # robot radius, as in configs/fleet.yaml
+D_MIN = 2 * R + 0.03  # the safety filter's pair distance with its default margin
+DT = 1.0 / 30.0  # the dry run's tick
+
+
+def test_clusters_are_the_chains_of_posts_a_robot_cannot_pass_between():
+    circles = np.array([
+        [0.0, 0.0, 0.05], [0.2, 0.0, 0.05],  # 0.10 m apart: one cluster
+        [0.4, 0.0, 0.05],  # 0.10 m from the second: joins it through the chain
+        [1.5, 0.0, 0.05],  # far from everything: alone
+        [3.0, 0.0, 0.05], [3.3, 0.0, 0.05],  # 0.20 m apart: a robot fits between (gap 0.15)
+    ])
+    assert obstacle_clusters(circles, 0.15).tolist() == [0, 0, 0, 3, 4, 5]
+    assert obstacle_clusters(circles, 0.25).tolist() == [0, 0, 0, 3, 4, 4]
+    assert obstacle_clusters(np.zeros((0, 3)), 0.2).tolist() == []
+
+
+def test_a_robot_aimed_between_two_close_posts_passes_both_on_one_side():
+    # Posts above and below the robot's line of approach, 8 cm apart: per post, h x u picks
+    # opposite sides, and the two orbits point into the gap.
+    circles = np.array([[0.0, 0.1, 0.06], [0.0, -0.1, 0.06]])
+    pose = np.array([[-0.3, 0.0, 0.0]])
+    alone = ObstacleField(circles, None, np.full(1, R), cluster_gap_m=-1.0)
+    theta_alone, _ = alone.blend(pose, np.zeros(1))
+    assert sorted(alone.side[0].tolist()) == [-1.0, 1.0]  # the old per-post choice
+    assert abs(theta_alone[0]) < 0.1  # ... heads straight for the gap
+    field = ObstacleField(circles, None, np.full(1, R))
+    theta, weight = field.blend(pose, np.zeros(1))
+    assert weight[0] > 0.5 and abs(field.side[0, 0]) == 1.0
+    assert field.side[0, 0] == field.side[0, 1]
+    assert abs(theta[0]) > 0.5  # turned away from the gap, around the pair
+
+
+def fly(stage, posts, kind="row", n=3, seconds=40.0, spacing=0.3, start_x=0.0):
+    """A formation along +x at 0.12 m/s through `stage` (steer -> saturate -> guard), as in a
+    Flight tick. Closest pair distance, closest post clearance, and the worst slot error of
+    each tick."""
+    path = LinePath((start_x, 0.0), 0.0, 0.12)
+    slots = FormationSpec("f", kind, spacing_m=spacing).slots_for(n)
+    for p in posts:
+        stage.add_obstacle(*p)
+    ctrl = VectorFieldController()
+    bases = DriveBases(np.full(n, 0.028), np.full(n, 0.12))
+    pose = slot_states(path.state(0.0), slots)[:, :3].copy()
+    active = np.ones(n, bool)
+    circles = np.array(posts).reshape(-1, 3)
+    closest, clear, err = np.inf, np.inf, []
+    for k in range(int(seconds / DT)):
+        out = ctrl.compute(pose, slot_states(path.state(k * DT), slots))
+        v, w = stage.steer(pose, out, active)
+        v, w, _ = bases.saturate(v, w, np.full(n, 15.0), 0.35)
+        v, w, _ = stage.guard(pose, v, w, active)
+        pose = integrate_unicycle(pose, v, w, DT)
+        d = np.hypot(*(pose[:, None, :2] - pose[None, :, :2]).transpose(2, 0, 1))
+        d[np.eye(n, dtype=bool)] = np.inf
+        closest = min(closest, float(d.min()))
+        if len(circles):
+            clear = min(clear, float(obstacle_clearance(pose[:, :2], circles, None).min()))
+        err.append(float(out.e_l.max()))
+    return closest, clear, np.array(err)
+
+
+# Two posts straddling the row's centre lane, 1.4 cm apart, and two more pairs off-centre.
+CLUSTERS = [
+    [(1.5, -0.033, 0.066), (1.633, 0.027, 0.058)],
+    [(1.5, -0.054, 0.066), (1.38, 0.019, 0.072)],
+    [(1.5, 0.175, 0.069), (1.65, 0.357, 0.089)],
+]
+
+
+@pytest.mark.parametrize("posts", CLUSTERS)
+def test_a_row_passes_a_two_post_cluster_without_stuck_robots(posts):
+    closest, clear, err = fly(AvoidanceStage(np.full(3, R), None, 3.0), posts)
+    assert closest >= D_MIN - 1e-9
+    assert clear >= R + 0.03 - 1e-9  # the filter's hard margin to the posts
+    assert err[-150:].max() < 0.02  # all three back on their slots for the last 5 s
+
+
+def test_without_the_cluster_the_same_row_gets_stuck():
+    """The test above is not vacuous: posts taken one by one trap a robot at the pair (with
+    the deadlock breaker off, which would get it out later)."""
+    stage = AvoidanceStage(np.full(3, R), None, 3.0, cluster_gap_m=-1.0, stall_ticks=10**9)
+    _, clear, err = fly(stage, CLUSTERS[0])
+    assert err[-1] > 1.0  # a robot is still at the posts, metres behind its slot
+    assert clear == pytest.approx(R + 0.03, abs=2e-3)  # held by the filter against a post
+
+
+def test_stage_keeps_its_field_and_sides_while_the_map_is_unchanged():
+    stage = AvoidanceStage(np.full(1, R), None, 3.0)
+    stage.add_obstacle(1.0, 0.0, 0.1)
+    ctrl = VectorFieldController()
+    pose = np.array([[0.6, 0.0, 0.0]])
+    refs = slot_states(LinePath((0.6, 0.0), 0.0, 0.12).state(1.0), np.zeros((1, 2)))
+    stage.steer(pose, ctrl.compute(pose, refs), np.ones(1, bool))
+    field = stage._field
+    assert field is not None and field.side[0, 0] != 0.0
+    stage.steer(pose, ctrl.compute(pose, refs), np.ones(1, bool))
+    assert stage._field is field
+    stage.add_obstacle(2.0, 1.0, 0.1)
+    stage.steer(pose, ctrl.compute(pose, refs), np.ones(1, bool))
+    assert stage._field is not field
+
+
+# ------------------------------------------------------------- other robots as moving obstacles
+
+
+def test_neighbours_deflect_only_robots_on_a_collision_course():
+    field = NeighbourField(np.full(2, R))
+    ones = np.ones(2, bool)
+    speed = np.full(2, 0.15)
+    # Head-on, 0.35 m apart: both turn away, both to their right (counter-clockwise about
+    # the other).
+    head_on = np.array([[0.0, 0.0, 0.0], [0.35, 0.0, math.pi]])
+    theta, weight = field.blend(head_on, head_on[:, 2], np.zeros(2), speed, ones)
+    assert np.all(weight > 0.5) and field.side.tolist() == [[0.0, 1.0], [1.0, 0.0]]
+    assert theta[0] < -0.3 and wrap(theta[1] - math.pi) < -0.3  # both turned right
+    # Abreast, following at the same speed, or parting: no deflection at all.
+    for poses in (np.array([[0.0, 0.0, 0.0], [0.0, 0.3, 0.0]]),
+                  np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0]]),
+                  np.array([[0.0, 0.0, math.pi], [0.3, 0.0, 0.0]])):
+        theta, weight = field.blend(poses, poses[:, 2], np.zeros(2), speed, ones)
+        assert weight.tolist() == [0.0, 0.0] and theta.tolist() == poses[:, 2].tolist()
+    # An inactive robot is left to the static map (the stage maps it as a post).
+    _, weight = field.blend(head_on, head_on[:, 2], np.zeros(2), speed, np.array([True, False]))
+    assert weight.tolist() == [0.0, 0.0]
+
+
+def test_a_robot_crossing_a_neighbours_lane_passes_behind_it():
+    # Robot 0 heads up (+y) across the lane of robot 1, which drives along +x just ahead
+    # of the crossing point: 0 should go behind 1 (to 0's left, clockwise about 1).
+    field = NeighbourField(np.full(2, R))
+    poses = np.array([[0.0, -0.3, math.pi / 2], [-0.05, 0.0, 0.0]])
+    theta, weight = field.blend(poses, poses[:, 2], np.zeros(2), np.array([0.1, 0.1]),
+                                np.ones(2, bool))
+    assert weight[0] > 0.0 and field.side[0, 1] == -1.0
+    assert theta[0] > math.pi / 2  # turned left, toward the lane behind robot 1
+
+
+def seek(pose, goals, v_max=0.2):
+    """Goal seeking as a ControlOutput: head for the goal, slow down near it."""
+    dx, dy = (goals - pose[:, :2]).T
+    dist = np.hypot(dx, dy)
+    err = wrap(pose[:, 2] - np.arctan2(dy, dx))
+    there = dist < 0.01
+    v = np.where(there, 0.0, np.minimum(v_max, 0.8 * dist) * np.clip(np.cos(err), 0.2, 1.0))
+    return ControlOutput(v, np.where(there, 0.0, -3.0 * err), dist, np.where(there, 0.0, err),
+                         np.zeros(len(pose)))
+
+
+def cross(start, goals, neighbours, seconds):
+    """Goal seeking through the stage; filter-limited ticks, closest pair, arrival time."""
+    n = len(start)
+    stage = AvoidanceStage(np.full(n, R), None, 3.0, neighbours=neighbours)
+    pose, active = start.copy(), np.ones(n, bool)
+    limited, closest = 0, np.inf
+    for k in range(int(seconds / DT)):
+        v, w = stage.steer(pose, seek(pose, goals), active)
+        v, w, lim = stage.guard(pose, v, w, active)
+        limited += int(lim.any())
+        pose = integrate_unicycle(pose, v, w, DT)
+        d = np.hypot(*(pose[:, None, :2] - pose[None, :, :2]).transpose(2, 0, 1))
+        d[np.eye(n, dtype=bool)] = np.inf
+        closest = min(closest, float(d.min()))
+        if np.all(np.hypot(*(pose[:, :2] - goals).T) < 0.05):
+            return limited, closest, (k + 1) * DT
+    return limited, closest, None
+
+
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_robots_crossing_through_one_point_route_around_each_other(n):
+    """With the neighbours in the field the robots give way before the filter has to brake
+    them: far fewer limited ticks, and all arrive sooner (four take 45 s on the filter alone)."""
+    a = np.arange(n) * 2 * math.pi / n
+    start = np.column_stack([0.8 * np.cos(a), 0.8 * np.sin(a), a + math.pi])
+    goals = -start[:, :2]
+    lim_on, closest, t_on = cross(start, goals, True, 40.0)
+    lim_off, _, t_off = cross(start, goals, False, 60.0)
+    assert closest >= D_MIN - 1e-9
+    assert t_on is not None and t_off is not None and t_on < t_off
+    assert lim_on < 0.5 * lim_off
+
+
+# ------------------------------------------------------------------------ deadlock breaker
+
+
+@pytest.mark.parametrize("post_y", [-0.03, 0.0])
+def test_a_robot_trapped_between_a_post_and_a_wall_turns_back_and_passes(post_y):
+    """The side rule sends a robot whose path runs just left of a post between it and a wall
+    6 cm beyond it, too narrow to pass: the filter holds it there. After `stall_ticks`
+    limited ticks without progress the stage flips its side and it goes round the far side."""
+    results = []
+    for stall_ticks in (90, 10**9):  # the breaker, and none
+        stage = AvoidanceStage(np.full(1, R), None, 3.0, stall_ticks=stall_ticks)
+        stage.walls = np.array([[1.3, post_y + 0.12, 1.8, 0.6]])
+        _, clear, err = fly(stage, [(1.5, post_y, 0.06)], n=1, seconds=40.0)
+        results.append((stage.flips, clear, err))
+    (flips, clear, err), (no_flips, _, err_without) = results
+    assert flips >= 1 and no_flips == 0
+    assert clear >= R + 0.03 - 1e-9
+    assert err[-150:].max() < 0.02  # on its slot for the last 5 s
+    assert err_without[-1] > 1.0  # without the breaker it is still at the post
+
+
+def test_only_flown_robots_count_as_stalled():
+    """A lost robot is held still by the filter while its slot moves on: no deadlock, no flip.
+    The same robot flown into the post, held there without progress, is flipped."""
+    pose = np.array([[0.0, 0.0, 0.0]])
+    out = ControlOutput(np.full(1, 0.2), np.zeros(1), np.full(1, 1.0), np.zeros(1), np.zeros(1))
+    flips = []
+    for flown in (False, True):
+        stage = AvoidanceStage(np.full(1, R), None, 3.0)
+        stage.add_obstacle(0.2, 0.0, 0.05)
+        active = np.full(1, flown)
+        limited = 0
+        for _ in range(200):
+            stage.steer(pose, out, active)
+            # The controller's command straight into the filter: toward the post, held.
+            limited += int(stage.guard(pose, out.v, out.w, active)[2][0])
+        assert limited == 200  # held by the filter every tick, both ways
+        flips.append(stage.flips)
+    assert flips[0] == 0 and flips[1] >= 1
