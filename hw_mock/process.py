@@ -1,0 +1,491 @@
+"""The physical world of the whole-loop dry run, as a process of its own.
+
+`python -m hw_mock --fleet configs/fleet.yaml --seed 1` runs, until SIGINT/SIGTERM:
+- the World (robots, motors), advanced in real time by a physics thread every few milliseconds
+  (and by the bricks and the camera whenever they touch it), which also samples the true poses;
+- the mock bricks on ptys (`MockBrickFarm` with Bluetooth timing), one thread each;
+- the synthetic camera, rendering at `--fps` into a shared-memory frame ring
+  (`nxtform.vision.frame_bus`), each frame stamped with `time.monotonic()` at mid-exposure and
+  published once its exposure has ended and it is drawn (about 1 + 3 to 6 ms after that time);
+- a control socket for what a lab has but the robots' controller does not: ground truth, motor
+  states as the bricks applied them, and faults (camera off).
+
+nxtform reaches the world only as it would reach hardware: the bricks through nxt-python on the
+pty paths, the camera through the frame ring. Everything it needs to find them is written to
+`<run dir>/world.json` (removed when the world ends). Started by nxtform (`spawn_world`), the
+world outlives its parent by `--linger-s` seconds, so a killed controller leaves a world whose
+robots the brick-side lease must stop; started by hand it runs until told to stop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from hw_mock.brick import MockBrickFarm, MockBrickServer
+from hw_mock.bt_timing import BtTiming
+from hw_mock.camera import SyntheticCamera
+from hw_mock.firmware import SETOUTPUTSTATE
+from hw_mock.world import PORTS, MotorModel, RobotBody, World, WorldParams
+from nxtform.config import FleetConfig, load_arena
+from nxtform.runtime.pipeline import raise_priority, realtime_thread
+from nxtform.vision.calibration import CameraCalibration
+from nxtform.vision.frame_bus import FrameBusWriter
+
+WORLD_FILE = "world.json"
+PHYSICS_PERIOD_S = 0.002
+TRUTH_HZ = 100.0
+TRUTH_KEEP_S = 900.0
+
+
+@dataclass(frozen=True)
+class WorldInfo:
+    """What a controller needs to reach a running world (the contents of world.json)."""
+
+    pid: int
+    shm: str
+    bricks: dict[str, str]  # mock brick name (fleet `mock:<name>`) -> pty path
+    control: str  # control socket path
+    names: list[str]
+    fps: float
+    image_size: tuple[int, int]
+    t_start: float
+    # Host hands a command to its link -> the brick applies it, with the lease (4 telegrams).
+    command_latency_s: float
+
+    @staticmethod
+    def load(path: str | Path) -> WorldInfo:
+        """Read world.json (or `<dir>/world.json`)."""
+        p = Path(path)
+        if p.is_dir():
+            p = p / WORLD_FILE
+        d = json.loads(p.read_text(encoding="utf-8"))
+        d["image_size"] = tuple(d["image_size"])
+        return WorldInfo(**d)
+
+
+# ------------------------------------------------------------------------------ the world
+
+
+@dataclass
+class WorldOptions:
+    fleet: Path
+    robots: int | None
+    seed: int
+    camera: Path
+    arena: Path
+    formations: Path
+    formation: str
+    path: str
+    fps: float
+    exposure_s: float
+    run_dir: Path
+    parent_pid: int | None
+    linger_s: float
+
+
+def mission_starts(fleet: FleetConfig, o: WorldOptions) -> np.ndarray:
+    """Where a person puts the robots for the mission: near their slots at mission time 0,
+    drawn exactly as the `direct` dry run draws them (same seed, same function)."""
+    from nxtform.commands.fly import _path, start_poses
+    from nxtform.control.formation import load_formations, slot_states
+
+    arena = load_arena(o.arena)
+    path = _path(argparse.Namespace(path=o.path), arena.centre)
+    spec = load_formations(o.formations)[o.formation]
+    refs0 = slot_states(path.state(0.0), spec.slots_for(len(fleet.robots)))
+    clearance = 2 * max(r.radius_m for r in fleet.robots)
+    return start_poses(refs0, np.random.default_rng(o.seed), clearance + 0.02)
+
+
+def load_world_fleet(path: Path, robots: int | None) -> FleetConfig:
+    """The fleet file's robots (the first `robots` of them), as `fly --dry-run` picks them."""
+    from nxtform.commands.fly import _dry_fleet
+
+    if robots is None:
+        from nxtform.config import load_fleet
+
+        return load_fleet(path)
+    return _dry_fleet(argparse.Namespace(fleet=path, robots=robots))
+
+
+class WorldProcess:
+    """World + bricks + camera + control socket, all on daemon threads of this process."""
+
+    def __init__(self, o: WorldOptions) -> None:
+        self.o = o
+        self.fleet = load_world_fleet(o.fleet, o.robots)
+        bodies = [RobotBody(r.name, r.wheel_radius_m, r.track_m, r.radius_m, r.left_port,
+                            r.right_port, r.motor_direction) for r in self.fleet.robots]
+        calib = CameraCalibration.load(o.camera)
+        self.camera = SyntheticCamera(calib, self.fleet, load_arena(o.arena), seed=o.seed)
+        self.timing = BtTiming()
+        starts = mission_starts(self.fleet, o)
+        self.world = World(bodies, starts, WorldParams(motor=MotorModel()), o.seed,
+                           time.monotonic())
+        arena = load_arena(o.arena)
+        self.world.set_obstacles(arena.circles_array(), arena.walls_array())
+        self.farm = MockBrickFarm(self.world, self.timing)
+        w, h = calib.image_size
+        self.bus = FrameBusWriter(w, h, 1, slots=4)
+        self.camera_on = threading.Event()
+        self.camera_on.set()
+        self.frames_skipped = 0
+        self.render_ms: deque[float] = deque(maxlen=300)
+        self.publish_ms: deque[float] = deque(maxlen=300)  # capture time -> frame on the bus
+        self._truth: deque[tuple[float, np.ndarray]] = deque(maxlen=int(TRUTH_HZ * TRUTH_KEEP_S))
+        self._stop = threading.Event()
+        self._ctl_dir = tempfile.mkdtemp(prefix="nxw-")
+        self.control_path = os.path.join(self._ctl_dir, "ctl.sock")
+        self._server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._server.bind(self.control_path)
+        self._server.listen(8)
+        self._server.settimeout(0.2)
+        self._threads: list[threading.Thread] = []
+        self.scheduling = raise_priority()  # before the threads start: they inherit it
+
+    def start(self) -> WorldProcess:
+        self.farm.start()
+        for name, fn in (("physics", self._physics), ("camera", self._camera),
+                         ("control", self._control)):
+            th = threading.Thread(target=fn, name=name, daemon=True)
+            th.start()
+            self._threads.append(th)
+        return self
+
+    def info(self) -> WorldInfo:
+        bricks = {}
+        for r in self.fleet.robots:
+            key = r.brick.address if r.brick.kind == "mock" else r.name
+            bricks[key] = self.farm.path(r.name)
+        tm = self.timing
+        return WorldInfo(
+            pid=os.getpid(), shm=self.bus.name, bricks=bricks, control=self.control_path,
+            names=self.fleet.names(), fps=self.o.fps,
+            image_size=(self.bus.width, self.bus.height), t_start=self.world.t,
+            command_latency_s=4 * tm.msg_cost_s + tm.latency_s,
+        )
+
+    def close(self) -> None:
+        """Stop the threads, the bricks, the ring and the socket (bounded waits)."""
+        self._stop.set()
+        for th in self._threads:
+            th.join(2.0)
+        self.farm.close()
+        self.bus.close()
+        with contextlib.suppress(OSError):
+            self._server.close()
+        with contextlib.suppress(OSError):
+            os.unlink(self.control_path)
+        with contextlib.suppress(OSError):
+            os.rmdir(self._ctl_dir)
+
+    # -------------------------------------------------------------------- threads
+
+    def _physics(self) -> None:
+        """Advance the world to now every couple of ms; sample the true poses at TRUTH_HZ."""
+        realtime_thread()  # keeps time; the bricks' threads (tty I/O) stay at nice -20
+        next_truth = 0.0
+        while not self._stop.wait(PHYSICS_PERIOD_S):
+            now = time.monotonic()
+            self.world.advance_to(now)
+            if now >= next_truth:
+                with self.world.lock:
+                    self._truth.append((self.world.t, self.world.pose.copy()))
+                next_truth = now + 1.0 / TRUTH_HZ
+
+    def _camera(self) -> None:
+        """Frames on the grid t0 + k / fps: drawn after the exposure ends, stamped mid-exposure."""
+        realtime_thread()
+        period = 1.0 / self.o.fps
+        half = self.o.exposure_s / 2
+        t0 = self.world.t
+        k = math.ceil((time.monotonic() - t0) / period) + 1
+        while not self._stop.is_set():
+            t_k = t0 + k * period
+            if self._stop.wait(max(0.0, t_k + half - time.monotonic())):
+                return
+            if self.camera_on.is_set():
+                w0 = time.perf_counter()
+                self.world.advance_to(time.monotonic())
+                poses = self.world.pose_at(t_k)
+                v, w = self.world.velocities()
+                img, _ = self.camera.render(poses, t_k, np.column_stack([v, w]),
+                                            exposure_s=self.o.exposure_s)
+                self.bus.write(img, t_k, k)
+                self.render_ms.append((time.perf_counter() - w0) * 1e3)
+                self.publish_ms.append((time.monotonic() - t_k) * 1e3)
+            nxt = k + 1
+            newest = math.floor((time.monotonic() - half - t0) / period)
+            if newest > nxt:  # fell behind: skip to the newest frame time, never burst
+                self.frames_skipped += newest - nxt
+                nxt = newest
+            k = nxt
+
+    def _control(self) -> None:
+        """One JSON request per connection, one JSON reply; errors are replied, not raised."""
+        while not self._stop.is_set():
+            try:
+                conn, _ = self._server.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            with conn:
+                try:
+                    conn.settimeout(2.0)
+                    data = b""
+                    while not data.endswith(b"\n"):
+                        chunk = conn.recv(65536)
+                        if not chunk:
+                            break
+                        data += chunk
+                    reply = self.handle(json.loads(data or b"{}"))
+                except Exception as exc:  # a bad request must not end the world
+                    reply = {"error": f"{type(exc).__name__}: {exc}"}
+                with contextlib.suppress(OSError):
+                    conn.sendall(json.dumps(reply).encode() + b"\n")
+
+    # -------------------------------------------------------------------- requests
+
+    def handle(self, req: dict[str, Any]) -> dict[str, Any]:
+        cmd = req.get("cmd")
+        if cmd == "status":
+            return self.status()
+        if cmd == "camera":
+            if req.get("on", True):
+                self.camera_on.set()
+            else:
+                self.camera_on.clear()
+            return {"camera_on": self.camera_on.is_set()}
+        if cmd == "truth":
+            return self.truth(float(req["t_from"]), float(req["t_to"]), req.get("out"))
+        return {"error": f"unknown request {cmd!r}"}
+
+    def status(self) -> dict[str, Any]:
+        """Motor states now (after bringing the world to now) and the bricks' last commands."""
+        now = time.monotonic()
+        w = self.world
+        w.advance_to(now)
+        with w.lock:
+            applied = w.power * w.enabled[:, None]
+            power = applied.tolist()
+            # driving: above the motor's own deadband, i.e. turning the wheel under power (a
+            # motor powered below it stands still, and a tacho limit can never end it)
+            driving = (np.abs(applied) > w.hidden.deadband_power).tolist()
+            shaft = w.shaft_dps.tolist()
+            t_world = w.t
+        last: dict[str, dict[str, Any]] = {}
+        for server, body in zip(self.farm.servers, w.bodies, strict=True):
+            last[body.name] = _last_settings(server)
+        rm, pm = list(self.render_ms), list(self.publish_ms)
+        return {
+            "t": now, "t_world": t_world, "pid": os.getpid(), "names": [b.name for b in w.bodies],
+            "power": power, "driving": driving, "shaft_dps": shaft, "last_set": last,
+            "camera_on": self.camera_on.is_set(), "frames": self.bus.frames,
+            "scheduling": self.scheduling,
+            "frames_skipped": self.frames_skipped,
+            "render_ms_p50": float(np.median(rm)) if rm else None,
+            "publish_lag_ms_p50": float(np.median(pm)) if pm else None,
+            "publish_lag_ms_p99": float(np.percentile(pm, 99)) if pm else None,
+            "collisions_total": w.collisions, "obstacle_collisions_total": w.obstacle_collisions,
+        }
+
+    def truth(self, t_from: float, t_to: float, out: str | None) -> dict[str, Any]:
+        """True poses sampled in [t_from, t_to], collisions and closest approach in that window;
+        written to `out`/truth.csv and `out`/world_summary.json when `out` is given."""
+        samples = [(t, p) for t, p in list(self._truth) if t_from <= t <= t_to]
+        radius = self.world.radius
+        summary: dict[str, Any] = {"samples": len(samples), "truth_hz": TRUTH_HZ,
+                                   "collisions_total": self.world.collisions,
+                                   "obstacle_collisions_total": self.world.obstacle_collisions}
+        summary.update(contact_summary([p for _, p in samples], radius))
+        if out is not None:
+            d = Path(out)
+            d.mkdir(parents=True, exist_ok=True)
+            names = [b.name for b in self.world.bodies]
+            lines = ["t,robot,x,y,theta\n"]
+            for t, p in samples:
+                lines.extend(f"{t:.4f},{n},{x:.6f},{y:.6f},{th:.6f}\n"
+                             for n, (x, y, th) in zip(names, p, strict=True))
+            (d / "truth.csv").write_text("".join(lines), encoding="utf-8")
+            (d / "world_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        return summary
+
+
+def _last_settings(server: MockBrickServer) -> dict[str, Any]:
+    """The last SETOUTPUTSTATE applied on each port (newest first, without copying the log)."""
+    ports: dict[str, Any] = {}
+    with server._lock:  # the server appends under this lock
+        for a in reversed(server.applied):
+            if a.opcode != SETOUTPUTSTATE or not 0 <= a.port < 3:
+                continue
+            name = PORTS[a.port]
+            if name not in ports:
+                ports[name] = {"power": a.power, "mode": a.telegram[4], "t_applied": a.t_applied}
+            if len(ports) == 2:
+                break
+    return ports
+
+
+def contact_summary(poses: Sequence[np.ndarray], radius: np.ndarray) -> dict[str, Any]:
+    """Robot-robot contacts begun (pairs closer than the sum of their radii) and the smallest
+    centre distance over a sequence of pose samples."""
+    n = len(radius)
+    if n < 2 or not poses:
+        return {"collisions": 0, "min_pair_distance_m": None}
+    iu = np.triu_indices(n, 1)
+    reach = (radius[:, None] + radius[None, :])[iu]
+    xy = np.stack(poses)[:, :, :2]
+    d = np.linalg.norm(xy[:, :, None, :] - xy[:, None, :, :], axis=-1)[:, iu[0], iu[1]]
+    contact = d < reach
+    began = contact[1:] & ~contact[:-1]
+    return {"collisions": int(began.sum() + contact[0].sum()),
+            "min_pair_distance_m": float(d.min())}
+
+
+# ------------------------------------------------------------------------------ controller's side
+
+
+def world_request(info: WorldInfo, req: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
+    """Send one request to a running world's control socket and return its reply."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(timeout_s)
+        s.connect(info.control)
+        s.sendall(json.dumps(req).encode() + b"\n")
+        data = b""
+        while not data.endswith(b"\n"):
+            chunk = s.recv(1 << 20)
+            if not chunk:
+                break
+            data += chunk
+    reply = json.loads(data)
+    if "error" in reply:
+        raise RuntimeError(f"world: {reply['error']}")
+    return reply
+
+
+def spawn_world(args: Sequence[str], run_dir: Path, timeout_s: float = 60.0,
+                linger_s: float = 10.0) -> tuple[subprocess.Popen[bytes], WorldInfo]:
+    """Start `python -m hw_mock ARGS` in its own session (Ctrl-C on the terminal does not reach
+    it; its parent stops it), wait for its world.json; the log goes to run_dir/world.log."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    wfile = run_dir / WORLD_FILE
+    with contextlib.suppress(FileNotFoundError):
+        wfile.unlink()
+    with (run_dir / "world.log").open("wb") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "hw_mock", *args, "--run-dir", str(run_dir),
+             "--parent-pid", str(os.getpid()), "--linger-s", str(linger_s)],
+            stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    t_end = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < t_end:
+            if wfile.exists():
+                with contextlib.suppress(ValueError, KeyError, TypeError):
+                    return proc, WorldInfo.load(wfile)
+            if proc.poll() is not None:
+                break
+            time.sleep(0.05)
+    except BaseException:  # Ctrl-C while waiting: the world goes too
+        stop_world(proc)
+        raise
+    stop_world(proc)
+    tail = (run_dir / "world.log").read_text(errors="replace").strip().splitlines()[-5:]
+    raise RuntimeError("the simulated world did not start: " + " | ".join(tail))
+
+
+def stop_world(proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> None:
+    """SIGTERM, wait, then SIGKILL; always reaps."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout_s)
+
+
+# ------------------------------------------------------------------------------ main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m hw_mock",
+        description="Run the simulated world (robots, mock bricks on ptys, camera) until "
+                    "Ctrl-C or SIGTERM.")
+    p.add_argument("--fleet", type=Path, default=Path("configs/fleet.yaml"))
+    p.add_argument("--robots", type=int, default=None, help="the first N robots (default all)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--camera", type=Path, default=Path("calibration/camera.yaml"))
+    p.add_argument("--arena", type=Path, default=Path("configs/arena.yaml"))
+    p.add_argument("--formations", type=Path, default=Path("configs/formations.yaml"))
+    p.add_argument("--formation", default="wedge", help="robots are placed near its slots")
+    p.add_argument("--path", default="circle", help="... at the start of this path")
+    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--exposure-ms", type=float, default=2.0,
+                   help="short, as for tracking: less blur (docs/vision.md) and less latency")
+    p.add_argument("--run-dir", type=Path, default=None,
+                   help="where world.json goes (default runs/world-<time>)")
+    p.add_argument("--parent-pid", type=int, default=None,
+                   help="end --linger-s seconds after this process is gone")
+    p.add_argument("--linger-s", type=float, default=10.0)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    a = build_parser().parse_args(argv)
+    cv2.setNumThreads(1)  # the machine's other core is the controller's (see whole_loop)
+    run_dir = a.run_dir or Path("runs") / time.strftime("world-%Y%m%d-%H%M%S")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    o = WorldOptions(a.fleet, a.robots, a.seed, a.camera, a.arena, a.formations, a.formation,
+                     a.path, a.fps, a.exposure_ms / 1000, run_dir, a.parent_pid, a.linger_s)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    wp = WorldProcess(o).start()
+    wfile = run_dir / WORLD_FILE
+    try:
+        info = wp.info()
+        tmp = wfile.with_suffix(".tmp")
+        tmp.write_text(json.dumps(asdict(info), indent=2) + "\n", encoding="utf-8")
+        os.replace(tmp, wfile)
+        for name, path in info.bricks.items():
+            print(f"brick mock:{name}: {path}")
+        print(f"camera: shared memory {info.shm} ({info.image_size[0]}x{info.image_size[1]} "
+              f"at {info.fps:g} fps)\ncontrol: {info.control}\nworld: {wfile.resolve()}\n"
+              f"fly it: NXTFORM_WORLD={wfile.resolve()} nxtform fly --dry-run --sim full",
+              flush=True)
+        orphan_since: float | None = None
+        while not stop.wait(0.2):
+            if o.parent_pid is not None and os.getppid() != o.parent_pid:
+                orphan_since = orphan_since or time.monotonic()
+                if time.monotonic() - orphan_since > o.linger_s:
+                    print("parent gone: world ends", flush=True)
+                    break
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            wfile.unlink()
+        wp.close()
+    return 0

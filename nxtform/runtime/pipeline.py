@@ -1,0 +1,210 @@
+"""The whole loop's source and sink: camera frames through the tracker in, links to bricks out.
+
+`TrackerPoseSource` is the flight's `PoseSource`: each tick it takes the newest camera frame
+(waiting a few ms at most when the next one is due), runs the tracker on it on the loop thread
+(that is the measurement), and hands the poses with the frame's capture time. A robot whose
+marker has not been seen for longer than the tracker's coasting time is not valid: the flight
+commands it to stand still. `LinkSink` is the `CommandSink`: it hands each robot's powers to its
+link's mailbox (never blocking) and records the end-to-end latency, frame capture to command
+handed to the link. `LoopWatchdog` is a thread that brakes every robot if the loop itself stops
+ticking (a tick stuck in something that ought to have had a timeout).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from nxtform.drive.nxt_link import LinkSet
+from nxtform.geometry import Array
+from nxtform.vision.camera import FrameSource
+from nxtform.vision.tracker import Tracker, TrackResult
+
+
+@dataclass
+class PoseReading:
+    """Poses `(N, 3)` as measured at `t_capture`; `valid` marks robots seen recently enough."""
+
+    poses: Array
+    t_capture: float
+    valid: Array
+
+
+class TrackerPoseSource:
+    """Newest frame -> tracker -> poses at the frame's capture time, one read per tick."""
+
+    def __init__(self, frames: FrameSource, tracker: Tracker, period_s: float,
+                 wait_s: float | None = None, clock: Callable[[], float] = time.monotonic
+                 ) -> None:
+        self.frames = frames
+        self.tracker = tracker
+        self.period_s = period_s
+        # How long a tick waits for a frame that is due (the loop is phased to just after the
+        # camera's frames arrive; this absorbs their jitter and costs nothing when on time).
+        self.wait_s = 0.25 * period_s if wait_s is None else wait_s
+        self.clock = clock
+        # The camera's period and how long after capture its frames arrive (measured by the
+        # caller as the run starts; until then: the loop's period, no lag).
+        self.camera_period_s = period_s
+        self.arrival_lag_s = 0.0
+        self.last: TrackResult | None = None
+        self.t_capture = -math.inf  # capture time of the newest frame used
+        self.t_received = -math.inf  # when it was taken from the camera (monotonic)
+        self.frames_used = 0
+        self.stale_reads = 0  # ticks that found no new frame and reused the last one
+        self.unseen_robot_ticks = 0  # robot-ticks with a robot not valid (stopped)
+        self.track_ms: list[float] = []
+
+    def prime(self, timeout_s: float) -> TrackResult | None:
+        """Take one frame and track it (the first search is of the whole frame: slow)."""
+        frame = self.frames.read(timeout_s)
+        if frame is None:
+            return None
+        self._use(frame)
+        return self.last
+
+    def _use(self, frame: object) -> None:
+        w0 = time.perf_counter()
+        self.last = self.tracker.update(frame.image, frame.t_capture)  # type: ignore[attr-defined]
+        self.track_ms.append((time.perf_counter() - w0) * 1e3)
+        self.t_capture = frame.t_capture  # type: ignore[attr-defined]
+        self.t_received = self.clock()
+        self.frames_used += 1
+
+    def read(self, t: float) -> PoseReading:
+        frame = self.frames.read(0.0)
+        newest = frame.t_capture if frame is not None else self.t_capture
+        # A newer frame due within the wait is worth waiting for: the loop is phased to take
+        # each frame as it arrives, and one found waiting is a period old.
+        due = newest + self.camera_period_s + self.arrival_lag_s
+        if due - self.clock() <= self.wait_s:
+            newer = self.frames.read(self.wait_s)
+            if newer is not None:
+                frame = newer
+        if frame is not None:
+            self._use(frame)
+        else:
+            self.stale_reads += 1
+        n = len(self.tracker.ids)
+        if self.last is None:
+            return PoseReading(np.zeros((n, 3)), t, np.zeros(n, bool))
+        valid = (self.last.valid & self.tracker.filter.initialised
+                 & ((t - self.tracker.last_seen) <= self.tracker.params.coast_s))
+        self.unseen_robot_ticks += int(n - np.count_nonzero(valid))
+        return PoseReading(self.last.poses.copy(), self.t_capture, valid)
+
+    def catch_up(self) -> bool:
+        """Take a frame already waiting, if any (after a stall of this process): True if one."""
+        frame = self.frames.read(0.0)
+        if frame is None:
+            return False
+        self._use(frame)
+        return True
+
+    def silent_for(self, now: float) -> float:
+        """Seconds since a frame last came from the camera."""
+        return now - self.t_received
+
+
+class LinkSink:
+    """Powers to the links' mailboxes; end-to-end latency measured at the hand-over."""
+
+    def __init__(self, links: LinkSet, source: TrackerPoseSource,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.links = links
+        self.source = source
+        self.clock = clock
+        self.latency_s: list[float] = []
+        self.stopped = False
+
+    def send(self, powers: Array, t: float) -> None:
+        self.links.command(np.asarray(powers))
+        self.latency_s.append(self.clock() - self.source.t_capture)
+
+    def stop_all(self) -> None:
+        """Brake every robot (bounded: each link's brake is queued, then waited for together)."""
+        self.stopped = True
+        self.links.stop_all()
+
+
+class LoopWatchdog:
+    """Brakes every robot and asks the loop to end if no tick finishes for `stall_s`."""
+
+    def __init__(self, links: LinkSet, stop_loop: Callable[[], None], stall_s: float = 0.5,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.links = links
+        self.stop_loop = stop_loop
+        self.stall_s = stall_s
+        self.clock = clock
+        self.last_beat = clock()
+        self.fired = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="loop-watchdog", daemon=True)
+
+    def beat(self) -> None:
+        """Called by the loop after every tick."""
+        self.last_beat = self.clock()
+
+    def __enter__(self) -> LoopWatchdog:
+        self.last_beat = self.clock()
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.05):
+            if not self.fired and self.clock() - self.last_beat > self.stall_s:
+                self.fired = True
+                self.stop_loop()
+                self.links.stop_all()
+
+
+# Priorities of the controller and of the simulated world, on a machine shared with other work:
+# - every thread of both processes at nice -20 (`raise_priority`, called before any thread is
+#   started: Linux applies nice per thread and new threads inherit it). Under CFS/EEVDF such a
+#   thread weighs 87 times a nice 0 one; the links' and the bricks' threads (tty I/O) stay there.
+# - the threads that keep time, and only they, at SCHED_RR 10 (`realtime_thread`, called on the
+#   thread itself): the control loop, the world's camera and physics. They sleep most of each
+#   period (the loop uses under 30 % of a core); the kernel's RT throttling is the backstop.
+# Measured on this 2-core machine, 20-60 s runs: at normal priority or nice -10 (load average
+# 3.5-4.5) 5-18 deadline misses in 20 s and tracker p99 40 ms; loop at SCHED_RR: none. Not
+# SCHED_RR for tty threads: at load average 6 an RT thread's pty round trip took up to 3.4 s
+# (6.7 ms at normal priority), and with every world thread RT all links timed out at once 4-7
+# times a minute. A RT thread also waits for the GIL held by a lower-priority thread of its
+# process (priority inversion): hence nice -20 for those.
+RT_PRIORITY = 10
+NICE = -20
+ENV_NO_PRIORITY = "NXTFORM_NO_PRIORITY"
+
+
+def raise_priority(nice: int = NICE) -> str:
+    """Run the calling thread, and the threads it starts afterwards, at `nice`; returns what
+    was obtained ("nice -20" or "normal"), for the summary."""
+    if os.environ.get(ENV_NO_PRIORITY):
+        return "normal"
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+        return f"nice {nice}"
+    except (OSError, AttributeError):
+        return "normal"
+
+
+def realtime_thread(priority: int = RT_PRIORITY) -> str:
+    """SCHED_RR for the calling thread only, when permitted (root or CAP_SYS_NICE); returns
+    "SCHED_RR <priority>", or "" when refused or disabled."""
+    if os.environ.get(ENV_NO_PRIORITY):
+        return ""
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
+        return f"SCHED_RR {priority}"
+    except (OSError, AttributeError):
+        return ""

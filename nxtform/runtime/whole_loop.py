@@ -1,0 +1,467 @@
+"""`nxtform fly` on the whole loop: camera -> tracker -> supervisor -> controller -> drive ->
+links -> bricks, at a fixed rate, on hardware or against the simulated world of `hw_mock`.
+
+The same code runs in both cases; only where the frames and the bricks are differs:
+- hardware (`fly` without `--dry-run`): a camera device (`NXTFORM_CAMERA_INDEX`, default 0) and
+  the bricks of the fleet file (Bluetooth, device file, USB);
+- `--dry-run --sim full`: a world process (`python -m hw_mock`, started here and stopped at the
+  end) whose camera writes a shared-memory frame ring and whose bricks sit on ptys; the fleet's
+  `mock:<name>` bricks resolve to those ptys, reached through nxt-python's devfile backend;
+- `NXTFORM_WORLD=<world.json>`: an already running world (started by hand, or by a test).
+
+The loop is phased to the camera: it starts just after a frame arrives, so each tick tracks a
+fresh frame (end-to-end latency about 10 ms instead of up to a period more). Every exit path
+brakes every robot: the end, Ctrl-C, SIGTERM, an exception, the camera silent for 0.5 s, a loop
+that stops ticking (watchdog thread); a killed process is covered by the bricks' lease. The true
+poses of a simulated world come from the world process after the run, for the summary only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from nxtform.commands.fly import (
+    _dry_fleet,
+    _mission,
+    _pct,
+    _print_summary,
+    _Progress,
+    _warn_if_too_fast,
+)
+from nxtform.config import ConfigError, RobotConfig, load_fleet
+from nxtform.control.formation import FormationSpec, min_slot_distance
+from nxtform.control.tracking import make_controller
+from nxtform.drive.diffdrive import DriveBases, MotorCalibration
+from nxtform.drive.lease import LeaseModel
+from nxtform.drive.nxt_link import Connector, LinkSet, NxtLink, default_connector, devfile_connector
+from nxtform.runtime.avoidance_stage import AvoidanceStage
+from nxtform.runtime.flight import Flight, FlightParts
+from nxtform.runtime.loop import FixedRateLoop, RealClock
+from nxtform.runtime.mission import check_robot_names
+from nxtform.runtime.pipeline import (
+    LinkSink,
+    LoopWatchdog,
+    TrackerPoseSource,
+    raise_priority,
+    realtime_thread,
+)
+from nxtform.runtime.report import RunRecorder, formation_summary, plot_trajectories, write_summary
+from nxtform.runtime.supervisor import Supervisor
+from nxtform.runtime.telemetry import TelemetryWriter
+from nxtform.vision.calibration import CameraCalibration
+from nxtform.vision.camera import FrameSource
+from nxtform.vision.tracker import Tracker
+
+ENV_WORLD = "NXTFORM_WORLD"
+ENV_CAMERA_INDEX = "NXTFORM_CAMERA_INDEX"
+# The brick-side lease: a robot whose host falls silent coasts after about this long. Shorter
+# than the 0.5 s the safety case asks for, leaving room for the last command's age (up to a
+# tick, plus 31 ms on the link) and for motors slower than the lease's nominal model: near the
+# deadband a motor may cover the lease's degrees in 1.5 x its time (power 12 with a deadband of
+# 9.5 instead of 8). The floor of the tacho limit is lowered from 10 to 4 degrees for the same
+# reason. Measured on the mock after SIGKILL, robots turning at low power: every motor stopped
+# 0.39-0.48 s after the kill with 0.3 s and a 10-degree floor, 0.30-0.35 s with these.
+LEASE_S = 0.25
+LEASE_MODEL = LeaseModel(min_deg=4)
+CAMERA_SILENCE_S = 0.5
+LOOP_STALL_S = 0.5
+LINKS_UP_TIMEOUT_S = 10.0
+# Command hand-over -> motors, on hardware with the lease: 4 telegrams x 4 ms + 15 ms (bench_link).
+DEFAULT_COMMAND_LATENCY_S = 0.032
+# A tick waits at most this fraction of a period for a frame that is due (see _phase_to_camera).
+FRAME_WAIT = 0.4
+# OpenCV's thread pool on a 2-core machine shared with the camera costs more than it gives:
+# measured here, a full-frame detection takes 5.8 ms on one thread and 8.0 ms on two (and
+# 25-38 ms with the world process busy on the other core).
+CV_THREADS = 1
+
+
+class _RunEndedError(Exception):
+    """A run that cannot go on, with the status line and exit code to end it with."""
+
+    def __init__(self, status: str, code: int = 1) -> None:
+        super().__init__(status)
+        self.status, self.code = status, code
+
+
+class _TerminatedError(Exception):
+    """SIGTERM before the loop was running."""
+
+
+def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) -> int:
+    mission = _mission(a, formations)
+    arena, path = mission.arena, mission.path
+    a.formation, a.robots, a.duration = mission.formation, mission.robots, mission.duration_s
+    spec = formations[a.formation]
+    fleet = _dry_fleet(a) if a.dry_run else load_fleet(a.fleet)
+    check_robot_names(mission, fleet.names())
+    names = fleet.names()
+    n = len(names)
+    slots = spec.slots_for(n)
+    radius = np.array([r.radius_m for r in fleet.robots])
+    clearance = 2 * float(radius.max())
+    if n > 1 and min_slot_distance(slots) < clearance:
+        raise ConfigError(
+            f"formation {a.formation}: slots {min_slot_distance(slots):.2f} m apart, expected "
+            f"at least {clearance:.2f} m (two robot radii from {fleet.source})")
+    _warn_if_too_fast(path, slots, a.duration, a.formation)
+    if a.fast:
+        print("nxtform fly: --fast is not available on the whole loop (the world and its "
+              "bricks run in real time): flying in real time", file=sys.stderr)
+    if a.view is not None or a.video is not None:
+        print("nxtform fly: --view and --video are not built yet: ignored", file=sys.stderr)
+    world_events = [ev for ev in mission.events if ev.kind != "switch"]
+    if world_events:
+        print(f"nxtform fly: {len(world_events)} mission events that act on the world (lose, "
+              "restore, add_obstacle) are not acted out on the whole loop: ignored",
+              file=sys.stderr)
+    cv2.setNumThreads(CV_THREADS)
+    scheduling = raise_priority()  # before any thread is started: they inherit it
+    motors, motors_from = _motor_calibration(a.motors, names)
+    calib = CameraCalibration.load(a.camera)
+    out: Path = a.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+
+    from_env = os.environ.get(ENV_WORLD)
+    world_proc = info = None
+    if from_env or a.dry_run:
+        from hw_mock.process import WorldInfo, spawn_world
+
+        if from_env:
+            info = WorldInfo.load(from_env)
+        else:
+            world_proc, info = spawn_world(_world_args(a, n), out)
+
+    state: dict[str, Any] = {"loop": None, "silent": False}
+
+    def on_term(*_: object) -> None:
+        if state["loop"] is None:
+            raise _TerminatedError
+        state["loop"].stop()
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    frames: FrameSource | None = None
+    links: LinkSet | None = None
+    telemetry: TelemetryWriter | None = None
+    flight: Flight | None = None
+    source = sink = loop = watchdog = None
+    status, code, t_start = "failed before the loop started", 1, math.nan
+    try:
+        frames = _open_frames(info)
+        links = LinkSet([NxtLink(r, connect=_connector(r, info), lease_s=LEASE_S,
+                                 lease_model=LEASE_MODEL)
+                         for r in fleet.robots]).start()
+        fps = info.fps if info is not None else 30.0
+        source = TrackerPoseSource(frames, Tracker(fleet, calib), 1.0 / a.rate,
+                                   wait_s=FRAME_WAIT * min(1.0 / a.rate, 1.0 / fps))
+        sink = LinkSink(links, source)
+        _wait_links_up(links)
+        t_start, warm_ms = _phase_to_camera(source, 1.0 / a.rate)
+        controller = make_controller(a.controller)
+        cmd_latency = info.command_latency_s if info is not None else DEFAULT_COMMAND_LATENCY_S
+        parts = FlightParts(
+            supervisor=Supervisor(path, formations, a.formation, n, arena,
+                                  mission.corridor_formation, float(radius.max())),
+            controller=controller, bases=DriveBases.from_fleet(fleet), motors=motors,
+            source=source, sink=sink,
+            # from the tick's start to the motors: the tick's own work, then the link
+            link_latency_s=cmd_latency + (warm_ms + 1.0) / 1e3, truth=None,
+            avoidance=AvoidanceStage(radius, arena, getattr(controller, "k_theta", 3.0))
+            if a.avoidance else None,
+            events=tuple(ev for ev in mission.events if ev.kind == "switch"),
+        )
+        telemetry = TelemetryWriter(out / "telemetry.csv", names)
+        recorder = RunRecorder(names)
+        flight = Flight(parts, names, t_start, telemetry, recorder)
+        _warm_controller(parts, source, t_start)
+        clock = RealClock()
+        loop = FixedRateLoop(a.rate, clock)
+        watchdog = LoopWatchdog(links, loop.stop, LOOP_STALL_S)
+        fl, src, snk, wd = flight, source, sink, watchdog
+
+        def tick(t: float) -> bool:
+            # A frame waiting in the ring means this process was late, not the camera silent.
+            if src.silent_for(t) > CAMERA_SILENCE_S and not src.catch_up():
+                state["silent"] = True
+                snk.stop_all()
+                return False
+            keep = fl.tick(t)
+            wd.beat()
+            return keep
+
+        state["loop"] = loop
+        time.sleep(max(0.0, t_start - time.monotonic()))
+        with watchdog, _Progress(flight, clock, a.duration, a.quiet):
+            rt = realtime_thread()  # the loop thread only, once the others are started
+            scheduling = f"{scheduling}, loop {rt}" if rt else scheduling
+            loop.run(tick, a.duration)
+        if state["silent"]:
+            status = f"stopped: the camera gave no frame for {CAMERA_SILENCE_S:g} s"
+        elif watchdog.fired:
+            status = f"stopped: the loop did not tick for {LOOP_STALL_S:g} s"
+        elif loop.stop_requested:
+            status, code = "stopped by SIGTERM", 0
+        else:
+            status, code = "completed", 0
+    except _RunEndedError as end:
+        status, code = end.status, end.code
+    except _TerminatedError:
+        status, code = "stopped by SIGTERM", 0
+    except KeyboardInterrupt:
+        status = "interrupted"
+        raise
+    except BaseException as exc:
+        status = f"failed: {type(exc).__name__}: {exc}"
+        raise
+    finally:
+        if links is not None:
+            links.stop_all()  # first of all: every motor braked
+        signal.signal(signal.SIGTERM, previous)
+        if links is not None:
+            links.close_all()
+        if frames is not None:
+            frames.close()
+        if telemetry is not None:
+            telemetry.close()
+        summary = _summary(a, status, n, flight, loop, source, sink, links, telemetry, watchdog,
+                           motors_from, info, out, t_start)
+        summary["scheduling"] = scheduling
+        write_summary(out / "summary.json", summary)
+        if world_proc is not None:
+            from hw_mock.process import stop_world
+
+            stop_world(world_proc)
+    _print_summary(summary, out)
+    if code and status not in ("completed",):
+        print(f"nxtform fly: {status}", file=sys.stderr)
+    return code
+
+
+# ------------------------------------------------------------------------------ set-up
+
+
+def _motor_calibration(path: Path, names: list[str]) -> tuple[MotorCalibration, str]:
+    if path.exists():
+        return MotorCalibration.load(path, names), str(path)
+    print(f"nxtform fly: {path} not found: using nominal motor calibration (gain 11 deg/s per "
+          "power, deadband 8); run `nxtform calibrate motors` for better tracking",
+          file=sys.stderr)
+    return MotorCalibration.nominal(len(names)), "nominal"
+
+
+def _world_args(a: argparse.Namespace, n: int) -> list[str]:
+    """The world process's options for this mission (absolute paths: it may run elsewhere)."""
+    p = a.path if not Path(a.path).exists() else str(Path(a.path).resolve())
+    return ["--fleet", str(a.fleet.resolve()), "--robots", str(n), "--seed", str(a.seed),
+            "--camera", str(a.camera.resolve()), "--arena", str(a.arena.resolve()),
+            "--formations", str(a.formations.resolve()), "--formation", a.formation,
+            "--path", p]
+
+
+def _open_frames(info: Any) -> FrameSource:
+    if info is not None:
+        from nxtform.vision.frame_bus import FrameBusReader
+
+        return FrameBusReader(info.shm)
+    from nxtform.vision.camera import DeviceSettings, DeviceSource
+
+    return DeviceSource(DeviceSettings(index=int(os.environ.get(ENV_CAMERA_INDEX, "0"))))
+
+
+def _connector(robot: RobotConfig, info: Any) -> Connector:
+    """mock:<name> bricks resolve to the running world's ptys; others as the fleet file says."""
+    if robot.brick.kind != "mock" or info is None:
+        return default_connector(robot)
+    path = info.bricks.get(robot.brick.address)
+    if path is None:
+        raise ConfigError(f"robot {robot.name}: the running world has no brick "
+                          f"mock:{robot.brick.address} (it has {', '.join(info.bricks)})")
+    return devfile_connector(path)
+
+
+def _wait_links_up(links: LinkSet) -> None:
+    t_end = time.monotonic() + LINKS_UP_TIMEOUT_S
+    while time.monotonic() < t_end:
+        if links.up_mask().all():
+            return
+        time.sleep(0.02)
+    down = [f"{link.name} ({link.last_error or link.state})" for link in links if not link.up]
+    raise _RunEndedError(f"failed: bricks not reachable within {LINKS_UP_TIMEOUT_S:g} s: "
+                    + ", ".join(down))
+
+
+def _phase_to_camera(source: TrackerPoseSource, period: float) -> tuple[float, float]:
+    """Track a few frames (warming the tracker), measure when frames arrive after their capture
+    time, and pick the loop's start just before the next arrival. Returns (start, track ms)."""
+    if source.prime(5.0) is None:
+        raise _RunEndedError("failed: the camera gave no frame within 5 s")
+    lags, caps = [], []
+    for _ in range(8):
+        frame = source.frames.read(1.0)
+        if frame is None:
+            raise _RunEndedError("failed: the camera stopped giving frames while starting")
+        lags.append(time.monotonic() - frame.t_capture)
+        caps.append(frame.t_capture)
+        source._use(frame)
+    seen = source.last.seen if source.last is not None else np.zeros(0, bool)
+    if not np.all(seen):
+        missing = [r.name for r, s in zip(source.tracker.fleet.robots, seen, strict=True)
+                   if not s]
+        print(f"nxtform fly: not in view of the camera: {', '.join(missing)} (they stay stopped "
+              "until seen)", file=sys.stderr)
+    cam_period = float(np.median(np.diff(caps))) if len(caps) > 1 else period
+    source.camera_period_s = cam_period
+    source.arrival_lag_s = float(np.percentile(lags, 25))
+    # A little before the usual arrival: the tick's read then takes the frame the moment it is
+    # there (its wait is bounded), rather than the frame waiting for the tick.
+    start = caps[-1] + float(np.percentile(lags, 25)) - 0.001
+    while start < time.monotonic() + 0.05:
+        start += cam_period
+    return start, float(np.median(source.track_ms[-8:]))
+
+
+def _warm_controller(parts: FlightParts, source: TrackerPoseSource, t0: float) -> None:
+    """One throw-away control computation, so the first tick pays no first-call costs."""
+    if source.last is not None:
+        parts.controller.compute(source.last.poses.copy(), parts.supervisor.references(0.0))
+
+
+# ------------------------------------------------------------------------------ summary
+
+
+def _summary(a: argparse.Namespace, status: str, n: int, flight: Flight | None, loop: Any,
+             source: TrackerPoseSource | None, sink: LinkSink | None, links: LinkSet | None,
+             telemetry: TelemetryWriter | None, watchdog: LoopWatchdog | None,
+             motors_from: str, info: Any, out: Path, t_start: float) -> dict[str, Any]:
+    s: dict[str, Any] = {
+        "status": status, "formation": a.formation, "controller": a.controller,
+        "path": a.path, "robots": n, "seed": a.seed, "mode": "realtime",
+        "sim": "full" if info is not None else "hardware", "duration_s": a.duration,
+        "motors": motors_from, "lease_s": LEASE_S,
+        "world_pid": getattr(info, "pid", None), "world_shm": getattr(info, "shm", None),
+        "formation_rms_m": None, "formation_max_m": None, "settle_time_s": None,
+        "collisions": None, "min_pair_distance_m": None, "deadline_misses": None,
+    }
+    rec = flight.recorder if flight is not None else None
+    metric_rec, world = rec, None
+    if info is not None and rec is not None and rec.t:
+        try:
+            metric_rec, world = _truth_recorder(rec, info, out, t_start)
+        except Exception as exc:  # the figures are a convenience; never lose the summary for it
+            print(f"nxtform fly: no ground truth from the world: {exc}", file=sys.stderr)
+    if metric_rec is not None and metric_rec.t:
+        s.update(formation_summary(metric_rec))
+        s["metrics_from"] = "world truth" if world is not None else "tracker estimates"
+    if world is not None:
+        s["collisions"] = world.get("collisions")
+        s["min_pair_distance_m"] = world.get("min_pair_distance_m")
+        s["world"] = world
+    if loop is not None:
+        s.update(loop.stats.summary(skip_first=min(30, loop.stats.ticks // 10)))
+        s["skipped_slots"] = loop.stats.skipped_slots
+        s.update(_miss_figures(loop.stats))
+    if sink is not None:
+        s["latency_p50_ms"] = _pct(sink.latency_s, 50)
+        s["latency_p99_ms"] = _pct(sink.latency_s, 99)
+    if flight is not None:
+        s["link_latency_s"] = flight.p.link_latency_s
+        s["frame_age_at_tick_p50_ms"] = _pct(flight.recorder.latency_s, 50) if rec else None
+    if source is not None:
+        s["camera"] = {
+            "frames_used": source.frames_used, "stale_ticks": source.stale_reads,
+            "unseen_robot_ticks": source.unseen_robot_ticks,
+            "track_p50_ms": float(np.median(source.track_ms)) if source.track_ms else None,
+            "track_p99_ms": (float(np.percentile(source.track_ms, 99))
+                             if source.track_ms else None),
+            "torn_frames": getattr(source.frames, "torn", None),
+        }
+    if watchdog is not None:
+        s["watchdog_fired"] = watchdog.fired
+    if links is not None:
+        s["links"] = links.stats()
+    if telemetry is not None:
+        s["telemetry_rows"] = telemetry.rows_written
+        s["telemetry_dropped"] = telemetry.dropped
+    if metric_rec is not None and metric_rec.t:
+        try:
+            plot_trajectories(metric_rec, out / "trajectories.png",
+                              f"{a.formation}, {n} robots, {a.path}, {a.controller}, whole loop")
+        except Exception as exc:
+            print(f"nxtform fly: could not draw trajectories.png: {exc}", file=sys.stderr)
+    return s
+
+
+STARTUP_TICKS = 30
+
+
+def _miss_figures(st: Any) -> dict[str, Any]:
+    """Deadline misses after the first second (a tick misses when its start's lateness plus
+    its duration runs past the next deadline), and the slowest ticks with their index."""
+    d = np.asarray(st.durations_s)
+    late = np.asarray(st.lateness_s[: len(d)])
+    over = late + d > st.period_s
+    slow = np.argsort(d)[::-1][:5]
+    return {
+        "deadline_misses_after_startup": int(over[STARTUP_TICKS:].sum()),
+        "slowest_ticks_ms": {int(k): round(float(d[k]) * 1e3, 2) for k in slow},
+    }
+
+
+def _truth_recorder(rec: RunRecorder, info: Any, out: Path, t_start: float
+                    ) -> tuple[RunRecorder, dict[str, Any]]:
+    """The run's recorder with the world's true poses (interpolated to the tick times) in place
+    of the tracker's, and the world's own figures for the run's time window."""
+    from hw_mock.process import world_request
+
+    t_abs = t_start + np.asarray(rec.t)
+    world = world_request(info, {"cmd": "truth", "t_from": float(t_abs[0]) - 0.05,
+                                 "t_to": float(t_abs[-1]) + 0.05, "out": str(out.resolve())},
+                          timeout_s=10.0)
+    ts, poses = read_truth(out / "truth.csv", rec.names)
+    truth = interpolate_poses(ts, poses, t_abs)
+    out_rec = RunRecorder(rec.names)
+    out_rec.t = list(rec.t)
+    out_rec.poses = list(truth)
+    out_rec.slots, out_rec.target = rec.slots, rec.target
+    out_rec.active, out_rec.saturation = rec.active, rec.saturation
+    out_rec.latency_s = rec.latency_s
+    return out_rec, world
+
+
+def read_truth(path: Path, names: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """truth.csv (t, robot, x, y, theta) -> times (T,) and poses (T, N, 3) in `names` order."""
+    index = {name: i for i, name in enumerate(names)}
+    rows: dict[float, np.ndarray] = {}
+    for line in path.read_text(encoding="utf-8").splitlines()[1:]:
+        t, robot, x, y, th = line.split(",")
+        if robot in index:
+            row = rows.setdefault(float(t), np.full((len(names), 3), np.nan))
+            row[index[robot]] = (float(x), float(y), float(th))
+    ts = np.array(sorted(rows))
+    if len(ts) < 2:
+        raise ValueError(f"{path}: fewer than 2 samples")
+    return ts, np.stack([rows[t] for t in ts])
+
+
+def interpolate_poses(ts: np.ndarray, poses: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Poses (len(q), N, 3) at times q, linear in x, y and in the unwrapped heading."""
+    out = np.empty((len(q), poses.shape[1], 3))
+    for i in range(poses.shape[1]):
+        out[:, i, 0] = np.interp(q, ts, poses[:, i, 0])
+        out[:, i, 1] = np.interp(q, ts, poses[:, i, 1])
+        th = np.interp(q, ts, np.unwrap(poses[:, i, 2]))
+        out[:, i, 2] = (th + np.pi) % (2 * np.pi) - np.pi
+    return out
+
+
+__all__ = ["interpolate_poses", "read_truth", "run_whole_loop"]
