@@ -1,7 +1,8 @@
-"""`nxtform calibrate`: camera intrinsics from ChArUco views, the camera's pose over the floor.
+"""`nxtform calibrate`: camera intrinsics from ChArUco views, the camera's pose over the floor,
+and each robot's motors (gain and deadband) from a sweep of powers watched by the camera.
 
-Each calibration target is one sub-subcommand registered from TARGETS; to add one (e.g.
-`motors`), write a `register_<name>(sub)` that adds a parser with `func` and append it.
+Each calibration target is one sub-subcommand registered from TARGETS; to add one, write a
+`register_<name>(sub)` that adds a parser with `func` and append it (as `motors` is).
 """
 
 from __future__ import annotations
@@ -14,7 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from nxtform.cli import UsageError
-from nxtform.config import load_arena
+from nxtform.config import ConfigError, FleetConfig, load_arena, load_fleet
+from nxtform.drive.diffdrive import MotorCalibration
+from nxtform.drive.motor_sweep import SweepPlan
 from nxtform.vision.calibration import CameraCalibration, default_camera
 from nxtform.vision.camera import frames_of, open_source
 
@@ -54,13 +57,44 @@ def register_floor(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_floor)
 
 
+def register_motors(sub: argparse._SubParsersAction) -> None:
+    """`calibrate motors`: gain and deadband of both motors of every robot."""
+    p = sub.add_parser(
+        "motors", help="motor gain and deadband of every robot, measured with the camera",
+        description="Drives all robots at once through held powers (ahead and back, turns in "
+        "place), measures their motion with the camera and fits per motor wheel speed = gain * "
+        "(|power| - deadband). Place the robots in view, 0.5 m apart, with about 0.6 m free "
+        "ahead of each (at the default top power 70). Writes --out (entries of other robots in "
+        "it are kept) and a PNG beside it.")
+    p.add_argument("--dry-run", action="store_true",
+                   help="hw_mock in process: seeded world, mock bricks, synthetic camera")
+    p.add_argument("--fleet", default="configs/fleet.yaml")
+    p.add_argument("--arena", default="configs/arena.yaml")
+    p.add_argument("--camera", default="calibration/camera.yaml", help="camera calibration")
+    p.add_argument("--camera-index", type=int, default=0, help="camera device (not --dry-run)")
+    p.add_argument("--robots", default=None,
+                   help="comma-separated robot names to calibrate (default: the whole fleet)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the dry run's world")
+    p.add_argument("--out", "--output", dest="out", default="calibration/motors.yaml",
+                   help="calibration to write; the plot goes beside it as .png")
+    p.add_argument("--powers", default=",".join(str(x) for x in SweepPlan().powers),
+                   help="comma-separated power levels 1..100, spanning the deadband")
+    p.add_argument("--hold", type=float, default=SweepPlan().hold_s,
+                   help="seconds each command is held")
+    p.add_argument("--settle", type=float, default=SweepPlan().settle_s,
+                   help="seconds not measured at the start of each command")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=run_motors)
+
+
 TARGETS: list[Callable[[argparse._SubParsersAction], None]] = [register_intrinsics,
-                                                               register_floor]
+                                                               register_floor, register_motors]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `calibrate` with one sub-subcommand per target."""
-    p = subparsers.add_parser("calibrate", help="calibrate the camera (intrinsics, floor)",
+    p = subparsers.add_parser("calibrate",
+                              help="calibrate the camera (intrinsics, floor) and the motors",
                               description=__doc__)
     sub = p.add_subparsers(dest="target", metavar="TARGET", required=True)
     for add in TARGETS:
@@ -147,4 +181,146 @@ def run_floor(args: argparse.Namespace) -> int:
     intr.with_pose(res.rvec, res.tvec, res.rms_px).save(out)
     centre = intr.with_pose(res.rvec, res.tvec).centre
     print(f"camera at ({centre[0]:.3f}, {centre[1]:.3f}, {centre[2]:.3f}) m; wrote {out}")
+    return 0
+
+
+MOTORS_HEADER = """\
+# Motor calibration, per robot and motor: wheel speed (deg/s) = gain_dps_per_power *
+# (|power| - deadband_power) above the deadband. `nxtform calibrate motors` rewrites this file
+# (it keeps the entries of robots it did not calibrate); see docs/calibration.md.
+"""
+
+
+def _plan(args: argparse.Namespace) -> SweepPlan:
+    try:
+        powers = tuple(int(x) for x in str(args.powers).split(",") if x.strip())
+    except ValueError:
+        raise UsageError(f"--powers: expected whole numbers 1..100 separated by commas, got "
+                         f"{args.powers!r}") from None
+    try:
+        return SweepPlan(powers, args.hold, args.settle)
+    except ValueError as exc:
+        raise UsageError(f"--powers/--hold/--settle: {exc}") from None
+
+
+def _select(fleet: FleetConfig, robots: str | None) -> FleetConfig:
+    """The robots named by --robots (all when None), in the order given."""
+    if robots is None:
+        return fleet
+    names = [x.strip() for x in robots.split(",") if x.strip()]
+    unknown = [x for x in names if x not in fleet.names()]
+    if unknown or not names:
+        raise UsageError(f"--robots: unknown robot {', '.join(unknown) or repr(robots)} "
+                         f"(the fleet {fleet.source} has {', '.join(fleet.names())})")
+    if len(set(names)) != len(names):
+        raise UsageError(f"--robots: a robot is named twice in {robots!r}")
+    return FleetConfig(tuple(fleet.by_name(x) for x in names), fleet.source)
+
+
+def write_motors(out: Path, names: list[str], cal: MotorCalibration) -> list[str]:
+    """Write the calibration of `names` to `out`, keeping its other robots' entries (if it
+    reads); returns the names kept. Written to a temporary file first, then moved in place."""
+    import os
+
+    import yaml
+
+    kept: list[str] = []
+    gain, dead = cal.gain_dps_per_power, cal.deadband_power
+    if out.exists():
+        try:
+            raw = yaml.safe_load(out.read_text(encoding="utf-8")) or {}
+            others = [k for k in (raw.get("motors") or {}) if k not in names]
+            if others:
+                old = MotorCalibration.load(out, others)
+                gain = np.vstack([old.gain_dps_per_power, gain])
+                dead = np.vstack([old.deadband_power, dead])
+                kept = others
+        except (ConfigError, yaml.YAMLError, AttributeError, OSError) as exc:
+            print(f"nxtform calibrate motors: {out}: other robots' entries not kept: {exc}",
+                  file=sys.stderr)
+            kept = []
+            gain, dead = cal.gain_dps_per_power, cal.deadband_power
+    tmp = out.with_name(out.name + ".tmp")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        MotorCalibration(gain, dead).save(tmp, kept + names)
+        tmp.write_text(MOTORS_HEADER + tmp.read_text(encoding="utf-8"), encoding="utf-8")
+        os.replace(tmp, out)
+    except OSError as exc:
+        raise UsageError(f"{out}: cannot write ({exc.strerror or exc})") from None
+    return kept
+
+
+def _hidden_report(names: list[str], cal: MotorCalibration, world: object) -> str:
+    """Fitted against the dry run's hidden parameters, per motor, with the worst errors."""
+    hidden = world.hidden  # type: ignore[attr-defined]
+    g_true, d_true = hidden.gain_dps_per_power, hidden.deadband_power
+    g_err = cal.gain_dps_per_power / g_true - 1
+    d_err = cal.deadband_power - d_true
+    lines = ["dry run: fitted vs hidden (hw_mock world)"]
+    for i, name in enumerate(names):
+        for j, side in enumerate(("left", "right")):
+            lines.append(
+                f"  {name:8} {side:5} gain {cal.gain_dps_per_power[i, j]:7.3f} vs "
+                f"{g_true[i, j]:7.3f} ({100 * g_err[i, j]:+5.2f} %)   deadband "
+                f"{cal.deadband_power[i, j]:6.2f} vs {d_true[i, j]:6.2f} ({d_err[i, j]:+5.2f})")
+    d_rel = 100 * np.nanmax(np.abs(d_err) / np.where(d_true > 0, d_true, np.nan), initial=0)
+    lines.append(f"  worst: gain {100 * np.abs(g_err).max():.2f} %, deadband "
+                 f"{np.abs(d_err).max():.2f} power units ({d_rel:.1f} %)")
+    return "\n".join(lines)
+
+
+def run_motors(args: argparse.Namespace) -> int:
+    """Sweep, measure, fit, write the YAML and the plot; 1 when the sweep or a fit fails."""
+    from nxtform.drive.motor_fit import FitError, fit_fleet, plot_fits
+    from nxtform.drive.motor_sweep import (
+        CalibrationError,
+        dry_run_rig,
+        hardware_rig,
+        measure,
+        run_sweep,
+    )
+
+    plan = _plan(args)
+    fleet = _select(load_fleet(args.fleet), args.robots)
+    arena = load_arena(args.arena)
+    calib = CameraCalibration.load(args.camera)
+    out = Path(args.out)
+    names = fleet.names()
+    try:  # before the sweep, not after it
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot create its folder ({exc.strerror})") from None
+
+    def say(line: str) -> None:
+        if not args.quiet:
+            print(line, file=sys.stderr)
+
+    try:
+        if args.dry_run:
+            rig_cm = dry_run_rig(fleet, arena, calib, plan, args.seed)
+        else:
+            rig_cm = hardware_rig(fleet, calib, plan, args.camera_index)
+        with rig_cm as rig:
+            say(f"calibrating motors of {', '.join(names)}: powers {list(plan.powers)}, "
+                f"{plan.duration_s:.0f} s" + (f" (dry run, seed {args.seed})" if args.dry_run
+                                              else ""))
+            data = run_sweep(rig.links, rig.source, rig.tracker, plan, arena, progress=say)
+            world = rig.world
+        result = fit_fleet(measure(data, fleet))
+    except (CalibrationError, FitError) as exc:
+        print(f"nxtform calibrate motors: failed: {exc}", file=sys.stderr)
+        return 1
+    cal = result.calibration()
+    print(result.report())
+    if world is not None:
+        print(_hidden_report(names, cal, world))
+    kept = write_motors(out, names, cal)
+    plot = out.with_suffix(".png")
+    try:
+        plot_fits(result, plot, "motor calibration" + (f" (dry run, seed {args.seed})"
+                                                       if args.dry_run else ""))
+    except Exception as exc:  # the plot is a convenience; the calibration is written
+        print(f"nxtform calibrate motors: could not draw {plot}: {exc}", file=sys.stderr)
+    print(f"wrote {out}" + (f" (kept {', '.join(kept)})" if kept else "") + f" and {plot}")
     return 0
