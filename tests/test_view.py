@@ -25,6 +25,7 @@ from nxtform.runtime.view import (
     VideoSink,
     VideoSinkError,
     ViewAnnotator,
+    ViewFeeder,
 )
 from nxtform.vision.calibration import default_camera
 
@@ -259,3 +260,28 @@ def test_video_sink_errors_name_the_file(tmp_path: Path) -> None:
     if Path("/proc/self").is_dir():  # a folder not even root can write: OpenCV refuses
         with pytest.raises(VideoSinkError, match=f"{proc}: OpenCV cannot open a video writer"):
             VideoSink(proc, 10, (64, 64))
+
+
+def test_view_feeder_annotates_off_the_caller_thread_and_writes_video(
+    frame: np.ndarray, tmp_path: Path
+) -> None:
+    w, h = CALIB.image_size
+    video = VideoSink(tmp_path / "view.avi", 15.0, (w, h))
+    feeder = ViewFeeder(ViewAnnotator(CALIB, FLEET.names(), HEIGHTS), None, video,
+                        max_fps=100.0).start()
+    try:
+        for k in range(5):
+            feeder.offer(frame, POSES, SEEN, SLOTS, (1.0 + 0.1 * k, 2.6), np.full(3, 0.01),
+                         k / 30, "wedge")
+            deadline = time.monotonic() + TIMEOUT
+            while feeder.drawn <= k and time.monotonic() < deadline:
+                time.sleep(0.01)
+    finally:
+        feeder.close()
+    assert feeder.drawn == 5 and feeder.errors == 0
+    cap = cv2.VideoCapture(str(tmp_path / "view.avi"))
+    count = 0
+    while cap.read()[0]:
+        count += 1
+    cap.release()
+    assert count == 5

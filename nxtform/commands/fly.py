@@ -63,10 +63,11 @@ def register(sub: Any) -> None:
     p.add_argument("--no-avoidance", dest="avoidance", action="store_false",
                    help="fly the bare law: no obstacle field, no safety filter")
     p.add_argument(
-        "--sim", choices=("direct", "full"), default="direct",
-        help="dry run: 'direct' reads true poses with noise and delay and sets motor power in "
-             "process; 'full' runs hw_mock as its own process (camera frames, mock bricks on "
-             "ptys) and the whole camera-to-brick pipeline",
+        "--sim", choices=("direct", "full"), default=None,
+        help="dry run: 'full' (the default in real time) runs hw_mock as its own process "
+             "(camera frames, mock bricks on ptys) and the whole camera-to-brick pipeline; "
+             "'direct' (the default with --fast: simulated time) reads true poses with noise "
+             "and delay and sets motor power in process",
     )
     p.add_argument("--camera", type=Path, default=Path("calibration/camera.yaml"))
     p.add_argument("--motors", type=Path, default=Path("calibration/motors.yaml"))
@@ -177,6 +178,8 @@ def run(a: argparse.Namespace) -> int:
             f"--formation: expected one of {', '.join(formations)} (from {a.formations}), "
             f"got {a.formation!r}"
         )
+    if a.sim is None:
+        a.sim = "direct" if a.fast else "full"
     if not a.dry_run or a.sim == "full":
         try:
             from nxtform.runtime.whole_loop import run_whole_loop
@@ -270,6 +273,7 @@ def run(a: argparse.Namespace) -> int:
             "robots": n,
             "seed": a.seed,
             "mode": "fast" if a.fast else "realtime",
+            "sim": "direct",
             "duration_s": a.duration,
             **formation_summary(recorder),
             "min_pair_distance_m": world.min_pair_distance if n > 1 else None,

@@ -57,6 +57,7 @@ class TrackerPoseSource:
         self.t_capture = -math.inf  # capture time of the newest frame used
         self.t_received = -math.inf  # when it was taken from the camera (monotonic)
         self.frames_used = 0
+        self.last_image: object | None = None  # the newest frame used, for the live view
         self.stale_reads = 0  # ticks that found no new frame and reused the last one
         self.unseen_robot_ticks = 0  # robot-ticks with a robot not valid (stopped)
         self.track_ms: list[float] = []
@@ -72,6 +73,7 @@ class TrackerPoseSource:
     def _use(self, frame: object) -> None:
         w0 = time.perf_counter()
         self.last = self.tracker.update(frame.image, frame.t_capture)  # type: ignore[attr-defined]
+        self.last_image = frame.image  # type: ignore[attr-defined]
         self.track_ms.append((time.perf_counter() - w0) * 1e3)
         self.t_capture = frame.t_capture  # type: ignore[attr-defined]
         self.t_received = self.clock()

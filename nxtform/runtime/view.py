@@ -652,3 +652,85 @@ class VideoSink:
                  tb: TracebackType | None) -> None:
         """Close."""
         self.close()
+
+
+class ViewFeeder:
+    """Annotates and publishes the live view on its own thread, from a one-slot mailbox.
+
+    The loop thread calls `offer(...)` with references to what it already has (the frame and a
+    few small arrays); the newest offer wins, so annotation (a few ms) and JPEG or video
+    encoding never run on the loop thread and never hold it up. `max_fps` caps the work.
+    """
+
+    def __init__(
+        self,
+        annotator: ViewAnnotator,
+        server: MjpegServer | None = None,
+        video: VideoSink | None = None,
+        max_fps: float = 15.0,
+        trail: int = 300,
+    ) -> None:
+        self.annotator = annotator
+        self.server = server
+        self.video = video
+        self.period = 1.0 / max_fps
+        self._trail: list[tuple[float, float]] = []
+        self._trail_len = trail
+        self._slot: tuple[object, ...] | None = None
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self.drawn = 0
+        self.errors = 0
+        self._thread = threading.Thread(target=self._run, name="view", daemon=True)
+
+    def start(self) -> ViewFeeder:
+        self._thread.start()
+        return self
+
+    def offer(self, image: Array, poses: Array, seen: Array, slots: Array,
+              target_xy: tuple[float, float], errors_m: Array, t: float, status: str) -> None:
+        """Hand over the newest state (never blocks; an unread older offer is replaced)."""
+        with self._lock:
+            self._slot = (image, poses.copy(), seen.copy(), slots.copy(), target_xy,
+                          errors_m.copy(), t, status)
+        self._wake.set()
+
+    def _run(self) -> None:
+        next_t = 0.0
+        while not self._stop.is_set():
+            if not self._wake.wait(0.5):
+                continue
+            self._wake.clear()
+            now = time.monotonic()
+            if now < next_t:
+                self._stop.wait(next_t - now)
+            with self._lock:
+                item, self._slot = self._slot, None
+            if item is None:
+                continue
+            next_t = time.monotonic() + self.period
+            image, poses, seen, slots, target, errors, t, status = item
+            self._trail.append(target)  # type: ignore[arg-type]
+            del self._trail[: -self._trail_len]
+            try:
+                frame = self.annotator.draw(image, poses, seen, slots,  # type: ignore[arg-type]
+                                            np.asarray(self._trail), errors, t, status)
+                if self.server is not None:
+                    self.server.publish(frame)
+                if self.video is not None:
+                    self.video.write(frame)
+                self.drawn += 1
+            except Exception:  # a bad frame must not end the view, nor the flight
+                self.errors += 1
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Stop the thread, then the server and the video (each bounded in time)."""
+        self._stop.set()
+        self._wake.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+        if self.server is not None:
+            self.server.close()
+        if self.video is not None:
+            self.video.close(timeout)

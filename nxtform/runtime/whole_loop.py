@@ -58,6 +58,7 @@ from nxtform.runtime.pipeline import (
 from nxtform.runtime.report import RunRecorder, formation_summary, plot_trajectories, write_summary
 from nxtform.runtime.supervisor import Supervisor
 from nxtform.runtime.telemetry import TelemetryWriter
+from nxtform.runtime.view import MjpegServer, VideoSink, ViewAnnotator, ViewFeeder
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.camera import FrameSource
 from nxtform.vision.tracker import Tracker
@@ -118,8 +119,6 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
     if a.fast:
         print("nxtform fly: --fast is not available on the whole loop (the world and its "
               "bricks run in real time): flying in real time", file=sys.stderr)
-    if a.view is not None or a.video is not None:
-        print("nxtform fly: --view and --video are not built yet: ignored", file=sys.stderr)
     world_events = [ev for ev in mission.events if ev.kind != "switch"]
     if world_events:
         print(f"nxtform fly: {len(world_events)} mission events that act on the world (lose, "
@@ -155,6 +154,7 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
     telemetry: TelemetryWriter | None = None
     flight: Flight | None = None
     source = sink = loop = watchdog = None
+    view: ViewFeeder | None = None
     status, code, t_start = "failed before the loop started", 1, math.nan
     try:
         frames = _open_frames(info)
@@ -184,6 +184,7 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
         recorder = RunRecorder(names)
         flight = Flight(parts, names, t_start, telemetry, recorder)
         _warm_controller(parts, source, t_start)
+        view = _open_view(a, calib, fleet)
         clock = RealClock()
         loop = FixedRateLoop(a.rate, clock)
         watchdog = LoopWatchdog(links, loop.stop, LOOP_STALL_S)
@@ -197,6 +198,12 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
                 return False
             keep = fl.tick(t)
             wd.beat()
+            if view is not None and src.last_image is not None and src.last is not None:
+                rel = t - fl.t0
+                tgt = parts.supervisor.target(rel)
+                view.offer(src.last_image, fl.last_seen, src.last.seen,
+                           parts.supervisor.references(rel)[:, :2], (tgt.x, tgt.y),
+                           fl.last_error, rel, parts.supervisor.current)
             return keep
 
         state["loop"] = loop
@@ -229,6 +236,8 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
         signal.signal(signal.SIGTERM, previous)
         if links is not None:
             links.close_all()
+        if view is not None:
+            view.close()
         if frames is not None:
             frames.close()
         if telemetry is not None:
@@ -248,6 +257,19 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
 
 
 # ------------------------------------------------------------------------------ set-up
+
+
+def _open_view(a: argparse.Namespace, calib: CameraCalibration, fleet: Any) -> ViewFeeder | None:
+    """The live view (`--view PORT`: MJPEG on 127.0.0.1, `--video FILE`), or None."""
+    if a.view is None and a.video is None:
+        return None
+    heights = np.array([r.marker_height_m for r in fleet.robots])
+    annotator = ViewAnnotator(calib, fleet.names(), heights)
+    server = MjpegServer(port=a.view).start() if a.view is not None else None
+    video = VideoSink(a.video, 15.0, tuple(calib.image_size)) if a.video is not None else None
+    if server is not None:
+        print(f"nxtform fly: live view at {server.url}", file=sys.stderr)
+    return ViewFeeder(annotator, server, video).start()
 
 
 def _motor_calibration(path: Path, names: list[str]) -> tuple[MotorCalibration, str]:
