@@ -346,3 +346,33 @@ def test_a_socket_without_fd_uses_blocking_heartbeats(fleet):
             assert link.stats()["lease_supported"] is True
         finally:
             link.close()
+
+
+@pytest.mark.slow
+def test_lease_is_extended_between_anchors_and_the_motor_never_coasts(farm, fleet):
+    # Between anchors (every 0.2 s) a command is SETOUTPUTSTATE alone: the limit adds to the
+    # running target, so the motor keeps running where reset + limit on every command made it
+    # reach a zeroed target and coast between the two telegrams.
+    link = link_for(farm, fleet.robots[0], heartbeat_s=60.0, lease_s=0.5)
+    server = farm.server("r1")
+    brick = server.brick
+    world = farm.world
+    try:
+        link.command(60, 60)
+        assert wait_for(lambda: brick.ports[1].running)
+        n0 = len(server.applied_log())
+        idle_seen = 0
+        for _ in range(50):
+            link.command(60, 60)
+            time.sleep(0.02)
+            world.advance_to(time.monotonic())
+            idle_seen += int(world.power[0, LEFT] == 0.0 or world.power[0, RIGHT] == 0.0)
+        log = server.applied_log()[n0:]
+        resets = sum(a.opcode == 0x21 for a in log)
+        limits = [a.tacho_limit for a in log if a.opcode == 0x04]
+        assert len(limits) >= 80  # two motors, nearly every command applied
+        assert resets <= 2 * (1.0 / 0.2 + 2)  # anchors only, not one per command
+        assert min(limits) >= 1  # never 0, which would mean "run forever"
+        assert idle_seen == 0
+    finally:
+        link.close()

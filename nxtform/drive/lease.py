@@ -1,9 +1,14 @@
-"""The brick-side dead man: a tacho-limit lease renewed with every command (NXT_FACTS.md).
+"""The brick-side dead man: a tacho-limit lease kept ahead of every motor (NXT_FACTS.md).
 
 UPDATE_RESET_COUNT (0x21) zeroes a motor's TachoCount and its tacho-limit target; a
 SETOUTPUTSTATE with limit L right after it leaves the motor L degrees to run from where it is. L is
 the distance the commanded power is expected to cover in `lease_s`, so a motor whose host falls
-silent coasts to a stop about `lease_s` later. nxt-python 3.5.1 knows the opcode
+silent coasts to a stop about `lease_s` later. Between two such anchors a command only extends
+the lease: a non-zero limit *adds* to the running target, so SETOUTPUTSTATE alone with the
+degrees expected since the previous command keeps the target `lease_s` ahead. Anchoring on
+every command would cost two telegrams per motor and, since the two land in different
+milliseconds over Bluetooth, a few ms of coasting each time (the motor reaches its zeroed target).
+nxt-python 3.5.1 knows the opcode
 (`Opcode.DIRECT_UPDATE_RESET_COUNT`) but has no Brick method for it: the telegram is built here
 and sent through the brick's own `_cmd` / `_cmd_noreply` (private API; nxt-python is pinned).
 """
@@ -32,6 +37,12 @@ class LeaseModel:
         """Tacho limit for one command: expected degrees in `lease_s`, at least `min_deg`."""
         speed = self.dps_per_power * max(abs(power) - self.deadband_power, 0.0)
         return int(min(self.max_deg, max(self.min_deg, round(speed * lease_s))))
+
+    def extension(self, power: int, dt_s: float) -> int:
+        """Degrees to add to a running lease for `dt_s` more of `power` (at least 1: a limit of
+        0 would mean "run forever")."""
+        speed = self.dps_per_power * max(abs(power) - self.deadband_power, 0.0)
+        return int(min(self.max_deg, max(1, round(speed * dt_s))))
 
 
 def reset_count_telegram(port: int, reply: bool) -> Telegram:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import select
 import struct
@@ -51,6 +52,9 @@ logging.getLogger("nxt").addHandler(logging.NullHandler())
 IDLE, CONNECTING, UP, DOWN, CLOSED = "idle", "connecting", "up", "down", "closed"
 # While commands flow, a due heartbeat waits this long for one to carry it.
 RIDE_WINDOW_S = 0.1
+# How often a lease is anchored again with UPDATE_RESET_COUNT (and at every change of direction):
+# between anchors the target can drift from the motor by the speed model's error over this time.
+ANCHOR_PERIOD_S = 0.2
 # What a broken link raises inside nxt-python: a closed pty (OSError/EIO), a short read
 # (struct.error), a reply that does not decode (ProtocolError, ValueError from an enum).
 LINK_ERRORS: tuple[type[BaseException], ...] = (
@@ -182,6 +186,10 @@ class NxtLink:
         self._ever_up = False
         self._next_beat = 0.0
         self._t_last_cmd = -1e9
+        self._anchored_at = [-math.inf, -math.inf]  # per motor: last UPDATE_RESET_COUNT
+        self._anchor_sign = [0, 0]
+        self._extended_at = [-math.inf, -math.inf]
+        self._anchored_session: object | None = None  # a new session anchors first
         self._next_battery = 0.0
         # statistics
         self.sent = 0
@@ -448,17 +456,32 @@ class NxtLink:
         # UPDATE_RESET_COUNT asks for a reply, which costs no extra telegram in the channel.
         ride = (s.lease and s.fd is not None and self._pending is None
                 and now >= self._next_beat and now < self._next_battery)
-        for port, motor, power in ((self._ports[0], s.left, cmd.left * d),
-                                   (self._ports[1], s.right, cmd.right * d)):
-            if s.lease:
+        for k, (port, motor, power) in enumerate(((self._ports[0], s.left, cmd.left * d),
+                                                  (self._ports[1], s.right, cmd.right * d))):
+            if not s.lease:
+                motor.run(power)
+                continue
+            sign = (power > 0) - (power < 0)
+            # Anchor on a new session, a change of direction, when the last anchor is old, or
+            # when a heartbeat is due (it rides on the anchor's reply: no KEEPALIVE needed).
+            if (ride or s is not self._anchored_session or sign != self._anchor_sign[k]
+                    or now - self._anchored_at[k] >= ANCHOR_PERIOD_S):
                 if ride:
                     self._request(s, reset_count_telegram(port.value, reply=True), _decode_status)
                     ride = False
                 else:
                     send_reset_count(s.brick, port.value)
                 motor.weak_turn(power, self.lease_model.degrees(power, self.lease_s))
+                self._anchored_at[k], self._anchor_sign[k] = now, sign
             else:
-                motor.run(power)
+                extra = self.lease_model.extension(power, now - self._extended_at[k])
+                motor.weak_turn(power, extra)
+            self._extended_at[k] = now
+        if s.lease and s is not self._anchored_session:
+            self._anchored_session = s
+            # Stagger the motors' periodic anchors by half a period, so that no command
+            # carries two resets (four telegrams) once the session is under way.
+            self._anchored_at[1] -= ANCHOR_PERIOD_S / 2
         self.sent += 1
         t_sent = time.monotonic()
         with self._lock:
