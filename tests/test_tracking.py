@@ -44,7 +44,11 @@ def converge_times(path, starts, ctrl, horizon_s=20.0):
     return np.where(np.isnan(ok_since), np.inf, ok_since)
 
 
-NO_SHRINK = settings(max_examples=15, phases=[Phase.explicit, Phase.reuse, Phase.generate])
+# No shrinking in these slow simulations (a failure prints its example at once), and a fixed
+# draw so CI runs the same 15 examples every time; sweeps of more starts are in the notes.
+NO_SHRINK = settings(
+    max_examples=15, phases=[Phase.explicit, Phase.reuse, Phase.generate], derandomize=True
+)
 
 
 @pytest.mark.slow
