@@ -57,5 +57,9 @@ class DirectMotors:
         self.world.advance_to(t)
         self.world.set_powers(powers * self.world.direction[:, None])
 
+    def up_mask(self) -> Array:
+        """Robots whose brick is on (a switched-off brick is a link down)."""
+        return self.world.enabled.copy()
+
     def stop_all(self) -> None:
         self.world.set_powers(np.zeros((self.world.n, 2)))

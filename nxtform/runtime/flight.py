@@ -40,6 +40,8 @@ class PoseSource(Protocol):
 class CommandSink(Protocol):
     def send(self, powers: Array, t: float) -> None: ...
 
+    def up_mask(self) -> Array: ...
+
     def stop_all(self) -> None: ...
 
 
@@ -107,12 +109,14 @@ class Flight:
             self.last_seen = reading.poses.copy()
         self.last_seen[reading.valid] = reading.poses[reading.valid]
         measured = self.last_seen
-        p.supervisor.update(t - self.t0, measured, reading.valid)
+        # A robot counts as present when it is seen and its brick can be reached.
+        usable = reading.valid & p.sink.up_mask()
+        p.supervisor.update(t - self.t0, measured, usable)
         t_act = t + p.link_latency_s
         poses = self.predictor.predict(measured, reading.t_capture, t_act)
         refs = p.supervisor.references(t_act - self.t0)
         out = p.controller.compute(poses, refs)
-        active = reading.valid & p.supervisor.active
+        active = usable & p.supervisor.active
         v, w = out.v, out.w
         if p.avoidance is not None:
             v, w = p.avoidance.steer(poses, out, active)
@@ -127,10 +131,10 @@ class Flight:
         # What the robots will really do is what the power gives, not what was asked.
         v_eff, w_eff = p.bases.body_velocity(p.motors.wheel_speeds(powers))
         self.predictor.record(t_act, v_eff, w_eff)
-        self._log(t, reading, refs, out, v, w, powers, scale, active)
+        self._log(t, reading, out, v, w, powers, scale, active)
         return True
 
-    def _log(self, t, reading, refs, out, v, w, powers, scale, active) -> None:
+    def _log(self, t, reading, out, v, w, powers, scale, active) -> None:
         truth = self.p.truth(t) if self.p.truth is not None else None
         metric_poses = truth if truth is not None else self.last_seen
         slot_now = self.p.supervisor.references(t - self.t0)

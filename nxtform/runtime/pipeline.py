@@ -129,6 +129,10 @@ class LinkSink:
         self.links.command(np.asarray(powers))
         self.latency_s.append(self.clock() - self.source.t_capture)
 
+    def up_mask(self) -> Array:
+        """Robots whose brick link is up: a robot whose link is down is out of the formation."""
+        return self.links.up_mask()
+
     def stop_all(self) -> None:
         """Brake every robot (bounded: each link's brake is queued, then waited for together)."""
         self.stopped = True
