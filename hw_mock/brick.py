@@ -5,11 +5,17 @@ Bluetooth timing (`hw_mock.bt_timing`), and faults to inject (drop, stall, garba
 Each server keeps a stable symlink (`.path`) to its current pty slave, as udev names an rfcomm
 device, so that a link dropped and restored is found again at the same path. One daemon thread per
 server; every wait is a select with a timeout; fd changes happen on that thread only.
+
+In lockstep (`hold()`, the world's clock held by a controller: `hw_mock.lockstep`) the thread only
+reads: complete telegrams are kept until the stepper admits them (`admit_held`) at the time the
+controller's tick handed them over, and the stepper delivers them and writes the replies as it
+steps the world (`next_due`, `run_due`). `release()` hands both jobs back to the thread.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import select
 import struct
@@ -104,6 +110,12 @@ class MockBrickServer:
         self._replies: deque[tuple[float, bytes]] = deque()
         self._stall_until = 0.0
         self._drain_after_stall = False
+        # Lockstep: telegrams read but not yet admitted to the channel; the deliveries and the
+        # replies change hands between this thread and the stepper under `_io`.
+        self._io = threading.Lock()
+        self._held = False
+        self._held_frames: list[bytes] = []
+        self.frames_in_session = 0  # telegrams read from the current pty (the lockstep barrier)
         self.off = False
         self.applied: deque[Applied] = deque(maxlen=log_size)
         self.frames_in = 0
@@ -166,9 +178,11 @@ class MockBrickServer:
         def act() -> None:
             self._stall_until = self.clock() + seconds
             self._drain_after_stall = True
-            self._deliveries.clear()
-            self._replies.clear()
-            self._channel.close_burst()
+            with self._io:
+                self._held_frames.clear()
+                self._deliveries.clear()
+                self._replies.clear()
+                self._channel.close_burst()
         self._on_thread(act)
 
     def garbage(self, nbytes: int) -> None:
@@ -230,6 +244,7 @@ class MockBrickServer:
         os.symlink(os.ttyname(slave), tmp)
         os.replace(tmp, self.path)
         self._inbuf.clear()
+        self.frames_in_session = 0
 
     def _close_pty(self) -> None:
         with contextlib.suppress(FileNotFoundError):
@@ -240,9 +255,11 @@ class MockBrickServer:
                     os.close(fd)
         self._master = self._slave = None
         self._inbuf.clear()
-        self._deliveries.clear()
-        self._replies.clear()
-        self._channel.close_burst()
+        with self._io:
+            self._held_frames.clear()
+            self._deliveries.clear()
+            self._replies.clear()
+            self._channel.close_burst()
 
     # ------------------------------------------------------------------------ serving
 
@@ -256,12 +273,14 @@ class MockBrickServer:
                 if self._drain_after_stall:
                     self._drain()
                 fds.append(self._master)
-            if self._deliveries and self._deliveries[0].t_effect - now <= _PREWARM_S:
+            held = self._held
+            if (not held and self._deliveries
+                    and self._deliveries[0].t_effect - now <= _PREWARM_S):
                 # Bring the world to now shortly before a delivery, so that applying it costs a
                 # substep or two rather than every substep since the world was last touched.
                 self.brick.world.advance_to(now)
                 now = self.clock()
-            timeout = self._timeout(now)
+            timeout = _POLL_S if held else self._timeout(now)
             if stalled:
                 timeout = min(timeout, max(0.0, self._stall_until - now))
             readable, _, _ = select.select(fds, [], [], timeout)
@@ -270,9 +289,58 @@ class MockBrickServer:
                     os.read(self._wake_r, 4096)
             if self._master is not None and self._master in readable:
                 self._read()
-            now = self.clock()
+            with self._io:
+                if not self._held:
+                    now = self.clock()
+                    self._deliver(now)
+                    self._write_replies(now)
+
+    # ------------------------------------------------------------------------ lockstep
+
+    def hold(self) -> None:
+        """Lockstep begins: from now on the stepper admits, delivers and replies."""
+        with self._io:
+            self._held = True
+
+    def release(self) -> None:
+        """Lockstep ends: what is held is admitted now and the thread serves on its own."""
+        with self._io:
+            self._admit_held(self.clock())
+            self._held = False
+        self._wake()
+
+    def admit_held(self, t_arrival: float) -> int:
+        """Admit the telegrams read while held as arriving at `t_arrival`; returns how many."""
+        with self._io:
+            return self._admit_held(t_arrival)
+
+    def next_due(self) -> float:
+        """When the next delivery or reply is due (inf when none)."""
+        with self._io:
+            t = self._deliveries[0].t_effect if self._deliveries else math.inf
+            if self._replies and self._master is not None:
+                t = min(t, self._replies[0][0])
+            return t
+
+    def run_due(self, now: float) -> None:
+        """Deliver and answer what is due by `now` (the stepper, world already at `now`)."""
+        with self._io:
             self._deliver(now)
+            if self._master is None:
+                self._replies.clear()  # no host end: nobody to answer
             self._write_replies(now)
+
+    def _admit_held(self, t_arrival: float) -> int:
+        frames, self._held_frames = self._held_frames, []
+        for frame in frames:
+            self._admit(t_arrival, frame)
+        return len(frames)
+
+    def _admit(self, t: float, frame: bytes) -> None:
+        wants_reply = frame[0] in (0x00, 0x01) and not frame[0] & NO_REPLY
+        delivery, _ = self._channel.admit(t, frame, wants_reply)
+        if not self._deliveries or self._deliveries[-1] is not delivery:
+            self._deliveries.append(delivery)
 
     def _serve_requests(self) -> None:
         while True:
@@ -325,11 +393,13 @@ class MockBrickServer:
                 return
             frame = bytes(self._inbuf[2 : 2 + plen])
             del self._inbuf[: 2 + plen]
-            self.frames_in += 1
-            wants_reply = frame[0] in (0x00, 0x01) and not frame[0] & NO_REPLY
-            delivery, _ = self._channel.admit(t, frame, wants_reply)
-            if not self._deliveries or self._deliveries[-1] is not delivery:
-                self._deliveries.append(delivery)
+            with self._io:
+                if self._held:
+                    self._held_frames.append(frame)
+                else:
+                    self._admit(t, frame)
+                self.frames_in += 1
+                self.frames_in_session += 1
 
     def _deliver(self, now: float) -> None:
         while self._deliveries and self._deliveries[0].t_effect <= now:

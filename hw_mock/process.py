@@ -5,10 +5,14 @@
   (and by the bricks and the camera whenever they touch it), which also samples the true poses;
 - the mock bricks on ptys (`MockBrickFarm` with Bluetooth timing), one thread each;
 - the synthetic camera, rendering at `--fps` into a shared-memory frame ring
-  (`nxtform.vision.frame_bus`), each frame stamped with `time.monotonic()` at mid-exposure and
-  published once its exposure has ended and it is drawn (about 1 + 3 to 6 ms after that time);
+  (`nxtform.vision.frame_bus`), each frame stamped with the world's clock (`hw_mock.clock`) at
+  mid-exposure and published once its exposure has ended and it is drawn (about 1 + 3 to 6 ms
+  after that time);
 - a control socket for what a lab has but the robots' controller does not: ground truth, motor
-  states as the bricks applied them, and faults (camera off).
+  states as the bricks applied them, faults (camera off), mission events acted out (a robot lost
+  or back, an obstacle put down: `hw_mock.world_events`), and lockstep: a controller on simulated
+  time (`nxtform fly --dry-run --fast`) holds the world's clock and moves it tick by tick
+  (`hw_mock.lockstep`; the world runs free again when that controller goes).
 
 nxtform reaches the world only as it would reach hardware: the bricks through nxt-python on the
 pty paths, the camera through the frame ring. Everything it needs to find them is written to
@@ -43,7 +47,9 @@ import numpy as np
 from hw_mock.brick import MockBrickFarm, MockBrickServer
 from hw_mock.bt_timing import BtTiming
 from hw_mock.camera import SyntheticCamera
+from hw_mock.clock import WorldClock
 from hw_mock.firmware import SETOUTPUTSTATE
+from hw_mock.lockstep import Stepper
 from hw_mock.world import PORTS, MotorModel, RobotBody, World, WorldParams
 from nxtform.config import FleetConfig, load_arena
 from nxtform.runtime.pipeline import raise_priority, realtime_thread
@@ -100,6 +106,8 @@ class WorldOptions:
     run_dir: Path
     parent_pid: int | None
     linger_s: float
+    # Lockstep: the controller's tick, from taking a frame to handing over its commands.
+    host_delay_s: float = 0.006
 
 
 def mission_starts(fleet: FleetConfig, o: WorldOptions) -> np.ndarray:
@@ -139,15 +147,25 @@ class WorldProcess:
         self.camera = SyntheticCamera(calib, self.fleet, load_arena(o.arena), seed=o.seed)
         self.timing = BtTiming()
         starts = mission_starts(self.fleet, o)
+        self.clock = WorldClock()
         self.world = World(bodies, starts, WorldParams(motor=MotorModel()), o.seed,
-                           time.monotonic())
+                           self.clock.now())
         arena = load_arena(o.arena)
         self.world.set_obstacles(arena.circles_array(), arena.walls_array())
-        self.farm = MockBrickFarm(self.world, self.timing)
+        self.farm = MockBrickFarm(self.world, self.timing, clock=self.clock.now)
+        # The camera's frame grid, frame_t0 + k / fps, and the next frame to draw on it.
+        self.frame_t0 = self.world.t
+        self.frame_period_s = 1.0 / o.fps
+        self.next_frame = 1
+        self.next_truth = self.world.t
+        self.host_delay_s = o.host_delay_s
+        self._lockstep_busy = threading.Lock()
         w, h = calib.image_size
         self.bus = FrameBusWriter(w, h, 1, slots=4)
         self.camera_on = threading.Event()
         self.camera_on.set()
+        # Markers covered (a robot lost by a mission event); the camera draws an occluder.
+        self.hidden = np.zeros(len(self.fleet.robots), dtype=bool)
         self.frames_skipped = 0
         self.render_ms: deque[float] = deque(maxlen=300)
         self.publish_ms: deque[float] = deque(maxlen=300)  # capture time -> frame on the bus
@@ -157,7 +175,7 @@ class WorldProcess:
         self.control_path = os.path.join(self._ctl_dir, "ctl.sock")
         self._server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._server.bind(self.control_path)
-        self._server.listen(8)
+        self._server.listen(16)
         self._server.settimeout(0.2)
         self._threads: list[threading.Thread] = []
         self.scheduling = raise_priority()  # before the threads start: they inherit it
@@ -201,47 +219,73 @@ class WorldProcess:
     # -------------------------------------------------------------------- threads
 
     def _physics(self) -> None:
-        """Advance the world to now every couple of ms; sample the true poses at TRUTH_HZ."""
+        """Advance the world to now every couple of ms; sample the true poses at TRUTH_HZ.
+        Idle while a controller holds the clock (its stepper does both)."""
         realtime_thread()  # keeps time; the bricks' threads (tty I/O) stay at nice -20
-        next_truth = 0.0
         while not self._stop.wait(PHYSICS_PERIOD_S):
-            now = time.monotonic()
-            self.world.advance_to(now)
-            if now >= next_truth:
-                with self.world.lock:
-                    self._truth.append((self.world.t, self.world.pose.copy()))
-                next_truth = now + 1.0 / TRUTH_HZ
+            with self.clock.mutex:
+                if self.clock.held:
+                    continue
+                now = self.clock.now()
+                self.world.advance_to(now)
+                if now >= self.next_truth:
+                    self.sample_truth()
+
+    def sample_truth(self) -> None:
+        """Keep the true poses now; the next sample is due 1 / TRUTH_HZ later."""
+        with self.world.lock:
+            self._truth.append((self.world.t, self.world.pose.copy()))
+        self.next_truth = self.clock.now() + 1.0 / TRUTH_HZ
+
+    def frame_time(self, k: int) -> float:
+        """Mid-exposure time of frame k on the camera's grid."""
+        return self.frame_t0 + k * self.frame_period_s
 
     def _camera(self) -> None:
-        """Frames on the grid t0 + k / fps: drawn after the exposure ends, stamped mid-exposure."""
+        """Frames on the grid t0 + k / fps: drawn after the exposure ends, stamped mid-exposure.
+        Idle while a controller holds the clock (its stepper draws them)."""
         realtime_thread()
-        period = 1.0 / self.o.fps
         half = self.o.exposure_s / 2
-        t0 = self.world.t
-        k = math.ceil((time.monotonic() - t0) / period) + 1
+        self.next_frame = math.ceil((self.clock.now() - self.frame_t0) / self.frame_period_s) + 1
         while not self._stop.is_set():
-            t_k = t0 + k * period
-            if self._stop.wait(max(0.0, t_k + half - time.monotonic())):
-                return
-            if self.camera_on.is_set():
-                w0 = time.perf_counter()
-                self.world.advance_to(time.monotonic())
-                poses = self.world.pose_at(t_k)
-                v, w = self.world.velocities()
-                img, _ = self.camera.render(poses, t_k, np.column_stack([v, w]),
-                                            exposure_s=self.o.exposure_s)
-                self.bus.write(img, t_k, k)
-                self.render_ms.append((time.perf_counter() - w0) * 1e3)
-                self.publish_ms.append((time.monotonic() - t_k) * 1e3)
-            nxt = k + 1
-            newest = math.floor((time.monotonic() - half - t0) / period)
-            if newest > nxt:  # fell behind: skip to the newest frame time, never burst
-                self.frames_skipped += newest - nxt
-                nxt = newest
-            k = nxt
+            if self.clock.held:
+                self._stop.wait(0.01)
+                continue
+            k = self.next_frame
+            delay = self.frame_time(k) + half - self.clock.now()
+            if delay > 0:  # short waits: a hold in between is noticed within 10 ms
+                self._stop.wait(min(delay, 0.01))
+                continue
+            with self.clock.mutex:
+                if self.clock.held or self.next_frame != k:
+                    continue
+                self.world.advance_to(self.clock.now())
+                self.publish_frame(k)
+                nxt = k + 1
+                newest = math.floor((self.clock.now() - half - self.frame_t0)
+                                    / self.frame_period_s)
+                if newest > nxt:  # fell behind: skip to the newest frame time, never burst
+                    self.frames_skipped += newest - nxt
+                    nxt = newest
+                self.next_frame = nxt
+
+    def publish_frame(self, k: int) -> None:
+        """Draw frame k from the world's pose history and put it on the bus (camera on)."""
+        if not self.camera_on.is_set():
+            return
+        t_k = self.frame_time(k)
+        w0 = time.perf_counter()
+        poses = self.world.pose_at(t_k)
+        v, w = self.world.velocities()
+        img, _ = self.camera.render(poses, t_k, np.column_stack([v, w]),
+                                    exposure_s=self.o.exposure_s, visible=~self.hidden)
+        self.bus.write(img, t_k, k)
+        self.render_ms.append((time.perf_counter() - w0) * 1e3)
+        self.publish_ms.append((self.clock.now() - t_k) * 1e3)
 
     def _control(self) -> None:
-        """One JSON request per connection, one JSON reply; errors are replied, not raised."""
+        """Accept connections; each is served on a thread of its own (a lockstep session
+        stays open for a whole run while one-off requests come and go)."""
         while not self._stop.is_set():
             try:
                 conn, _ = self._server.accept()
@@ -249,20 +293,82 @@ class WorldProcess:
                 continue
             except OSError:
                 return
-            with conn:
+            threading.Thread(target=self._serve_connection, args=(conn,), name="control-conn",
+                             daemon=True).start()
+
+    def _serve_connection(self, conn: socket.socket) -> None:
+        """JSON requests, one a line, each answered with one JSON line; errors are replied,
+        never raised (a bad request must not end the world)."""
+        lines = _Lines(conn)
+        with conn:
+            conn.settimeout(2.0)
+            while not self._stop.is_set():
                 try:
-                    conn.settimeout(2.0)
-                    data = b""
-                    while not data.endswith(b"\n"):
-                        chunk = conn.recv(65536)
-                        if not chunk:
-                            break
-                        data += chunk
-                    reply = self.handle(json.loads(data or b"{}"))
-                except Exception as exc:  # a bad request must not end the world
+                    line = lines.next()
+                except OSError:
+                    return
+                if line is None:
+                    return
+                try:
+                    req = json.loads(line or b"{}")
+                    if req.get("cmd") == "lockstep":
+                        self._lockstep_session(conn, lines, req)
+                        return
+                    reply = self.handle(req)
+                except Exception as exc:
                     reply = {"error": f"{type(exc).__name__}: {exc}"}
-                with contextlib.suppress(OSError):
+                try:
                     conn.sendall(json.dumps(reply).encode() + b"\n")
+                except OSError:
+                    return
+
+    def _lockstep_session(self, conn: socket.socket, lines: _Lines, req: dict[str, Any]
+                          ) -> None:
+        """Serve one controller holding the clock until it releases it, goes, or falls silent
+        for `handover_s` (then the world runs free and the bricks' leases take over)."""
+        if not self._lockstep_busy.acquire(blocking=False):
+            conn.sendall(b'{"error": "another controller holds the clock"}\n')
+            return
+        handover_s = float(req.get("handover_s", 2.0))
+        stepper = Stepper(self, float(req.get("host_delay_s", self.host_delay_s)))
+        why = "released"
+        try:
+            conn.sendall(json.dumps(stepper.begin()).encode() + b"\n")
+            conn.settimeout(handover_s)
+            while not self._stop.is_set():
+                try:
+                    line = lines.next()
+                except TimeoutError:
+                    why = f"controller silent for {handover_s:g} s"
+                    break
+                except OSError as exc:
+                    why = f"connection lost ({exc})"
+                    break
+                if line is None:
+                    why = "controller gone"
+                    break
+                try:
+                    r = json.loads(line)
+                    cmd = r.get("cmd")
+                    if cmd == "advance":
+                        reply = stepper.advance(float(r["to"]), dict(r.get("expect", {})),
+                                                list(r.get("events", [])))
+                    elif cmd == "release":
+                        conn.sendall(json.dumps({"t": stepper.end()}).encode() + b"\n")
+                        return
+                    else:
+                        reply = self.handle(r)
+                except Exception as exc:
+                    reply = {"error": f"{type(exc).__name__}: {exc}"}
+                conn.sendall(json.dumps(reply).encode() + b"\n")
+        except OSError as exc:
+            why = f"connection lost ({exc})"
+        finally:
+            if self.clock.held:
+                t = stepper.end()
+                print(f"lockstep ended at world time {t:.3f}: {why}; the world runs free",
+                      flush=True)
+            self._lockstep_busy.release()
 
     # -------------------------------------------------------------------- requests
 
@@ -270,21 +376,28 @@ class WorldProcess:
         cmd = req.get("cmd")
         if cmd == "status":
             return self.status()
+        if cmd == "clock":
+            return {"t": self.clock.now(), "held": self.clock.held}
         if cmd == "camera":
             if req.get("on", True):
                 self.camera_on.set()
             else:
                 self.camera_on.clear()
             return {"camera_on": self.camera_on.is_set()}
+        if cmd == "event":
+            from hw_mock.world_events import apply_world_event
+
+            return apply_world_event(self, req)
         if cmd == "truth":
             return self.truth(float(req["t_from"]), float(req["t_to"]), req.get("out"))
         return {"error": f"unknown request {cmd!r}"}
 
     def status(self) -> dict[str, Any]:
         """Motor states now (after bringing the world to now) and the bricks' last commands."""
-        now = time.monotonic()
+        now = self.clock.now()
         w = self.world
-        w.advance_to(now)
+        with self.clock.mutex:
+            w.advance_to(self.clock.now())
         with w.lock:
             applied = w.power * w.enabled[:, None]
             power = applied.tolist()
@@ -301,7 +414,8 @@ class WorldProcess:
             "t": now, "t_world": t_world, "pid": os.getpid(), "names": [b.name for b in w.bodies],
             "power": power, "driving": driving, "shaft_dps": shaft, "last_set": last,
             "camera_on": self.camera_on.is_set(), "frames": self.bus.frames,
-            "scheduling": self.scheduling,
+            "scheduling": self.scheduling, "lockstep": self.clock.held,
+            "hidden": self.hidden.tolist(),
             "frames_skipped": self.frames_skipped,
             "render_ms_p50": float(np.median(rm)) if rm else None,
             "publish_lag_ms_p50": float(np.median(pm)) if pm else None,
@@ -318,6 +432,11 @@ class WorldProcess:
                                    "collisions_total": self.world.collisions,
                                    "obstacle_collisions_total": self.world.obstacle_collisions}
         summary.update(contact_summary([p for _, p in samples], radius))
+        # Obstacles (one put down mid-run among them) are checked live, over the world's life.
+        summary["obstacle_collisions"] = self.world.obstacle_collisions
+        summary["min_obstacle_clearance_m"] = (
+            None if not math.isfinite(self.world.min_obstacle_clearance)
+            else self.world.min_obstacle_clearance)
         if out is not None:
             d = Path(out)
             d.mkdir(parents=True, exist_ok=True)
@@ -329,6 +448,24 @@ class WorldProcess:
             (d / "truth.csv").write_text("".join(lines), encoding="utf-8")
             (d / "world_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         return summary
+
+
+class _Lines:
+    """Newline-delimited messages from a socket (bytes kept between calls)."""
+
+    def __init__(self, conn: socket.socket) -> None:
+        self.conn = conn
+        self.buf = b""
+
+    def next(self) -> bytes | None:
+        """The next line without its newline, None at end of stream; socket timeouts raise."""
+        while b"\n" not in self.buf:
+            chunk = self.conn.recv(1 << 16)
+            if not chunk:
+                return None
+            self.buf += chunk
+        line, self.buf = self.buf.split(b"\n", 1)
+        return line
 
 
 def _last_settings(server: MockBrickServer) -> dict[str, Any]:
@@ -451,6 +588,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--parent-pid", type=int, default=None,
                    help="end --linger-s seconds after this process is gone")
     p.add_argument("--linger-s", type=float, default=10.0)
+    p.add_argument("--host-delay-ms", type=float, default=6.0,
+                   help="lockstep: the controller's computing time per tick, as measured on the "
+                        "real-time loop (tracker and control, about 6 ms here)")
     return p
 
 
@@ -460,7 +600,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     run_dir = a.run_dir or Path("runs") / time.strftime("world-%Y%m%d-%H%M%S")
     run_dir.mkdir(parents=True, exist_ok=True)
     o = WorldOptions(a.fleet, a.robots, a.seed, a.camera, a.arena, a.formations, a.formation,
-                     a.path, a.fps, a.exposure_ms / 1000, run_dir, a.parent_pid, a.linger_s)
+                     a.path, a.fps, a.exposure_ms / 1000, run_dir, a.parent_pid, a.linger_s,
+                     a.host_delay_ms / 1000)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

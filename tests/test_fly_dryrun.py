@@ -11,7 +11,8 @@ from nxtform.cli import main
 
 def fly(tmp_path, *extra):
     out = tmp_path / "run"
-    code = main(["fly", "--dry-run", "--fast", "--quiet", "--out", str(out), *extra])
+    code = main(["fly", "--dry-run", "--sim", "direct", "--fast", "--quiet", "--out", str(out),
+                 *extra])
     return code, out
 
 

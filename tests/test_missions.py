@@ -10,8 +10,8 @@ from nxtform.cli import main
 
 def fly_mission(tmp_path, mission, *extra):
     out = tmp_path / "run"
-    code = main(["fly", "--mission", str(mission), "--dry-run", "--fast", "--quiet",
-                 "--out", str(out), *extra])
+    code = main(["fly", "--mission", str(mission), "--dry-run", "--sim", "direct",
+                 "--fast", "--quiet", "--out", str(out), *extra])
     assert code == 0
     return json.loads((out / "summary.json").read_text())
 
@@ -73,8 +73,8 @@ def test_without_avoidance_the_corridor_walls_are_hit(tmp_path):
 def test_mission_errors_name_the_key(tmp_path, capsys, text, message):
     mission = tmp_path / "m.yaml"
     mission.write_text("robots: 4\n" + text)
-    code = main(["fly", "--mission", str(mission), "--dry-run", "--fast", "--quiet",
-                 "--out", str(tmp_path / "run")])
+    code = main(["fly", "--mission", str(mission), "--dry-run", "--sim", "direct",
+                 "--fast", "--quiet", "--out", str(tmp_path / "run")])
     assert code == 2
     err = capsys.readouterr().err
     assert str(mission) in err and message in err

@@ -105,8 +105,9 @@ def run_one(mission: dict[str, Any], folder: Path, seed: int) -> dict[str, Any]:
     path = folder / "mission.yaml"
     path.write_text(yaml.safe_dump(mission, sort_keys=False))
     with contextlib.redirect_stdout(io.StringIO()):
-        code = nxtform_main(["fly", "--mission", str(path), "--dry-run", "--fast", "--quiet",
-                             "--seed", str(seed), "--out", str(folder / "run")])
+        code = nxtform_main(["fly", "--mission", str(path), "--dry-run", "--sim", "direct",
+                             "--fast", "--quiet", "--seed", str(seed),
+                             "--out", str(folder / "run")])
     if code != 0:
         raise SystemExit(f"{path}: nxtform fly exited {code}")
     return json.loads((folder / "run" / "summary.json").read_text())

@@ -28,12 +28,11 @@ from nxtform.runtime.loop import FixedRateLoop, RealClock, SimClock
 from nxtform.runtime.mission import Mission, MissionEvent, check_robot_names, load_mission
 from nxtform.runtime.report import (
     RunRecorder,
-    closest_approach_after,
     formation_summary,
     plot_trajectories,
     write_summary,
 )
-from nxtform.runtime.supervisor import Supervisor, finite_or_none, transition_summary
+from nxtform.runtime.supervisor import Supervisor, finite_or_none
 from nxtform.runtime.telemetry import TelemetryWriter
 
 
@@ -64,10 +63,10 @@ def register(sub: Any) -> None:
                    help="fly the bare law: no obstacle field, no safety filter")
     p.add_argument(
         "--sim", choices=("direct", "full"), default=None,
-        help="dry run: 'full' (the default in real time) runs hw_mock as its own process "
-             "(camera frames, mock bricks on ptys) and the whole camera-to-brick pipeline; "
-             "'direct' (the default with --fast: simulated time) reads true poses with noise "
-             "and delay and sets motor power in process",
+        help="dry run: 'full' (the default) runs hw_mock as its own process (camera frames, "
+             "mock bricks on ptys) and the whole camera-to-brick pipeline, with --fast on the "
+             "world's clock held by nxtform (simulated time); 'direct' reads true poses with "
+             "noise and delay and sets motor power in process (the control law alone, fast)",
     )
     p.add_argument("--camera", type=Path, default=Path("calibration/camera.yaml"))
     p.add_argument("--motors", type=Path, default=Path("calibration/motors.yaml"))
@@ -179,7 +178,7 @@ def run(a: argparse.Namespace) -> int:
             f"got {a.formation!r}"
         )
     if a.sim is None:
-        a.sim = "direct" if a.fast else "full"
+        a.sim = "full"
     if not a.dry_run or a.sim == "full":
         try:
             from nxtform.runtime.whole_loop import run_whole_loop
@@ -281,12 +280,7 @@ def run(a: argparse.Namespace) -> int:
             "robot_collisions": world.collisions,
             "obstacle_collisions": world.obstacle_collisions,
             "min_obstacle_clearance_m": finite_or_none(world.min_obstacle_clearance),
-            **transition_summary(parts.supervisor.transitions),
-            "last_event_s": mission.events[-1].at_s if mission.events else 0.0,
-            "closest_to_slots_after_last_event_m": closest_approach_after(
-                recorder, mission.events[-1].at_s if mission.events else 0.0
-            ),
-            "safety_limited_ticks": flight.limited_ticks,
+            **flight.behaviour_summary([ev.at_s for ev in mission.events]),
             **loop.stats.summary(skip_first=min(30, loop.stats.ticks // 10)),
             "latency_p50_ms": _pct(recorder.latency_s, 50),
             "latency_p99_ms": _pct(recorder.latency_s, 99),

@@ -108,6 +108,22 @@ def configure_timeouts(brick: nxt.brick.Brick, read_timeout_s: float) -> int | N
     return None
 
 
+class _CountingSock:
+    """nxt-python's socket with a count of the telegrams written through it: what a lockstep
+    world waits to have read before it moves time on (`LinkSet.telegrams`)."""
+
+    def __init__(self, inner: Any) -> None:
+        self._inner = inner
+        self.telegrams = 0
+
+    def send(self, data: bytes) -> None:
+        self._inner.send(data)
+        self.telegrams += 1
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+
 @dataclass
 class _Command:
     """One mailbox entry: powers in the robot's frame, or a brake."""
@@ -156,6 +172,7 @@ class NxtLink:
         lease_model: LeaseModel | None = None,
         backoff_s: tuple[float, float] = (0.1, 2.0),
         keep_log: int = 0,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         for key, value in (("lease_s", lease_s), ("connect_timeout_s", connect_timeout_s),
                            ("battery_period_s", battery_period_s), ("heartbeat_s", heartbeat_s),
@@ -165,6 +182,10 @@ class NxtLink:
                     f"robot {robot.name}: {key}: expected a number >= 0, got {value!r}")
         self.robot = robot
         self.name = robot.name
+        # The time of the lease, heartbeats, reply deadlines and statistics: wall time on
+        # hardware, the world's held clock in a lockstep dry run. Bounded waits for threads and
+        # connects stay on wall time.
+        self.clock = clock
         self._connect = connect if connect is not None else default_connector(robot)
         self.lease_s = float(lease_s)
         self.lease_model = lease_model or LeaseModel()
@@ -176,6 +197,7 @@ class NxtLink:
         self._ports = (nxt.motor.Port[robot.left_port], nxt.motor.Port[robot.right_port])
         self._lock = threading.Lock()
         self._slot: _Command | None = None
+        self._sending = False
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_w, False)
         self._closing = threading.Event()
@@ -219,7 +241,7 @@ class NxtLink:
 
     def command(self, left_power: int, right_power: int, t_issued: float | None = None) -> None:
         """Leave the newest powers (robot frame, + forward) for the thread; never blocks/raises."""
-        t = time.monotonic() if t_issued is None else float(t_issued)
+        t = self.clock() if t_issued is None else float(t_issued)
         cmd = _Command(_clip(left_power), _clip(right_power), t)
         with self._lock:
             if self._state != UP:
@@ -234,7 +256,7 @@ class NxtLink:
         """Brake both motors (best effort, bounded): True once the brake went out."""
         done = threading.Event()
         with self._lock:
-            self._slot = _Command(0, 0, time.monotonic(), brake=done)
+            self._slot = _Command(0, 0, self.clock(), brake=done)
         self._wake()
         if self._state != UP or self._thread is None or not self._thread.is_alive():
             return False
@@ -266,6 +288,18 @@ class NxtLink:
         return self._state == UP
 
     @property
+    def telegrams(self) -> int:
+        """Telegrams written on the current session (0 when there is none)."""
+        s = self._session
+        sock = getattr(s.brick, "_sock", None) if s is not None else None
+        return int(getattr(sock, "telegrams", 0))
+
+    @property
+    def busy(self) -> bool:
+        """A command waits in the mailbox or is being written."""
+        return self._slot is not None or self._sending
+
+    @property
     def state(self) -> str:
         return self._state
 
@@ -274,7 +308,7 @@ class NxtLink:
         with self._lock:
             rtt = list(self._rtt_ms)
             send = list(self._send_ms)
-        now = time.monotonic()
+        now = self.clock()
         return {
             "state": self._state,
             "sent": self.sent,
@@ -313,7 +347,7 @@ class NxtLink:
                     if self._open_session():
                         backoff = self.backoff_s[0]
                     else:
-                        self._closing.wait(backoff)
+                        self._back_off(backoff)
                         backoff = min(backoff * 2.0, self.backoff_s[1])
                     continue
                 try:
@@ -329,6 +363,13 @@ class NxtLink:
                 with contextlib.suppress(*LINK_ERRORS):
                     session.brick.close()
             self._state = CLOSED
+
+    def _back_off(self, seconds: float) -> None:
+        """Wait `seconds` on the link's clock before the next connect (held time moves only
+        with the loop: polled in short wall-time waits), or until the link is closed."""
+        t_retry = self.clock() + seconds
+        while not self._closing.is_set() and self.clock() < t_retry:
+            self._closing.wait(min(0.02, seconds))
 
     def _open_session(self) -> bool:
         """Connect and set up in a worker, within `connect_timeout_s`; True when up."""
@@ -372,7 +413,7 @@ class NxtLink:
             self._state = DOWN
             return False
         s: _Session = box["session"]
-        now = time.monotonic()
+        now = self.clock()
         self._session, self._pending = s, None
         self.lease_supported = s.lease
         self.battery_mv = s.battery_mv
@@ -391,13 +432,14 @@ class NxtLink:
     def _setup(self, brick: nxt.brick.Brick) -> _Session:
         """On a fresh brick: read timeouts, both motors, the 0x21 probe, the battery."""
         fd = configure_timeouts(brick, self.reply_timeout_s)
+        brick._sock = _CountingSock(brick._sock)
         left = nxt.motor.Motor(brick, self._ports[0])  # sends GETOUTPUTSTATE
         right = nxt.motor.Motor(brick, self._ports[1])
         lease = self.lease_s > 0 and probe_reset_count(brick, self._ports[0].value)
-        t0 = time.monotonic()
+        t0 = self.clock()
         battery = brick.get_battery_level()
         with self._lock:
-            self._rtt_ms.append((time.monotonic() - t0) * 1e3)
+            self._rtt_ms.append((self.clock() - t0) * 1e3)
         return _Session(brick, left, right, fd, lease, battery)
 
     def _mark_down(self, exc: BaseException) -> None:
@@ -405,7 +447,7 @@ class NxtLink:
         self._pending = None
         self.errors += 1
         self.last_error = f"{type(exc).__name__}: {exc}"
-        self.t_down = time.monotonic()
+        self.t_down = self.clock()
         self._state = DOWN
         if session is not None:
             with contextlib.suppress(Exception):
@@ -415,7 +457,7 @@ class NxtLink:
         """One turn: wait for a command, a reply or a heartbeat time; act on what came."""
         s = self._session
         assert s is not None
-        now = time.monotonic()
+        now = self.clock()
         due = self._pending.deadline if self._pending else self._beat_due_at(s, now)
         timeout = min(0.05, max(0.0, due - now))
         fds = [self._wake_r] if s.fd is None else [self._wake_r, s.fd]
@@ -427,9 +469,13 @@ class NxtLink:
             self._read_reply(s)
         with self._lock:
             cmd, self._slot = self._slot, None
-        if cmd is not None:
-            self._send(s, cmd)
-        now = time.monotonic()
+            self._sending = cmd is not None
+        try:
+            if cmd is not None:
+                self._send(s, cmd)
+        finally:
+            self._sending = False
+        now = self.clock()
         if self._pending is not None and now > self._pending.deadline:
             raise LinkTimeoutError(
                 f"no reply to {self._pending.opcode.name} within {self.reply_timeout_s:g} s")
@@ -450,7 +496,7 @@ class NxtLink:
             cmd.brake.set()
             return
         d = self.robot.motor_direction
-        now = time.monotonic()
+        now = self.clock()
         self._t_last_cmd = now
         # A heartbeat due (and not a battery read) rides on this command: its first
         # UPDATE_RESET_COUNT asks for a reply, which costs no extra telegram in the channel.
@@ -483,7 +529,7 @@ class NxtLink:
             # carries two resets (four telegrams) once the session is under way.
             self._anchored_at[1] -= ANCHOR_PERIOD_S / 2
         self.sent += 1
-        t_sent = time.monotonic()
+        t_sent = self.clock()
         with self._lock:
             self._send_ms.append((t_sent - cmd.t_issued) * 1e3)
         if self.sent_log.maxlen:
@@ -506,7 +552,7 @@ class NxtLink:
 
     def _request(self, s: _Session, tgram: Telegram, decode: Callable[[Telegram], Any]) -> None:
         """Send a telegram that asks for a reply and go on: the reply is read when it comes."""
-        now = time.monotonic()
+        now = self.clock()
         with s.brick._lock:
             s.brick._sock.send(tgram.to_bytes())
         self._pending = _Pending(tgram.opcode, now, now + self.reply_timeout_s, decode)
@@ -527,7 +573,7 @@ class NxtLink:
         self._got_reply(pending.decode, pending.decode(tgram), pending.t_sent)
 
     def _got_reply(self, decode: Callable[[Telegram], Any], value: Any, t_sent: float) -> None:
-        now = time.monotonic()
+        now = self.clock()
         with self._lock:
             self._rtt_ms.append((now - t_sent) * 1e3)
         self.last_contact = now
@@ -561,6 +607,7 @@ class LinkSet:
 
     def __init__(self, links: Iterable[NxtLink]) -> None:
         self.links = list(links)
+        self.clock: Callable[[], float] = self.links[0].clock if self.links else time.monotonic
 
     def __len__(self) -> int:
         return len(self.links)
@@ -578,7 +625,7 @@ class LinkSet:
         p = np.asarray(powers)
         if p.shape != (len(self.links), 2):
             raise ValueError(f"powers: expected shape ({len(self.links)}, 2), got {p.shape}")
-        t = time.monotonic()
+        t = self.clock()
         for link, (left, right) in zip(self.links, p.tolist(), strict=True):
             link.command(left, right, t)
 
@@ -605,6 +652,14 @@ class LinkSet:
 
     def up_mask(self) -> np.ndarray:
         return np.array([link.up for link in self.links], dtype=bool)
+
+    def flush(self, timeout_s: float = 0.5) -> dict[str, int]:
+        """Wait (bounded, wall time) until every up link has written what it was handed;
+        returns each up link's telegrams written on its session, by robot name."""
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end and any(link.up and link.busy for link in self.links):
+            time.sleep(0.0002)
+        return {link.name: link.telegrams for link in self.links if link.up}
 
     def stats(self) -> dict[str, dict[str, Any]]:
         return {link.name: link.stats() for link in self.links}

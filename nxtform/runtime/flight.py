@@ -101,6 +101,21 @@ class Flight:
             if ev.kind != "switch" and p.on_world_event is not None:
                 p.on_world_event(ev)
 
+    def behaviour_summary(self, events_at: list[float]) -> dict[str, object]:
+        """The behaviours' figures for summary.json: formation switches and recoveries (how
+        long the team took to settle), how close it got back to its slots after the last
+        mission event, and how often the safety filter had to cut in."""
+        from nxtform.runtime.report import closest_approach_after
+        from nxtform.runtime.supervisor import transition_summary
+
+        last = max(events_at, default=0.0)
+        out: dict[str, object] = dict(transition_summary(self.p.supervisor.transitions))
+        out["last_event_s"] = last
+        out["closest_to_slots_after_last_event_m"] = (
+            closest_approach_after(self.recorder, last) if self.recorder is not None else None)
+        out["safety_limited_ticks"] = self.limited_ticks
+        return out
+
     def tick(self, t: float) -> bool:
         p = self.p
         self._run_events(t - self.t0)

@@ -118,16 +118,19 @@ class LinkSink:
     """Powers to the links' mailboxes; end-to-end latency measured at the hand-over."""
 
     def __init__(self, links: LinkSet, source: TrackerPoseSource,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, modelled_s: float = 0.0) -> None:
         self.links = links
         self.source = source
         self.clock = clock
+        # On held time (lockstep) the tick's computing takes no time on the clock; the world
+        # models it as this delay, which is added here so the latency means the same thing.
+        self.modelled_s = modelled_s
         self.latency_s: list[float] = []
         self.stopped = False
 
     def send(self, powers: Array, t: float) -> None:
         self.links.command(np.asarray(powers))
-        self.latency_s.append(self.clock() - self.source.t_capture)
+        self.latency_s.append(self.clock() - self.source.t_capture + self.modelled_s)
 
     def up_mask(self) -> Array:
         """Robots whose brick link is up: a robot whose link is down is out of the formation."""

@@ -9,6 +9,12 @@ The same code runs in both cases; only where the frames and the bricks are diffe
   `mock:<name>` bricks resolve to those ptys, reached through nxt-python's devfile backend;
 - `NXTFORM_WORLD=<world.json>`: an already running world (started by hand, or by a test).
 
+With `--fast` the dry run is on simulated time: this process holds the world's clock
+(`nxtform.runtime.lockstep`), so the world moves only as the loop waits and a tick costs no
+simulated time beyond a modelled computing delay. Camera, tracker, links and bricks are the
+same; only the clock differs. Mission events that act on the world (lose, restore, an obstacle
+put down) are sent to the world process: in lockstep with the advance, in real time by a thread.
+
 The loop is phased to the camera: it starts just after a frame arrives, so each tick tracks a
 fresh frame (end-to-end latency about 10 ms instead of up to a period more). Every exit path
 brakes every robot: the end, Ctrl-C, SIGTERM, an exception, the camera silent for 0.5 s, a loop
@@ -24,6 +30,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +53,8 @@ from nxtform.drive.lease import LeaseModel
 from nxtform.drive.nxt_link import Connector, LinkSet, NxtLink, default_connector, devfile_connector
 from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.flight import Flight, FlightParts
-from nxtform.runtime.loop import FixedRateLoop, RealClock
+from nxtform.runtime.lockstep import LockstepClock, LockstepFrames, WorldTime, world_clock_offset
+from nxtform.runtime.loop import Clock, FixedRateLoop
 from nxtform.runtime.mission import check_robot_names
 from nxtform.runtime.pipeline import (
     LinkSink,
@@ -59,6 +67,7 @@ from nxtform.runtime.report import RunRecorder, formation_summary, plot_trajecto
 from nxtform.runtime.supervisor import Supervisor
 from nxtform.runtime.telemetry import TelemetryWriter
 from nxtform.runtime.view import MjpegServer, VideoSink, ViewAnnotator, ViewFeeder
+from nxtform.runtime.world_events import WorldEventForwarder
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.camera import FrameSource
 from nxtform.vision.tracker import Tracker
@@ -76,6 +85,7 @@ LEASE_S = 0.25
 LEASE_MODEL = LeaseModel(min_deg=4)
 CAMERA_SILENCE_S = 0.5
 LOOP_STALL_S = 0.5
+LOOP_STALL_LOCKSTEP_S = 5.0
 LINKS_UP_TIMEOUT_S = 10.0
 # Command hand-over -> motors, on hardware with the lease: 4 telegrams x 4 ms + 15 ms (bench_link).
 DEFAULT_COMMAND_LATENCY_S = 0.032
@@ -116,14 +126,13 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
             f"formation {a.formation}: slots {min_slot_distance(slots):.2f} m apart, expected "
             f"at least {clearance:.2f} m (two robot radii from {fleet.source})")
     _warn_if_too_fast(path, slots, a.duration, a.formation)
-    if a.fast:
-        print("nxtform fly: --fast is not available on the whole loop (the world and its "
-              "bricks run in real time): flying in real time", file=sys.stderr)
     world_events = [ev for ev in mission.events if ev.kind != "switch"]
-    if world_events:
+    if world_events and not a.dry_run:
         print(f"nxtform fly: {len(world_events)} mission events that act on the world (lose, "
-              "restore, add_obstacle) are not acted out on the whole loop: ignored",
+              "restore, add_obstacle) are for dry runs: on hardware the operator acts them out",
               file=sys.stderr)
+    if a.fast and not a.dry_run:
+        raise ConfigError("--fast: simulated time needs --dry-run (hardware runs in real time)")
     cv2.setNumThreads(CV_THREADS)
     scheduling = raise_priority()  # before any thread is started: they inherit it
     motors, motors_from = _motor_calibration(a.motors, names)
@@ -141,6 +150,12 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
         else:
             world_proc, info = spawn_world(_world_args(a, n), out)
 
+    # The one clock of frames, commands and the lease: wall time on hardware, the world's own
+    # time in a dry run (the same as wall time for a world that never was in lockstep).
+    offset = world_clock_offset(info.control) if info is not None else 0.0
+    lockstep = LockstepClock(info.control, offset=offset) if a.fast and info is not None else None
+    clock: Clock = lockstep if lockstep is not None else WorldTime(offset)
+    now = clock.now
     state: dict[str, Any] = {"loop": None, "silent": False}
 
     def on_term(*_: object) -> None:
@@ -155,20 +170,40 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
     flight: Flight | None = None
     source = sink = loop = watchdog = None
     view: ViewFeeder | None = None
+    forwarder: WorldEventForwarder | None = None
     status, code, t_start = "failed before the loop started", 1, math.nan
     try:
         frames = _open_frames(info)
         links = LinkSet([NxtLink(r, connect=_connector(r, info), lease_s=LEASE_S,
-                                 lease_model=LEASE_MODEL)
+                                 lease_model=LEASE_MODEL, clock=now)
                          for r in fleet.robots]).start()
         fps = info.fps if info is not None else 30.0
+        if lockstep is not None:
+            lockstep.links = links
+            frames = LockstepFrames(frames, lockstep)
         source = TrackerPoseSource(frames, Tracker(fleet, calib), 1.0 / a.rate,
-                                   wait_s=FRAME_WAIT * min(1.0 / a.rate, 1.0 / fps))
-        sink = LinkSink(links, source)
+                                   wait_s=FRAME_WAIT * min(1.0 / a.rate, 1.0 / fps), clock=now)
+        sink = LinkSink(links, source, clock=now)
         _wait_links_up(links)
-        t_start, warm_ms = _phase_to_camera(source, 1.0 / a.rate)
+        if lockstep is not None:
+            lockstep.take()  # from here the world moves only when the loop waits
+        t_start, warm_ms = _phase_to_camera(source, 1.0 / a.rate, now,
+                                            lockstep.sleep_until if lockstep else None)
         controller = make_controller(a.controller)
         cmd_latency = info.command_latency_s if info is not None else DEFAULT_COMMAND_LATENCY_S
+        if lockstep is not None:  # the tick's computing time is modelled, not measured
+            sink.modelled_s = float(lockstep.grid["host_delay_s"])
+            warm_ms = 1e3 * sink.modelled_s - 1.0
+        on_world_event = None
+        if lockstep is not None:
+            on_world_event = lockstep.post_event
+        elif info is not None and world_events:
+            from hw_mock.process import world_request
+
+            world = info
+            forwarder = WorldEventForwarder(
+                lambda req: world_request(world, req, timeout_s=2.0))
+            on_world_event = forwarder.post
         parts = FlightParts(
             supervisor=Supervisor(path, formations, a.formation, n, arena,
                                   mission.corridor_formation, float(radius.max())),
@@ -178,16 +213,19 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
             link_latency_s=cmd_latency + (warm_ms + 1.0) / 1e3, truth=None,
             avoidance=AvoidanceStage(radius, arena, getattr(controller, "k_theta", 3.0))
             if a.avoidance else None,
-            events=tuple(ev for ev in mission.events if ev.kind == "switch"),
+            events=mission.events if info is not None else tuple(
+                ev for ev in mission.events if ev.kind == "switch"),
+            on_world_event=on_world_event,
         )
         telemetry = TelemetryWriter(out / "telemetry.csv", names)
         recorder = RunRecorder(names)
         flight = Flight(parts, names, t_start, telemetry, recorder)
         _warm_controller(parts, source, t_start)
         view = _open_view(a, calib, fleet)
-        clock = RealClock()
         loop = FixedRateLoop(a.rate, clock)
-        watchdog = LoopWatchdog(links, loop.stop, LOOP_STALL_S)
+        # On held time a stalled loop stalls the world with it: only a wedged process matters.
+        watchdog = LoopWatchdog(links, loop.stop,
+                                LOOP_STALL_S if lockstep is None else LOOP_STALL_LOCKSTEP_S)
         fl, src, snk, wd = flight, source, sink, watchdog
 
         def tick(t: float) -> bool:
@@ -207,7 +245,7 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
             return keep
 
         state["loop"] = loop
-        time.sleep(max(0.0, t_start - time.monotonic()))
+        clock.sleep_until(t_start)
         with watchdog, _Progress(flight, clock, a.duration, a.quiet):
             rt = realtime_thread()  # the loop thread only, once the others are started
             scheduling = f"{scheduling}, loop {rt}" if rt else scheduling
@@ -233,6 +271,13 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
     finally:
         if links is not None:
             links.stop_all()  # first of all: every motor braked
+        if lockstep is not None:
+            try:
+                lockstep.release()  # the brakes land, and the world runs free again
+            except Exception as exc:
+                print(f"nxtform fly: handing the world's clock back: {exc}", file=sys.stderr)
+        if forwarder is not None:
+            forwarder.close(3.0)
         signal.signal(signal.SIGTERM, previous)
         if links is not None:
             links.close_all()
@@ -244,7 +289,14 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
             telemetry.close()
         summary = _summary(a, status, n, flight, loop, source, sink, links, telemetry, watchdog,
                            motors_from, info, out, t_start)
+        summary["mission"] = mission.name
+        if flight is not None:
+            summary.update(flight.behaviour_summary([ev.at_s for ev in mission.events]))
         summary["scheduling"] = scheduling
+        if lockstep is not None:
+            summary["lockstep"] = lockstep.stats()
+        if forwarder is not None:
+            summary["world_events"] = forwarder.stats()
         write_summary(out / "summary.json", summary)
         if world_proc is not None:
             from hw_mock.process import stop_world
@@ -322,7 +374,9 @@ def _wait_links_up(links: LinkSet) -> None:
                     + ", ".join(down))
 
 
-def _phase_to_camera(source: TrackerPoseSource, period: float) -> tuple[float, float]:
+def _phase_to_camera(source: TrackerPoseSource, period: float,
+                     now: Callable[[], float] = time.monotonic,
+                     sleep_until: Callable[[float], None] | None = None) -> tuple[float, float]:
     """Track a few frames (warming the tracker), measure when frames arrive after their capture
     time, and pick the loop's start just before the next arrival. Returns (start, track ms)."""
     if source.prime(5.0) is None:
@@ -332,7 +386,7 @@ def _phase_to_camera(source: TrackerPoseSource, period: float) -> tuple[float, f
         frame = source.frames.read(1.0)
         if frame is None:
             raise _RunEndedError("failed: the camera stopped giving frames while starting")
-        lags.append(time.monotonic() - frame.t_capture)
+        lags.append(now() - frame.t_capture)
         caps.append(frame.t_capture)
         source._use(frame)
     seen = source.last.seen if source.last is not None else np.zeros(0, bool)
@@ -347,7 +401,7 @@ def _phase_to_camera(source: TrackerPoseSource, period: float) -> tuple[float, f
     # A little before the usual arrival: the tick's read then takes the frame the moment it is
     # there (its wait is bounded), rather than the frame waiting for the tick.
     start = caps[-1] + float(np.percentile(lags, 25)) - 0.001
-    while start < time.monotonic() + 0.05:
+    while start < now() + (0.05 if sleep_until is None else 0.0):
         start += cam_period
     return start, float(np.median(source.track_ms[-8:]))
 
@@ -367,7 +421,7 @@ def _summary(a: argparse.Namespace, status: str, n: int, flight: Flight | None, 
              motors_from: str, info: Any, out: Path, t_start: float) -> dict[str, Any]:
     s: dict[str, Any] = {
         "status": status, "formation": a.formation, "controller": a.controller,
-        "path": a.path, "robots": n, "seed": a.seed, "mode": "realtime",
+        "path": a.path, "robots": n, "seed": a.seed, "mode": "fast" if a.fast else "realtime",
         "sim": "full" if info is not None else "hardware", "duration_s": a.duration,
         "motors": motors_from, "lease_s": LEASE_S,
         "world_pid": getattr(info, "pid", None), "world_shm": getattr(info, "shm", None),
@@ -385,8 +439,12 @@ def _summary(a: argparse.Namespace, status: str, n: int, flight: Flight | None, 
         s.update(formation_summary(metric_rec))
         s["metrics_from"] = "world truth" if world is not None else "tracker estimates"
     if world is not None:
-        s["collisions"] = world.get("collisions")
+        s["robot_collisions"] = world.get("collisions")
+        s["obstacle_collisions"] = world.get("obstacle_collisions")
+        s["collisions"] = (None if world.get("collisions") is None
+                           else world["collisions"] + world.get("obstacle_collisions", 0))
         s["min_pair_distance_m"] = world.get("min_pair_distance_m")
+        s["min_obstacle_clearance_m"] = world.get("min_obstacle_clearance_m")
         s["world"] = world
     if loop is not None:
         s.update(loop.stats.summary(skip_first=min(30, loop.stats.ticks // 10)))

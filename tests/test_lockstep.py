@@ -1,0 +1,261 @@
+"""`--fast` on the whole loop: the world process in lockstep with nxtform (simulated time).
+
+The clock alone differs from the real-time dry run: frames are still drawn by the world's
+camera and read from pixels by the tracker, commands still go through nxt-python to the mock
+bricks on ptys. These tests check the held clock itself (time stands still while held and moves
+by exactly what is asked), the barrier (a command written during a tick is applied at the held
+time plus the modelled computing delay and the Bluetooth model, whatever the scheduling), whole
+runs on held time (the wedge, a mission whose events the world process acts out), and the
+hand-over: a controller killed while holding the clock leaves a world that runs free again,
+whose bricks' leases stop every motor.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hw_mock.bt_timing import BtTiming
+from hw_mock.clock import WorldClock
+from hw_mock.process import spawn_world, stop_world, world_request
+from nxtform.config import load_fleet
+from nxtform.drive.nxt_link import LinkSet, NxtLink, devfile_connector
+from nxtform.runtime.lockstep import LockstepClock, LockstepFrames, world_clock_offset
+from nxtform.vision.frame_bus import FrameBusReader
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def world_args(robots: int = 2) -> list[str]:
+    return ["--fleet", str(ROOT / "configs/fleet.yaml"), "--robots", str(robots), "--seed", "2",
+            "--camera", str(ROOT / "calibration/camera.yaml"),
+            "--arena", str(ROOT / "configs/arena.yaml"),
+            "--formations", str(ROOT / "configs/formations.yaml")]
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("world")
+    proc, info = spawn_world(world_args(), run_dir, linger_s=5.0)
+    try:
+        yield info, run_dir / "world.json"
+    finally:
+        stop_world(proc)
+
+
+def test_world_clock_holds_still_and_runs_on_from_where_it_was_left():
+    clock = WorldClock()
+    t_held = clock.hold()
+    time.sleep(0.02)
+    assert clock.now() == t_held and clock.held
+    clock.set(t_held + 5.0)  # lockstep ran ahead of the wall
+    clock.set(t_held + 1.0)  # never backwards
+    assert clock.now() == t_held + 5.0
+    t_free = clock.release()
+    assert not clock.held and abs(t_free - (t_held + 5.0)) < 0.01
+    time.sleep(0.02)
+    assert clock.now() > t_free + 0.015
+
+
+def test_held_world_moves_only_when_advanced_and_applies_commands_at_the_modelled_time(world):
+    info, _ = world
+    fleet = load_fleet(ROOT / "configs/fleet.yaml")
+    robot = fleet.robots[0]
+    offset = world_clock_offset(info.control)
+    clock = LockstepClock(info.control, offset=offset)
+    links = LinkSet([NxtLink(robot, connect=devfile_connector(info.bricks[robot.brick.address]),
+                             lease_s=0.25, clock=clock.now)]).start()
+    clock.links = links
+    frames = LockstepFrames(FrameBusReader(info.shm), clock)
+    try:
+        t_end = time.monotonic() + 10.0
+        while not links.up_mask().all():
+            assert time.monotonic() < t_end, links.links[0].last_error
+            time.sleep(0.02)
+        t0 = clock.take()
+        st0 = world_request(info, {"cmd": "status"})
+        time.sleep(0.3)  # wall time passes; world time does not
+        st1 = world_request(info, {"cmd": "status"})
+        assert st1["lockstep"] and st1["t"] == st0["t"] == t0
+        assert st1["frames"] == st0["frames"]
+
+        # a command handed over while the clock is held
+        links.command(np.array([[40.0, -40.0]]))
+        clock.sleep_until(t0 + 0.1)
+        st = world_request(info, {"cmd": "status"})
+        assert st["t"] == pytest.approx(t0 + 0.1)
+        applied = [p["t_applied"] for p in st["last_set"][robot.name].values()]
+        tm = BtTiming()
+        host = clock.grid["host_delay_s"]
+        # the first command anchors both leases: 0x21 + SETOUTPUTSTATE per motor, 4 telegrams
+        assert min(applied) >= t0 + host + tm.msg_cost_s + tm.latency_s - 1e-9
+        assert max(applied) <= t0 + host + 4 * tm.msg_cost_s + tm.latency_s + 0.0011
+        assert np.any(st["driving"][0])
+        assert clock.barrier_timeouts == 0
+
+        # one simulated second: 30 frames, read as pixels through the held-time reader
+        frames.read(0.0)  # what was drawn before: taken, not counted
+        n0 = st["frames"]
+        got = []
+        while clock.now() < t0 + 1.1:
+            frame = frames.read(0.1)
+            if frame is not None:
+                got.append(frame.t_capture)
+        assert 29 <= len(got) <= 31 and np.allclose(np.diff(got), 1 / 30)
+        assert world_request(info, {"cmd": "status"})["frames"] - n0 == len(got)
+    finally:
+        links.stop_all()
+        clock.release()
+        links.close_all()
+        frames.close()
+    st = world_request(info, {"cmd": "status"})
+    assert not st["lockstep"]
+    assert all(p["power"] == 0 for p in st["last_set"][robot.name].values())  # braked
+
+
+def test_a_second_controller_cannot_take_a_held_clock(world):
+    info, _ = world
+    first = LockstepClock(info.control)
+    first.take()
+    try:
+        with pytest.raises(RuntimeError, match="another controller holds the clock"):
+            LockstepClock(info.control).take()
+        with pytest.raises(RuntimeError, match="holds the world's clock"):
+            world_clock_offset(info.control)
+    finally:
+        first.release()
+    assert not world_request(info, {"cmd": "status"})["lockstep"]
+
+
+def fly(args: list[str], out: Path, env_world: Path | None = None, **kw) -> subprocess.Popen:
+    env = {k: v for k, v in os.environ.items() if k != "NXTFORM_WORLD"}
+    if env_world is not None:
+        env["NXTFORM_WORLD"] = str(env_world)
+    return subprocess.Popen(
+        [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--fast", "--quiet",
+         "--out", str(out), "--motors", str(out.parent / "no-motors.yaml"), *args],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def finish(proc: subprocess.Popen, timeout_s: float) -> tuple[int, str]:
+    try:
+        _, err = proc.communicate(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc.returncode, err
+
+
+@pytest.mark.slow
+def test_fast_dry_run_holds_the_wedge_through_pixels_and_ptys(tmp_path):
+    out = tmp_path / "run"
+    code, err = finish(fly(["--formation", "wedge", "--robots", "4", "--duration", "30",
+                            "--seed", "1"], out), 180)
+    assert code == 0, err[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed" and s["mode"] == "fast" and s["sim"] == "full"
+    assert s["metrics_from"] == "world truth"
+    # on held time every tick is on its deadline and tracks a frame of its own
+    assert s["ticks"] == 901 and s["deadline_misses"] == 0
+    assert s["camera"]["frames_used"] >= s["ticks"] and s["camera"]["unseen_robot_ticks"] == 0
+    assert s["lockstep"]["barrier_timeouts"] == 0
+    assert s["formation_rms_m"] < 0.03 and s["settled"]
+    assert s["collisions"] == 0 and s["min_pair_distance_m"] > 0.18
+    for name, link in s["links"].items():
+        assert link["sent"] >= s["ticks"] - 1 and link["errors"] == 0, (name, link)
+        assert link["lease_supported"], name
+    # phased to the camera on held time too: each tick takes its frame as it is published
+    # (exposure end + drawing, 1 + 3 ms after capture), never a period late, and hands its
+    # commands over the modelled computing time (6 ms) later
+    assert s["latency_p50_ms"] == pytest.approx(10.0, abs=0.5)
+    assert s["latency_p99_ms"] == pytest.approx(10.0, abs=0.5)
+
+
+@pytest.mark.slow
+def test_a_mission_on_held_time_is_acted_out_by_the_world_process(tmp_path):
+    """loss_recovery: r3's brick is switched off and its marker covered at 20 s, both back at
+    40 s. nxtform sees it only through pixels and a link that drops: the rest re-form."""
+    out = tmp_path / "run"
+    code, err = finish(fly(["--mission", str(ROOT / "configs/missions/loss_recovery.yaml"),
+                            "--seed", "1"], out), 240)
+    assert code == 0, err[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed" and s["mission"] == "loss_recovery"
+    assert s["collisions"] == 0
+    r3 = s["links"]["r3"]
+    assert r3["errors"] >= 1 and r3["reconnects"] == 1  # dropped at 20 s, back after 40 s
+    assert all(s["links"][n]["errors"] == 0 for n in ("r1", "r2", "r4"))
+    assert s["recovery_time_s"] and s["recovery_time_s"][0] is not None
+    assert s["closest_to_slots_after_last_event_m"] < 0.05
+    # telemetry: r3 out of the formation while lost, in again after it came back
+    rows = [r.split(",") for r in (out / "telemetry.csv").read_text().splitlines()]
+    head = rows[0]
+    col = {k: head.index(k) for k in ("t", "robot", "active")}
+    act = {}
+    for r in rows[1:]:
+        if r[col["robot"]] == "r3":
+            act[float(r[col["t"]])] = r[col["active"]] in ("1", "True", "true")
+    assert all(a for t, a in act.items() if 5 < t < 19.9)
+    assert not any(a for t, a in act.items() if 20.6 < t < 40.0)
+    # back: reconnect (back-off at most 2 s), then seen and reachable for 1 s
+    assert all(a for t, a in act.items() if 44 < t)
+    # the world: r3 stood still while its brick was off
+    ts, xs = [], []
+    for line in (out / "truth.csv").read_text().splitlines()[1:]:
+        t, robot, x, y, _ = line.split(",")
+        if robot == "r3":
+            ts.append(float(t))
+            xs.append((float(x), float(y)))
+    ts, xy = np.array(ts) - ts[0], np.array(xs)
+    lost = (ts > 21) & (ts < 39)
+    assert np.ptp(xy[lost], axis=0).max() < 0.005
+
+
+@pytest.mark.slow
+def test_sigkill_on_held_time_hands_the_world_back_and_the_leases_stop_every_motor(tmp_path):
+    run_dir = tmp_path / "world"
+    wproc, info = spawn_world(world_args(4), run_dir, linger_s=5.0)
+    out = tmp_path / "run"
+    proc = fly(["--formation", "wedge", "--robots", "4", "--duration", "120", "--seed", "2"],
+               out, env_world=run_dir / "world.json")
+    try:
+        t_end = time.monotonic() + 60
+        csv = out / "telemetry.csv"
+        while not (csv.exists() and csv.read_text().count("\n") > 1 + 4 * 90):
+            assert proc.poll() is None, proc.communicate()[1][-2000:]
+            assert time.monotonic() < t_end, "nxtform did not start flying"
+            time.sleep(0.05)
+        st = world_request(info, {"cmd": "status"})
+        assert st["lockstep"] and np.any(st["driving"])
+        proc.kill()
+        t_kill = time.monotonic()
+        idle_at = None
+        while time.monotonic() < t_kill + 3.0:
+            st = world_request(info, {"cmd": "status"})
+            if not st["lockstep"] and not np.any(st["driving"]):
+                idle_at = time.monotonic()
+                break
+            time.sleep(0.01)
+        assert idle_at is not None, "motors still driven 3 s after SIGKILL"
+        print(f"SIGKILL on held time -> world free and every motor idle: {idle_at - t_kill:.3f} s")
+        assert idle_at - t_kill < 0.5
+        # nobody braked them: the lease ran out on ordinary commands
+        assert any(p["power"] != 0 for ports in st["last_set"].values() for p in ports.values())
+        assert "lockstep ended" in (run_dir / "world.log").read_text()
+        # and the world goes on drawing frames on its own
+        f0 = st["frames"]
+        time.sleep(0.2)
+        assert world_request(info, {"cmd": "status"})["frames"] > f0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
+        stop_world(wproc)
