@@ -177,6 +177,14 @@ def test_fast_dry_run_holds_the_wedge_through_pixels_and_ptys(tmp_path):
     # commands over the modelled computing time (6 ms) later
     assert s["latency_p50_ms"] == pytest.approx(10.0, abs=0.5)
     assert s["latency_p99_ms"] == pytest.approx(10.0, abs=0.5)
+    # telemetry: every row has the world's true pose beside the tracker's, and they agree
+    rows = [r.split(",") for r in (out / "telemetry.csv").read_text().splitlines()]
+    head = rows[0]
+    a = np.array([[float(r[head.index(c)]) for c in ("x", "y", "x_true", "y_true")]
+                  for r in rows[1:]])
+    assert len(a) == 4 * s["ticks"] and np.isfinite(a).all()
+    err = np.hypot(a[:, 0] - a[:, 2], a[:, 1] - a[:, 3])
+    assert np.percentile(err, 95) < 0.003
 
 
 @pytest.mark.slow

@@ -188,3 +188,36 @@ def test_contact_summary_counts_contacts_begun():
     s = contact_summary([far, near, near, far, near], r)
     assert s["collisions"] == 2 and s["min_pair_distance_m"] == pytest.approx(0.15)
     assert contact_summary([far], r)["collisions"] == 0
+
+
+@pytest.mark.slow
+def test_world_events_are_acted_out_in_real_time(tmp_path):
+    """A short mission in real time: r2 is lost at 4 s (brick off, marker covered) and back
+    at 8 s; the forwarder thread sends both to the world process, the loop sees them through
+    pixels and the link, and an obstacle put down at 2 s reaches the world and the map."""
+    mission = tmp_path / "m.yaml"
+    mission.write_text(
+        "robots: 3\nformation: wedge\nduration_s: 13\npath: circle\nevents:\n"
+        "  - {at_s: 2, add_obstacle: {centre: [0.4, 0.4], radius_m: 0.1}}\n"
+        "  - {at_s: 4, lose: r2}\n  - {at_s: 8, restore: r2}\n")
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--mission", str(mission),
+         "--quiet", "--out", str(out), "--motors", str(tmp_path / "no-motors.yaml")],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+        env={k: v for k, v in os.environ.items() if k != "NXTFORM_WORLD"},
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed" and s["mode"] == "realtime"
+    ev = s["world_events"]
+    assert ev["sent"] == 3 and ev["failed"] == 0, ev
+    assert [e["kind"] for e in ev["log"]] == ["add_obstacle", "lose", "restore"]
+    assert s["links"]["r2"]["errors"] >= 1 and s["links"]["r2"]["reconnects"] == 1
+    assert s["recovery_time_s"] and s["collisions"] == 0
+    rows = [r.split(",") for r in (out / "telemetry.csv").read_text().splitlines()]
+    head = rows[0]
+    act = {float(r[0]): r[head.index("active")] == "1" for r in rows[1:] if r[1] == "r2"}
+    assert all(a for t, a in act.items() if 1 < t < 3.9)
+    assert not any(a for t, a in act.items() if 4.6 < t < 8.0)
+    assert all(a for t, a in act.items() if 11.5 < t)

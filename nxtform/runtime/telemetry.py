@@ -9,9 +9,10 @@ rows are dropped and counted rather than the loop being slowed.
 from __future__ import annotations
 
 import contextlib
+import os
 import queue
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -92,3 +93,37 @@ class TelemetryWriter:
         if not self._file.closed:
             self._file.flush()
             self._file.close()
+
+
+def fill_true_poses(path: str | Path, poses_at: Callable[[np.ndarray], np.ndarray],
+                    names: Sequence[str]) -> int:
+    """Fill the x_true, y_true, theta_true columns of a finished telemetry file from ground
+    truth known only after the run (the whole loop's world process): `poses_at(t)` gives poses
+    (len(t), N, 3) at the rows' times. Written to a new file then moved over the old one, so the
+    telemetry is never lost half-way. Returns the rows filled."""
+    p = Path(path)
+    lines = p.read_text(encoding="utf-8").splitlines()
+    if len(lines) < 2:
+        return 0
+    head = lines[0].split(",")
+    it, ir = head.index("t"), head.index("robot")
+    cols = [head.index(c) for c in ("x_true", "y_true", "theta_true")]
+    rows = [line.split(",") for line in lines[1:]]
+    index = {name: i for i, name in enumerate(names)}
+    times = np.array(sorted({float(r[it]) for r in rows}))
+    truth = poses_at(times)
+    at = {t: k for k, t in enumerate(times)}
+    filled = 0
+    for r in rows:
+        i = index.get(r[ir])
+        if i is None:
+            continue
+        pose = truth[at[float(r[it])], i]
+        for c, v in zip(cols, pose, strict=True):
+            r[c] = f"{v:.6g}"
+        filled += 1
+    tmp = p.with_suffix(".tmp")
+    tmp.write_text(lines[0] + "\n" + "".join(",".join(r) + "\n" for r in rows),
+                   encoding="utf-8")
+    os.replace(tmp, p)
+    return filled

@@ -65,7 +65,7 @@ from nxtform.runtime.pipeline import (
 )
 from nxtform.runtime.report import RunRecorder, formation_summary, plot_trajectories, write_summary
 from nxtform.runtime.supervisor import Supervisor
-from nxtform.runtime.telemetry import TelemetryWriter
+from nxtform.runtime.telemetry import TelemetryWriter, fill_true_poses
 from nxtform.runtime.view import MjpegServer, VideoSink, ViewAnnotator, ViewFeeder
 from nxtform.runtime.world_events import WorldEventForwarder
 from nxtform.vision.calibration import CameraCalibration
@@ -509,6 +509,9 @@ def _truth_recorder(rec: RunRecorder, info: Any, out: Path, t_start: float
                           timeout_s=10.0)
     ts, poses = read_truth(out / "truth.csv", rec.names)
     truth = interpolate_poses(ts, poses, t_abs)
+    if (out / "telemetry.csv").exists():  # the true-pose columns, known only now
+        fill_true_poses(out / "telemetry.csv",
+                        lambda t: interpolate_poses(ts, poses, t_start + t), rec.names)
     out_rec = RunRecorder(rec.names)
     out_rec.t = list(rec.t)
     out_rec.poses = list(truth)
