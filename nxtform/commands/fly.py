@@ -17,7 +17,7 @@ import numpy as np
 from hw_mock.direct import DirectMotors, TruthSensor
 from hw_mock.world import MotorModel, RobotBody, World, WorldParams
 from nxtform.cli import UsageError
-from nxtform.config import FleetConfig, load_arena, load_fleet, mock_fleet
+from nxtform.config import ArenaConfig, FleetConfig, load_arena, load_fleet, mock_fleet
 from nxtform.control.formation import load_formations, min_slot_distance, slot_states
 from nxtform.control.reference import PATH_KINDS, ReferencePath, default_path, load_path
 from nxtform.control.tracking import CONTROLLERS, make_controller
@@ -201,7 +201,7 @@ def run(a: argparse.Namespace) -> int:
             f"formation {a.formation}: slots {min_slot_distance(slots):.2f} m apart, expected at "
             f"least {clearance:.2f} m (two robot radii from {fleet.source})"
         )
-    _warn_if_too_fast(path, slots, a.duration, a.formation)
+    _warn_if_infeasible(path, slots, a.duration, a.formation, arena, clearance / 2)
     out = a.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
 
@@ -297,17 +297,31 @@ def run(a: argparse.Namespace) -> int:
     return 0
 
 
-def _warn_if_too_fast(path: ReferencePath, slots: np.ndarray, duration: float, name: str) -> None:
-    """Say so when a slot must go faster than the robots can: the formation cannot hold."""
+def _warn_if_infeasible(path: ReferencePath, slots: np.ndarray, duration: float, name: str,
+                        arena: ArenaConfig, radius_m: float) -> None:
+    """Say so when a slot must go faster than the robots can, or runs off the arena (closer to
+    its edge than a robot's radius): there the formation cannot hold."""
     v_max = FlightParts.v_max or math.inf
-    fastest = max(
-        float(slot_states(path.state(t), slots)[:, 3].max())
-        for t in np.linspace(0.0, duration, 200)
-    )
+    fastest, worst_out = 0.0, 0.0
+    for t in np.linspace(0.0, duration, 200):
+        refs = slot_states(path.state(t), slots)
+        fastest = max(fastest, float(refs[:, 3].max()))
+        out = np.maximum.reduce([arena.x_min + radius_m - refs[:, 0],
+                                 refs[:, 0] - (arena.x_max - radius_m),
+                                 arena.y_min + radius_m - refs[:, 1],
+                                 refs[:, 1] - (arena.y_max - radius_m)])
+        worst_out = max(worst_out, float(out.max()))
     if fastest > 0.9 * v_max:
         print(
             f"nxtform fly: warning: formation {name} on this path needs slot speeds up to "
             f"{fastest:.2f} m/s, the robots are limited to {v_max:.2f} m/s: expect it to stretch",
+            file=sys.stderr,
+        )
+    if worst_out > 0.0:
+        print(
+            f"nxtform fly: warning: formation {name} on this path puts slots up to "
+            f"{worst_out * 100:.0f} cm past the arena's edge (less a robot's radius, "
+            f"{arena.source}): the walls will hold those robots off their slots",
             file=sys.stderr,
         )
 

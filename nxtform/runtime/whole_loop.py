@@ -43,7 +43,7 @@ from nxtform.commands.fly import (
     _pct,
     _print_summary,
     _Progress,
-    _warn_if_too_fast,
+    _warn_if_infeasible,
 )
 from nxtform.config import ConfigError, RobotConfig, load_fleet
 from nxtform.control.formation import FormationSpec, min_slot_distance
@@ -125,7 +125,7 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
         raise ConfigError(
             f"formation {a.formation}: slots {min_slot_distance(slots):.2f} m apart, expected "
             f"at least {clearance:.2f} m (two robot radii from {fleet.source})")
-    _warn_if_too_fast(path, slots, a.duration, a.formation)
+    _warn_if_infeasible(path, slots, a.duration, a.formation, arena, float(radius.max()))
     world_events = [ev for ev in mission.events if ev.kind != "switch"]
     if world_events and not a.dry_run:
         print(f"nxtform fly: {len(world_events)} mission events that act on the world (lose, "
