@@ -221,3 +221,39 @@ def test_world_events_are_acted_out_in_real_time(tmp_path):
     assert all(a for t, a in act.items() if 1 < t < 3.9)
     assert not any(a for t, a in act.items() if 4.6 < t < 8.0)
     assert all(a for t, a in act.items() if 11.5 < t)
+
+
+def test_hardware_fly_checks_the_camera_device_against_its_calibration(tmp_path, capsys,
+                                                                      monkeypatch):
+    """On hardware the device's size must be the calibrated one; refused before any brick or
+    camera is opened, with the file, the keys and both sizes named."""
+    from nxtform.cli import main
+
+    monkeypatch.chdir(ROOT)
+
+    device = tmp_path / "camera_device.yaml"
+    device.write_text("index: 0\nwidth: 1920\nheight: 1080\n")
+    code = main(["fly", "--formation", "wedge", "--camera-device", str(device),
+                 "--fleet", str(ROOT / "configs/fleet.yaml"),
+                 "--camera", str(ROOT / "calibration/camera.yaml"),
+                 "--motors", str(tmp_path / "none.yaml")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert f"{device}: width, height: expected the size" in err
+    assert "1280x720, got 1920x1080" in err
+    device.write_text("index: 0\nwidth: 1280\nheight: 720\nexposre: 40\n")
+    assert main(["fly", "--formation", "wedge", "--camera-device", str(device),
+                 "--fleet", str(ROOT / "configs/fleet.yaml"),
+                 "--camera", str(ROOT / "calibration/camera.yaml"),
+                 "--motors", str(tmp_path / "none.yaml")]) == 2
+    assert "exposre" in capsys.readouterr().err
+
+
+def test_shipped_camera_device_file_matches_the_shipped_calibration():
+    from nxtform.runtime.whole_loop import camera_device
+    from nxtform.vision.calibration import CameraCalibration
+
+    calib = CameraCalibration.load(ROOT / "calibration/camera.yaml")
+    s = camera_device(ROOT / "configs/camera_device.yaml", calib, ROOT / "calibration/camera.yaml")
+    assert (s.width, s.height, s.fps, s.fourcc) == (1280, 720, 30.0, "MJPG")
+    assert s.exposure is None and s.focus is None

@@ -68,7 +68,10 @@ def register(sub: Any) -> None:
              "world's clock held by nxtform (simulated time); 'direct' reads true poses with "
              "noise and delay and sets motor power in process (the control law alone, fast)",
     )
-    p.add_argument("--camera", type=Path, default=Path("calibration/camera.yaml"))
+    p.add_argument("--camera", type=Path, default=Path("calibration/camera.yaml"),
+                   help="camera calibration (intrinsics and floor pose)")
+    p.add_argument("--camera-device", type=Path, default=Path("configs/camera_device.yaml"),
+                   help="the camera device: index, size, fps, fixed exposure (hardware runs)")
     p.add_argument("--motors", type=Path, default=Path("calibration/motors.yaml"))
     p.add_argument("--view", type=int, default=None, metavar="PORT",
                    help="serve the annotated camera view as MJPEG on 127.0.0.1:PORT")

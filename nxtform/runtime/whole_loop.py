@@ -25,6 +25,7 @@ poses of a simulated world come from the world process after the run, for the su
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import signal
@@ -69,7 +70,7 @@ from nxtform.runtime.telemetry import TelemetryWriter, fill_true_poses
 from nxtform.runtime.view import MjpegServer, VideoSink, ViewAnnotator, ViewFeeder
 from nxtform.runtime.world_events import WorldEventForwarder
 from nxtform.vision.calibration import CameraCalibration
-from nxtform.vision.camera import FrameSource
+from nxtform.vision.camera import DeviceSettings, FrameSource, load_device_settings
 from nxtform.vision.tracker import Tracker
 
 ENV_WORLD = "NXTFORM_WORLD"
@@ -134,9 +135,10 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
     if a.fast and not a.dry_run:
         raise ConfigError("--fast: simulated time needs --dry-run (hardware runs in real time)")
     cv2.setNumThreads(CV_THREADS)
-    scheduling = raise_priority()  # before any thread is started: they inherit it
     motors, motors_from = _motor_calibration(a.motors, names)
     calib = CameraCalibration.load(a.camera)
+    device = None if a.dry_run else camera_device(a.camera_device, calib, a.camera)
+    scheduling = raise_priority()  # before any thread is started: they inherit it
     out: Path = a.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
 
@@ -173,7 +175,7 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
     forwarder: WorldEventForwarder | None = None
     status, code, t_start = "failed before the loop started", 1, math.nan
     try:
-        frames = _open_frames(info)
+        frames = _open_frames(info, device)
         links = LinkSet([NxtLink(r, connect=_connector(r, info), lease_s=LEASE_S,
                                  lease_model=LEASE_MODEL, clock=now)
                          for r in fleet.robots]).start()
@@ -342,14 +344,33 @@ def _world_args(a: argparse.Namespace, n: int) -> list[str]:
             "--path", p]
 
 
-def _open_frames(info: Any) -> FrameSource:
+def _open_frames(info: Any, device: DeviceSettings | None) -> FrameSource:
     if info is not None:
         from nxtform.vision.frame_bus import FrameBusReader
 
         return FrameBusReader(info.shm)
-    from nxtform.vision.camera import DeviceSettings, DeviceSource
+    from nxtform.vision.camera import DeviceSource
 
-    return DeviceSource(DeviceSettings(index=int(os.environ.get(ENV_CAMERA_INDEX, "0"))))
+    return DeviceSource(device or DeviceSettings())
+
+
+def camera_device(path: Path, calib: CameraCalibration, calib_from: Path) -> DeviceSettings:
+    """The camera device's settings (`--camera-device`, defaults when the file is missing;
+    `NXTFORM_CAMERA_INDEX` overrides the index), checked against the calibration's image size:
+    poses from a camera calibrated at another size would be wrong everywhere."""
+    settings = load_device_settings(path) if path.exists() else DeviceSettings()
+    index = os.environ.get(ENV_CAMERA_INDEX)
+    if index is not None:
+        if not index.isdigit():
+            raise ConfigError(f"{ENV_CAMERA_INDEX}: expected a device index (0, 1, ...), "
+                              f"got {index!r}")
+        settings = dataclasses.replace(settings, index=int(index))
+    w, h = calib.image_size
+    if (settings.width, settings.height) != (w, h):
+        raise ConfigError(
+            f"{path}: width, height: expected the size {calib_from} was calibrated at, {w}x{h}, "
+            f"got {settings.width}x{settings.height} (calibrate again at that size, or set it)")
+    return settings
 
 
 def _connector(robot: RobotConfig, info: Any) -> Connector:
