@@ -214,7 +214,7 @@ def test_a_mission_on_held_time_is_acted_out_by_the_world_process(tmp_path):
     assert all(a for t, a in act.items() if 5 < t < 19.9)
     assert not any(a for t, a in act.items() if 20.6 < t < 40.0)
     # back: reconnect (back-off at most 2 s), then seen and reachable for 1 s
-    assert all(a for t, a in act.items() if 44 < t)
+    assert all(a for t, a in act.items() if t > 44)
     # the world: r3 stood still while its brick was off
     ts, xs = [], []
     for line in (out / "truth.csv").read_text().splitlines()[1:]:

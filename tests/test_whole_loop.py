@@ -220,7 +220,7 @@ def test_world_events_are_acted_out_in_real_time(tmp_path):
     act = {float(r[0]): r[head.index("active")] == "1" for r in rows[1:] if r[1] == "r2"}
     assert all(a for t, a in act.items() if 1 < t < 3.9)
     assert not any(a for t, a in act.items() if 4.6 < t < 8.0)
-    assert all(a for t, a in act.items() if 11.5 < t)
+    assert all(a for t, a in act.items() if t > 11.5)
 
 
 def test_hardware_fly_checks_the_camera_device_against_its_calibration(tmp_path, capsys,
