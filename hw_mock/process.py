@@ -51,7 +51,8 @@ from hw_mock.clock import WorldClock
 from hw_mock.firmware import SETOUTPUTSTATE
 from hw_mock.lockstep import Stepper
 from hw_mock.world import PORTS, MotorModel, RobotBody, World, WorldParams
-from nxtform.config import FleetConfig, load_arena
+from nxtform.config import ArenaConfig, FleetConfig, load_arena
+from nxtform.control.reference import ReferencePath
 from nxtform.runtime.pipeline import raise_priority, realtime_thread
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.frame_bus import FrameBusWriter
@@ -108,20 +109,38 @@ class WorldOptions:
     linger_s: float
     # Lockstep: the controller's tick, from taking a frame to handing over its commands.
     host_delay_s: float = 0.006
+    # A mission file: its arena, path and formation take the place of the three above.
+    mission: Path | None = None
 
 
-def mission_starts(fleet: FleetConfig, o: WorldOptions) -> np.ndarray:
-    """Where a person puts the robots for the mission: near their slots at mission time 0,
-    drawn exactly as the `direct` dry run draws them (same seed, same function)."""
-    from nxtform.commands.fly import _path, start_poses
+def mission_scene(o: WorldOptions) -> tuple[ArenaConfig, ReferencePath, str]:
+    """The arena, path and starting formation: the mission file's when there is one."""
+    from nxtform.commands.fly import _path
+    from nxtform.control.formation import load_formations
+    from nxtform.runtime.mission import load_mission
+
+    if o.mission is not None:
+        m = load_mission(o.mission, load_formations(o.formations))
+        return m.arena, m.path, m.formation
+    arena = load_arena(o.arena)
+    return arena, _path(argparse.Namespace(path=o.path), arena.centre), o.formation
+
+
+def mission_starts(fleet: FleetConfig, o: WorldOptions, bodies: list[RobotBody]) -> np.ndarray:
+    """Where a person puts the robots for the mission: near their slots at mission time 0, off
+    every obstacle, drawn exactly as the `direct` dry run draws them (same seed, same
+    function)."""
+    from nxtform.commands.fly import start_poses
     from nxtform.control.formation import load_formations, slot_states
 
-    arena = load_arena(o.arena)
-    path = _path(argparse.Namespace(path=o.path), arena.centre)
-    spec = load_formations(o.formations)[o.formation]
+    arena, path, formation = mission_scene(o)
+    spec = load_formations(o.formations)[formation]
     refs0 = slot_states(path.state(0.0), spec.slots_for(len(fleet.robots)))
+    placed = World(bodies, refs0[:, :3], WorldParams(), o.seed)
+    placed.set_obstacles(arena.circles_array(), arena.walls_array())
     clearance = 2 * max(r.radius_m for r in fleet.robots)
-    return start_poses(refs0, np.random.default_rng(o.seed), clearance + 0.02)
+    return start_poses(refs0, np.random.default_rng(o.seed), clearance + 0.02,
+                       clearance=placed.obstacle_clearance, radius_m=clearance / 2)
 
 
 def load_world_fleet(path: Path, robots: int | None) -> FleetConfig:
@@ -144,13 +163,13 @@ class WorldProcess:
         bodies = [RobotBody(r.name, r.wheel_radius_m, r.track_m, r.radius_m, r.left_port,
                             r.right_port, r.motor_direction) for r in self.fleet.robots]
         calib = CameraCalibration.load(o.camera)
-        self.camera = SyntheticCamera(calib, self.fleet, load_arena(o.arena), seed=o.seed)
+        arena, _, _ = mission_scene(o)
+        self.camera = SyntheticCamera(calib, self.fleet, arena, seed=o.seed)
         self.timing = BtTiming()
-        starts = mission_starts(self.fleet, o)
+        starts = mission_starts(self.fleet, o, bodies)
         self.clock = WorldClock()
         self.world = World(bodies, starts, WorldParams(motor=MotorModel()), o.seed,
                            self.clock.now())
-        arena = load_arena(o.arena)
         self.world.set_obstacles(arena.circles_array(), arena.walls_array())
         self.farm = MockBrickFarm(self.world, self.timing, clock=self.clock.now)
         # The camera's frame grid, frame_t0 + k / fps, and the next frame to draw on it.
@@ -580,6 +599,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--formations", type=Path, default=Path("configs/formations.yaml"))
     p.add_argument("--formation", default="wedge", help="robots are placed near its slots")
     p.add_argument("--path", default="circle", help="... at the start of this path")
+    p.add_argument("--mission", type=Path, default=None,
+                   help="a mission file: its arena, path and formation instead of the three above")
     p.add_argument("--fps", type=float, default=30.0)
     p.add_argument("--exposure-ms", type=float, default=2.0,
                    help="short, as for tracking: less blur (docs/vision.md) and less latency")
@@ -601,7 +622,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     o = WorldOptions(a.fleet, a.robots, a.seed, a.camera, a.arena, a.formations, a.formation,
                      a.path, a.fps, a.exposure_ms / 1000, run_dir, a.parent_pid, a.linger_s,
-                     a.host_delay_ms / 1000)
+                     a.host_delay_ms / 1000, a.mission)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

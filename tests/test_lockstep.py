@@ -267,3 +267,37 @@ def test_sigkill_on_held_time_hands_the_world_back_and_the_leases_stop_every_mot
             proc.kill()
         proc.communicate()
         stop_world(wproc)
+
+
+@pytest.mark.slow
+def test_a_mission_arena_surrounds_the_world_process_and_places_its_robots(tmp_path):
+    """The world process takes the mission file's arena (posts) and path: contacts with the
+    posts are counted there, one put down at 30 s among them, and the robots start where the
+    in-process dry run puts them for the same seed."""
+    text = (ROOT / "configs/missions/obstacles.yaml").read_text()
+    mission = tmp_path / "obstacles.yaml"
+    mission.write_text(text.replace("duration_s: 60", "duration_s: 33"))
+    out = tmp_path / "full"
+    code, err = finish(fly(["--mission", str(mission), "--seed", "4"], out), 240)
+    assert code == 0, err[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed" and s["collisions"] == 0
+    assert s["obstacle_collisions"] == 0
+    assert s["min_obstacle_clearance_m"] is not None and s["min_obstacle_clearance_m"] > 0.03
+    assert s["closest_to_slots_after_last_event_m"] < 0.05
+    # the same placement as the direct dry run (same seed, same drawing)
+    direct = tmp_path / "direct"
+    code, err = finish(subprocess.Popen(
+        [sys.executable, "-m", "nxtform", "fly", "--mission", str(mission), "--dry-run",
+         "--sim", "direct", "--fast", "--quiet", "--seed", "4",
+         "--out", str(direct)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True), 60)
+    assert code == 0, err[-2000:]
+
+    def first_true(folder: Path) -> np.ndarray:
+        rows = [r.split(",") for r in (folder / "telemetry.csv").read_text().splitlines()]
+        head = rows[0]
+        cols = [head.index(c) for c in ("x_true", "y_true")]
+        return np.array([[float(r[c]) for c in cols] for r in rows[1:] if r[0] == "0.0000"])
+
+    assert np.allclose(first_true(out), first_true(direct), atol=1e-4)

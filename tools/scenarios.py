@@ -1,11 +1,15 @@
-"""Seeded random missions in the fast dry run: collisions, stuck runs, switch and recovery times.
+"""Seeded random missions on simulated time: collisions, stuck runs, switch and recovery times.
 
 Each scenario draws a team (3-5 robots), a path (circle, figure-eight or a looped waypoint
 path), a formation, 1-3 posts near the path, one or two formation switches and, in every
 other scenario, a robot lost for a while and brought back. A run is stuck when its robots never
 come within 5 cm of their slots after its last event.
 
-    python tools/scenarios.py --count 50 [--seed 0] [--duration 60] [--keep DIR]
+    python tools/scenarios.py --count 50 [--seed 0] [--duration 60] [--keep DIR] [--sim full]
+
+`--sim direct` (the default) flies the control law in process (true poses with noise, about 6x
+real time); `--sim full` flies each mission through the whole loop on held time (the world
+process, pixels, tracker, mock bricks on ptys, events acted out by the world), about 1.7x.
 
 Last line: {"bench": "scenarios", "runs": .., "collisions": .., "stuck": .., ...}
 """
@@ -18,6 +22,7 @@ import io
 import json
 import math
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -99,15 +104,25 @@ def make_mission(k: int, seed: int, duration: float) -> dict[str, Any]:
     }
 
 
-def run_one(mission: dict[str, Any], folder: Path, seed: int) -> dict[str, Any]:
-    """Fly one mission in the fast dry run; its summary.json."""
+def run_one(mission: dict[str, Any], folder: Path, seed: int, sim: str = "direct"
+            ) -> dict[str, Any]:
+    """Fly one mission on simulated time; its summary.json. The whole loop runs as a user
+    runs it, in a process of its own (it raises its loop thread's priority)."""
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "mission.yaml"
     path.write_text(yaml.safe_dump(mission, sort_keys=False))
-    with contextlib.redirect_stdout(io.StringIO()):
-        code = nxtform_main(["fly", "--mission", str(path), "--dry-run", "--sim", "direct",
-                             "--fast", "--quiet", "--seed", str(seed),
-                             "--out", str(folder / "run")])
+    args = ["fly", "--mission", str(path), "--dry-run", "--sim", sim, "--fast", "--quiet",
+            "--seed", str(seed), "--out", str(folder / "run")]
+    if sim == "full":
+        proc = subprocess.run([sys.executable, "-m", "nxtform", *args,
+                               "--motors", str(folder / "no-motors.yaml")],
+                              capture_output=True, text=True, timeout=1200)
+        code = proc.returncode
+        if code != 0:
+            print(proc.stderr[-2000:], file=sys.stderr)
+    else:
+        with contextlib.redirect_stdout(io.StringIO()):
+            code = nxtform_main(args)
     if code != 0:
         raise SystemExit(f"{path}: nxtform fly exited {code}")
     return json.loads((folder / "run" / "summary.json").read_text())
@@ -123,12 +138,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--keep", type=Path, default=None, help="keep each run's folder here")
+    ap.add_argument("--sim", choices=("direct", "full"), default="direct",
+                    help="the law alone in process, or the whole loop on held time")
     args = ap.parse_args()
     root = args.keep or Path(tempfile.mkdtemp(prefix="nxtform-scenarios-"))
     rows = []
     t0 = time.perf_counter()
     for k in range(args.count):
-        s = run_one(make_mission(k, args.seed, args.duration), root / f"{k:03d}", args.seed + k)
+        s = run_one(make_mission(k, args.seed, args.duration), root / f"{k:03d}", args.seed + k,
+                    args.sim)
         closest = s["closest_to_slots_after_last_event_m"]
         stuck = closest is None or closest > STUCK_M
         rows.append((s, stuck))

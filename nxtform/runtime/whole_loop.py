@@ -338,10 +338,13 @@ def _motor_calibration(path: Path, names: list[str]) -> tuple[MotorCalibration, 
 def _world_args(a: argparse.Namespace, n: int) -> list[str]:
     """The world process's options for this mission (absolute paths: it may run elsewhere)."""
     p = a.path if not Path(a.path).exists() else str(Path(a.path).resolve())
-    return ["--fleet", str(a.fleet.resolve()), "--robots", str(n), "--seed", str(a.seed),
+    args = ["--fleet", str(a.fleet.resolve()), "--robots", str(n), "--seed", str(a.seed),
             "--camera", str(a.camera.resolve()), "--arena", str(a.arena.resolve()),
             "--formations", str(a.formations.resolve()), "--formation", a.formation,
             "--path", p]
+    if a.mission is not None:  # its arena (posts, walls) and path place and surround the robots
+        args += ["--mission", str(Path(a.mission).resolve())]
+    return args
 
 
 def _open_frames(info: Any, device: DeviceSettings | None) -> FrameSource:
