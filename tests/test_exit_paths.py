@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import finish
 
 from hw_mock.firmware import BRAKE
 from hw_mock.process import WorldInfo, spawn_world, stop_world, world_request
@@ -65,16 +66,6 @@ def wait_flying(proc: subprocess.Popen, out: Path, seconds: float = 1.0,
             return
         time.sleep(0.05)
     raise AssertionError("nxtform did not start flying")
-
-
-def finish(proc: subprocess.Popen, timeout_s: float = 20.0) -> tuple[int, str]:
-    try:
-        _, err = proc.communicate(timeout=timeout_s)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    return proc.returncode, err
 
 
 def assert_all_braked(info: WorldInfo) -> dict:

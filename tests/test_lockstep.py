@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import finish
 
 from hw_mock.bt_timing import BtTiming
 from hw_mock.clock import WorldClock
@@ -142,16 +143,6 @@ def fly(args: list[str], out: Path, env_world: Path | None = None, **kw) -> subp
         [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--fast", "--quiet",
          "--out", str(out), "--motors", str(out.parent / "no-motors.yaml"), *args],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
-
-
-def finish(proc: subprocess.Popen, timeout_s: float) -> tuple[int, str]:
-    try:
-        _, err = proc.communicate(timeout=timeout_s)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    return proc.returncode, err
 
 
 @pytest.mark.slow

@@ -15,20 +15,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from nxt.motor import Mode, Port, RegulationMode, RunState
 from nxt.telegram import CODES, Opcode, Telegram
+from support import wait_for
 
 from hw_mock.brick import BtTiming, MockBrickFarm, MockBrickServer, make_world
 from hw_mock.firmware import MockBrick
 from hw_mock.world import LEFT, RobotBody, World
 from nxtform.config import mock_fleet
-
-
-def wait_for(cond, timeout: float = 3.0, step: float = 0.005) -> bool:
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if cond():
-            return True
-        time.sleep(step)
-    return bool(cond())
 
 
 @pytest.fixture

@@ -11,21 +11,13 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from support import wait_for
 
 from hw_mock.brick import Applied, BtTiming, MockBrickFarm, MockBrickServer, make_world
 from hw_mock.world import LEFT, RIGHT
 from nxtform.config import ConfigError, FleetConfig, mock_fleet
 from nxtform.drive.lease import LeaseModel
 from nxtform.drive.nxt_link import LinkSet, NxtLink, devfile_connector
-
-
-def wait_for(cond, timeout: float = 5.0, step: float = 0.005) -> bool:
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if cond():
-            return True
-        time.sleep(step)
-    return bool(cond())
 
 
 def sets(server: MockBrickServer) -> list[Applied]:

@@ -18,6 +18,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from support import wait_for
 
 from hw_mock.brick import MockBrickFarm, make_world
 from hw_mock.bt_timing import BtTiming
@@ -32,15 +33,6 @@ from nxtform.vision.tracker import Tracker
 
 ROOT = Path(__file__).resolve().parents[1]
 PORT_B = 1
-
-
-def wait_for(cond, timeout: float = 3.0, step: float = 0.01) -> bool:
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if cond():
-            return True
-        time.sleep(step)
-    return bool(cond())
 
 
 def set_out(port: int, power: int) -> bytes:
