@@ -423,8 +423,10 @@ def _phase_to_camera(source: TrackerPoseSource, period: float,
     source.camera_period_s = cam_period
     source.arrival_lag_s = float(np.percentile(lags, 25))
     # A little before the usual arrival: the tick's read then takes the frame the moment it is
-    # there (its wait is bounded), rather than the frame waiting for the tick.
-    start = caps[-1] + float(np.percentile(lags, 25)) - 0.001
+    # there (its wait is bounded), rather than the frame waiting for the tick. On held time the
+    # arrival is exact: the loop's own wait (one advance) brings the frame.
+    early = 0.001 if sleep_until is None else -1e-6
+    start = caps[-1] + float(np.percentile(lags, 25)) - early
     while start < now() + (0.05 if sleep_until is None else 0.0):
         start += cam_period
     return start, float(np.median(source.track_ms[-8:]))
