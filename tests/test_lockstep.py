@@ -228,7 +228,7 @@ def test_sigkill_on_held_time_hands_the_world_back_and_the_leases_stop_every_mot
     try:
         t_end = time.monotonic() + 60
         csv = out / "telemetry.csv"
-        while not (csv.exists() and csv.read_text().count("\n") > 1 + 4 * 90):
+        while not (csv.exists() and csv.read_text().count("\n") > 1 + 4 * 180):
             assert proc.poll() is None, proc.communicate()[1][-2000:]
             assert time.monotonic() < t_end, "nxtform did not start flying"
             time.sleep(0.05)
@@ -253,6 +253,21 @@ def test_sigkill_on_held_time_hands_the_world_back_and_the_leases_stop_every_mot
         f0 = st["frames"]
         time.sleep(0.2)
         assert world_request(info, {"cmd": "status"})["frames"] > f0
+        # its time now runs seconds ahead of the wall (held time went faster): a controller in
+        # real time reads that offset and flies it as any world
+        ahead = world_clock_offset(info.control)
+        assert ahead > 0.5, ahead
+        rt = tmp_path / "realtime"
+        env = {**os.environ, "NXTFORM_WORLD": str(run_dir / "world.json")}
+        code, err = finish(subprocess.Popen(
+            [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--formation", "wedge",
+             "--robots", "4", "--duration", "3", "--quiet", "--out", str(rt)],
+            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), 60)
+        assert code == 0, err[-2000:]
+        s = json.loads((rt / "summary.json").read_text())
+        assert s["status"] == "completed" and s["mode"] == "realtime"
+        assert 0.0 < s["frame_age_at_tick_p50_ms"] < 30.0
+        assert s["camera"]["frames_used"] >= 0.9 * s["ticks"]
     finally:
         if proc.poll() is None:
             proc.kill()
