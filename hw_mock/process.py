@@ -637,7 +637,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"brick mock:{name}: {path}")
         print(f"camera: shared memory {info.shm} ({info.image_size[0]}x{info.image_size[1]} "
               f"at {info.fps:g} fps)\ncontrol: {info.control}\nworld: {wfile.resolve()}\n"
-              f"fly it: NXTFORM_WORLD={wfile.resolve()} nxtform fly --dry-run --sim full",
+              f"fly it: NXTFORM_WORLD={wfile.resolve()} nxtform fly --dry-run [--fast]",
               flush=True)
         orphan_since: float | None = None
         while not stop.wait(0.2):
