@@ -660,6 +660,9 @@ class ViewFeeder:
     The loop thread calls `offer(...)` with references to what it already has (the frame and a
     few small arrays); the newest offer wins, so annotation (a few ms) and JPEG or video
     encoding never run on the loop thread and never hold it up. `max_fps` caps the work.
+    On held time (`held_time=True`, `--fast`) the view is paced by the offers' own times
+    instead: one every 1 / max_fps simulated seconds, none dropped (an offer waits, bounded, for
+    the one before to be taken: time stands still meanwhile), so a video plays at true speed.
     """
 
     def __init__(
@@ -669,6 +672,7 @@ class ViewFeeder:
         video: VideoSink | None = None,
         max_fps: float = 15.0,
         trail: int = 300,
+        held_time: bool = False,
     ) -> None:
         self.annotator = annotator
         self.server = server
@@ -682,6 +686,10 @@ class ViewFeeder:
         self._stop = threading.Event()
         self.drawn = 0
         self.errors = 0
+        self.held_time = held_time
+        self._next_offer_t = -math.inf  # held time: the next offer's time to take
+        self._taken = threading.Event()
+        self._taken.set()
         self._thread = threading.Thread(target=self._run, name="view", daemon=True)
 
     def start(self) -> ViewFeeder:
@@ -691,6 +699,12 @@ class ViewFeeder:
     def offer(self, image: Array, poses: Array, seen: Array, slots: Array,
               target_xy: tuple[float, float], errors_m: Array, t: float, status: str) -> None:
         """Hand over the newest state (never blocks; an unread older offer is replaced)."""
+        if self.held_time:
+            if t < self._next_offer_t - 1e-9:
+                return
+            self._next_offer_t = max(t, self._next_offer_t) + self.period
+            self._taken.wait(1.0)  # held time: waiting costs no simulated time
+            self._taken.clear()
         with self._lock:
             self._slot = (image, poses.copy(), seen.copy(), slots.copy(), target_xy,
                           errors_m.copy(), t, status)
@@ -703,7 +717,7 @@ class ViewFeeder:
                 continue
             self._wake.clear()
             now = time.monotonic()
-            if now < next_t:
+            if now < next_t and not self.held_time:
                 self._stop.wait(next_t - now)
             with self._lock:
                 item, self._slot = self._slot, None
@@ -723,6 +737,8 @@ class ViewFeeder:
                 self.drawn += 1
             except Exception:  # a bad frame must not end the view, nor the flight
                 self.errors += 1
+            finally:
+                self._taken.set()
 
     def close(self, timeout: float = 5.0) -> None:
         """Stop the thread, then the server and the video (each bounded in time)."""

@@ -223,7 +223,7 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
         recorder = RunRecorder(names)
         flight = Flight(parts, names, t_start, telemetry, recorder)
         _warm_controller(parts, source, t_start)
-        view = _open_view(a, calib, fleet)
+        view = _open_view(a, calib, fleet, held_time=lockstep is not None)
         loop = FixedRateLoop(a.rate, clock)
         # On held time a stalled loop stalls the world with it: only a wedged process matters.
         watchdog = LoopWatchdog(links, loop.stop,
@@ -313,8 +313,10 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
 # ------------------------------------------------------------------------------ set-up
 
 
-def _open_view(a: argparse.Namespace, calib: CameraCalibration, fleet: Any) -> ViewFeeder | None:
-    """The live view (`--view PORT`: MJPEG on 127.0.0.1, `--video FILE`), or None."""
+def _open_view(a: argparse.Namespace, calib: CameraCalibration, fleet: Any,
+               held_time: bool = False) -> ViewFeeder | None:
+    """The live view (`--view PORT`: MJPEG on 127.0.0.1, `--video FILE`), or None; on held
+    time paced by simulated time, so a video plays at true speed."""
     if a.view is None and a.video is None:
         return None
     heights = np.array([r.marker_height_m for r in fleet.robots])
@@ -323,7 +325,7 @@ def _open_view(a: argparse.Namespace, calib: CameraCalibration, fleet: Any) -> V
     video = VideoSink(a.video, 15.0, tuple(calib.image_size)) if a.video is not None else None
     if server is not None:
         print(f"nxtform fly: live view at {server.url}", file=sys.stderr)
-    return ViewFeeder(annotator, server, video).start()
+    return ViewFeeder(annotator, server, video, held_time=held_time).start()
 
 
 def _motor_calibration(path: Path, names: list[str]) -> tuple[MotorCalibration, str]:
