@@ -47,15 +47,19 @@ def register(sub: Any) -> None:
     p.add_argument("--rate", type=float, default=30.0, help="control rate, Hz")
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<time>)")
     mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--realtime", dest="fast", action="store_false", help="wall-clock time")
-    mode.add_argument("--fast", dest="fast", action="store_true", help="simulated time")
+    mode.add_argument("--realtime", dest="fast", action="store_false",
+                      help="wall-clock time (the default)")
+    mode.add_argument("--fast", dest="fast", action="store_true",
+                      help="dry run on simulated time, as fast as the machine goes: nxtform "
+                           "holds the world's clock (the same pipeline, about 2-3x real time)")
     p.set_defaults(fast=False)
     p.add_argument("--controller", default="vf", choices=sorted(CONTROLLERS))
     p.add_argument("--fleet", type=Path, default=Path("configs/fleet.yaml"))
     p.add_argument("--arena", type=Path, default=Path("configs/arena.yaml"))
     p.add_argument("--formations", type=Path, default=Path("configs/formations.yaml"))
-    p.add_argument("--noise-mm", type=float, default=1.0, help="dry run pose noise (std)")
-    p.add_argument("--delay-ms", type=float, default=50.0, help="dry run pose delay")
+    p.add_argument("--noise-mm", type=float, default=1.0,
+                   help="--sim direct: pose noise (std)")
+    p.add_argument("--delay-ms", type=float, default=50.0, help="--sim direct: pose delay")
     p.add_argument("--quiet", action="store_true", help="no live progress")
     p.add_argument("--mission", type=Path, default=None,
                    help="mission YAML (path, arena, team, formation, timeline of events)")
