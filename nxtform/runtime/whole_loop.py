@@ -58,6 +58,7 @@ from nxtform.runtime.lockstep import LockstepClock, LockstepFrames, WorldTime, w
 from nxtform.runtime.loop import Clock, FixedRateLoop
 from nxtform.runtime.mission import check_robot_names
 from nxtform.runtime.pipeline import (
+    ENV_NO_PRIORITY,
     LinkSink,
     LoopWatchdog,
     TrackerPoseSource,
@@ -251,6 +252,10 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
         with watchdog, _Progress(flight, clock, a.duration, a.quiet):
             rt = realtime_thread()  # the loop thread only, once the others are started
             scheduling = f"{scheduling}, loop {rt}" if rt else scheduling
+            if not rt and lockstep is None and not os.environ.get(ENV_NO_PRIORITY):
+                print("nxtform fly: real-time scheduling not granted to the loop (it needs root, "
+                      "CAP_SYS_NICE or an rtprio limit, see README): on a busy machine expect "
+                      "deadline misses", file=sys.stderr)
             loop.run(tick, a.duration)
         if state["silent"]:
             status = f"stopped: the camera gave no frame for {CAMERA_SILENCE_S:g} s"
