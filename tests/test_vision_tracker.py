@@ -235,3 +235,114 @@ def test_frame_of_the_wrong_size_is_refused(cam: SyntheticCamera) -> None:
     tracker = Tracker(cam.fleet, cam.calib)
     with pytest.raises(ValueError, match="640x360 but the camera calibration is for 1280x720"):
         tracker.update(np.zeros((360, 640), np.uint8), 0.0)
+
+
+def _loop_view(seed: int = 21):
+    """The whole loop's view: the dry run's camera, 4 robots with 8 cm markers driving circles."""
+    from nxtform.vision.calibration import default_camera
+
+    fleet = mock_fleet(4)
+    cam = SyntheticCamera(default_camera(), fleet, ARENA, seed=seed)
+    scene = CircleScene.grid(4, (1.0, 3.0), (0.8, 2.2), seed=seed, speed_mps=0.3, radius_m=0.4)
+    return cam, scene
+
+
+def test_lost_robot_found_again_by_strip_scans_without_a_whole_frame_search() -> None:
+    cam, scene = _loop_view()
+    tracker = Tracker(cam.fleet, cam.calib)
+    k = tracker.params.scan_strips
+    back = 30  # robot 1 covered for frames 10..29: 0.67 s, past coasting
+    found = None
+    for f in range(back + k + 2):
+        t = f / FPS
+        vis = np.ones(4, bool)
+        vis[1] = not 10 <= f < back
+        img, truth = cam.render(scene.poses(t), t, scene.velocities(), visible=vis)
+        res = tracker.update(img, t)
+        assert res.full_frame == (f == 0), f  # only the first frame is searched whole
+        assert res.seen[[0, 2, 3]].all(), f  # the others are never lost meanwhile
+        if f == back - 1:
+            assert not res.valid[1]  # lost, not coasting
+        if f < back:
+            assert res.seen[1] == (f < 10)
+            if f > 10:
+                assert res.strip >= 0  # a robot is missing: one strip per frame
+        elif res.seen[1] and found is None:
+            found = f
+            err = np.hypot(*(res.poses[1, :2] - truth.poses[1, :2]))
+            assert err < 0.002
+    assert found is not None and found - back < k, found
+
+
+def test_no_robot_lost_on_frames_where_it_is_visible() -> None:
+    cam, scene = _loop_view(seed=22)
+    tracker = Tracker(cam.fleet, cam.calib)
+    strips = 0
+    for f in range(61):
+        t = f / FPS
+        img, truth = cam.render(scene.poses(t), t, scene.velocities())
+        res = tracker.update(img, t)
+        assert truth.visible.all() and res.seen.all(), f
+        err = np.hypot(*(res.poses[:, :2] - truth.poses[:, :2]).T)
+        assert err.max() < 0.002, f
+        strips += res.strip >= 0
+    # every robot followed: the frame is still scanned, one strip now and then
+    k = tracker.params.scan_strips
+    assert 1 <= strips <= k + 1
+
+
+def test_strips_cover_the_frame_with_room_for_a_whole_marker() -> None:
+    from hw_mock.camera import accuracy_camera as acc
+    from nxtform.vision.tracker import strips
+
+    calib = acc()
+    sizes, heights = np.array([0.08, 0.05]), np.array([0.12, 0.12])
+    s = strips(calib, sizes, heights, 6)
+    assert len(s) == 6 and s[0][0] == 0 and s[-1][1] == calib.image_size[0]
+    # any marker (here the widest one, 8 cm turned 45 degrees, across the image) lies whole
+    # inside one strip
+    cam = SyntheticCamera(calib, mixed_fleet(1), ARENA, seed=1)
+    for x in np.linspace(0.7, 3.3, 27):
+        u = cam.marker_corners(np.array([[x, 1.5, np.pi / 4]]))[0][..., 0]
+        assert any(a <= u.min() and u.max() < b for a, b in s), (x, u)
+    assert strips(calib, sizes, heights, 1) == [(0, calib.image_size[0])]
+
+
+def test_square_fit_is_exact_and_ignores_a_corrupted_edge() -> None:
+    from nxtform.vision.refine import fit_squares
+
+    rng = np.random.default_rng(4)
+    truth = np.array([[1.2, 0.7, 0.4], [2.0, 1.5, -2.9]])
+    sizes = np.array([0.08, 0.05])
+    t = np.linspace(-0.3, 0.3, 10)
+    pts = np.zeros((2, 4, 10, 2))
+    for m, (x, y, th) in enumerate(truth):
+        phi = th - np.pi / 2
+        rot = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
+        h = sizes[m] / 2
+        local = [np.column_stack([t * 2 * h, np.full(10, h)]),  # top
+                 np.column_stack([np.full(10, h), -t * 2 * h]),  # right
+                 np.column_stack([-t * 2 * h, np.full(10, -h)]),  # bottom
+                 np.column_stack([np.full(10, -h), t * 2 * h])]  # left
+        for k in range(4):
+            pts[m, k] = local[k] @ rot.T + [x, y]
+    init = truth + np.array([0.004, -0.003, 0.05])
+    got, side = fit_squares(pts, init, sizes * 1.05)
+    assert np.allclose(got[:, :2], truth[:, :2], atol=1e-9)
+    assert np.allclose(wrap(got[:, 2] - truth[:, 2]), 0, atol=1e-9)
+    assert np.allclose(side, sizes, atol=1e-9)
+    noisy = pts + rng.normal(0, 2e-5, pts.shape)
+    noisy[0, 2, 3] += 0.01  # one corrupted profile: 1 cm off
+    noisy[1, 0, :] = np.nan  # a whole edge lost
+    got, side = fit_squares(noisy, init, sizes)
+    assert np.hypot(*(got[:, :2] - truth[:, :2]).T).max() < 3e-5
+    assert np.abs(side - sizes).max() < 6e-5
+
+
+def test_line_corners_are_where_the_edge_lines_meet() -> None:
+    from nxtform.vision.verify import line_corners
+
+    quad = np.array([[[10.0, 10.0], [50.0, 12.0], [48.0, 52.0], [8.0, 49.0]]])
+    t = np.linspace(0.2, 0.8, 10)[:, None]
+    pts = np.stack([quad[0, k] + t * (quad[0, (k + 1) % 4] - quad[0, k]) for k in range(4)])
+    assert np.allclose(line_corners(pts[None]), quad, atol=1e-9)

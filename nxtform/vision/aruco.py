@@ -4,6 +4,7 @@ a marker's pose on the plane of its known height (ray-plane, not per-marker PnP)
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import cv2
@@ -70,7 +71,9 @@ class MarkerDetector:
                  window_params: cv2.aruco.DetectorParameters | None = None,
                  subpix_windows: bool = True) -> None:
         d = dictionary()
-        self.full = cv2.aruco.ArucoDetector(d, params or tuned_parameters())
+        self._params = params or tuned_parameters()
+        self.full = cv2.aruco.ArucoDetector(d, self._params)
+        self._strip_detectors: dict[tuple[int, int], cv2.aruco.ArucoDetector] = {}
         self._window_params = window_params or tuned_parameters(True, subpix_windows)
         self.window = cv2.aruco.ArucoDetector(d, self._window_params)
 
@@ -78,6 +81,27 @@ class MarkerDetector:
         """All markers in the frame."""
         corners, ids, _ = self.full.detectMarkers(gray)
         return _pack(corners, ids, 0, 0)
+
+    def detect_strip(self, gray: Array, x0: int, x1: int) -> Detections:
+        """All markers lying whole in the columns x0..x1 of the frame, with the whole-frame
+        parameters (the perimeter limits scaled so they mean the same pixels as there)."""
+        h, w = gray.shape[:2]
+        x0, x1 = max(int(x0), 0), min(int(x1), w)
+        if x1 - x0 < 8:
+            return Detections.empty()
+        if x0 == 0 and x1 == w:
+            return self.detect(gray)
+        key = (max(x1 - x0, h), max(w, h))
+        det = self._strip_detectors.get(key)
+        if det is None:
+            p = _copy_parameters(self._params)
+            scale = key[1] / key[0]
+            p.minMarkerPerimeterRate = self._params.minMarkerPerimeterRate * scale
+            p.maxMarkerPerimeterRate = self._params.maxMarkerPerimeterRate * scale
+            det = cv2.aruco.ArucoDetector(dictionary(), p)
+            self._strip_detectors[key] = det
+        corners, ids, _ = det.detectMarkers(gray[:, x0:x1])
+        return _pack(corners, ids, x0, 0)
 
     def detect_windows(self, gray: Array, windows: list[tuple[int, int, int, int]]) -> Detections:
         """Markers inside the given windows (x0, y0, x1, y1), found in one detector call.
@@ -118,6 +142,20 @@ class MarkerDetector:
             return Detections.empty()
         keys = sorted(found)
         return Detections(np.array(keys), np.stack([found[k] for k in keys]))
+
+
+def _copy_parameters(p: cv2.aruco.DetectorParameters) -> cv2.aruco.DetectorParameters:
+    """A copy of detector parameters (OpenCV's Python object has no copy)."""
+    q = cv2.aruco.DetectorParameters()
+    for name in dir(p):
+        if name.startswith("_"):
+            continue
+        value = getattr(p, name)
+        if callable(value):
+            continue
+        with contextlib.suppress(AttributeError, TypeError):  # read-only members
+            setattr(q, name, value)
+    return q
 
 
 def _pack(corners: tuple[Array, ...], ids: Array | None, dx: int, dy: int) -> Detections:

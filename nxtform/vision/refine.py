@@ -22,32 +22,45 @@ OUTLIER_M = 0.003
 _NORMALS = np.array([[0.0, 1.0], [1.0, 0.0], [0.0, -1.0], [-1.0, 0.0]])
 
 
+_NEXT = np.array([1, 2, 3, 0])  # the corner each edge runs to
+_T = np.linspace(0.2, 0.8, SAMPLES_PER_EDGE)  # where along an edge the profiles cross it
+_S = np.linspace(-1.0, 1.0, PROFILE_POINTS)  # positions along a profile, in half-lengths
+# Trapezoid-rule weights over _S: the area under a profile is one dot product.
+_TRAPZ = np.full(PROFILE_POINTS, _S[1] - _S[0])
+_TRAPZ[[0, -1]] *= 0.5
+# The square's residuals are linear in z = (cos phi, sin phi, u, v, half) (see fit_squares):
+# per edge, the coefficients of the point's (x, y) in the first two columns ...
+# (x, y) @ _XY[k] = (N_k . p, N_k turned a quarter . p).
+_XY = np.stack([_NORMALS, _NORMALS @ np.array([[0.0, 1.0], [-1.0, 0.0]])], -1)
+# ... and the constant columns (u, v, half).
+_CONST = np.array([[1.0, 0.0, -1.0], [0.0, -1.0, -1.0], [-1.0, 0.0, -1.0], [0.0, 1.0, -1.0]])
+
+
 def edge_points(gray: Array, corners: Array) -> Array:
     """Sub-pixel points (M, 4, S, 2) on the 4 edges of each square given by `corners` (M, 4, 2)."""
-    c = corners.reshape(-1, 4, 2)
+    c = np.asarray(corners, float).reshape(-1, 4, 2)
     m = len(c)
-    a, b = c, np.roll(c, -1, axis=1)
-    d = b - a
-    length = np.linalg.norm(d, axis=2, keepdims=True)
-    u = d / np.maximum(length, 1e-9)
-    normal = np.stack([u[..., 1], -u[..., 0]], axis=-1)  # outward for clockwise corners
-    module = length.mean(axis=1, keepdims=True) / 6.0  # (M, 1, 1)
-    half = np.clip(0.7 * module, 1.2, 4.0)  # profile half-length, inside one module
-    t = np.linspace(0.2, 0.8, SAMPLES_PER_EDGE)
-    base = a[:, :, None, :] + t[None, None, :, None] * d[:, :, None, :]  # (M, 4, S, 2)
-    s = np.linspace(-1.0, 1.0, PROFILE_POINTS)  # (P,)
-    offs = s[None, None, None, :, None] * half[:, :, :, None, None] * normal[:, :, None, None, :]
-    pts = base[:, :, :, None, :] + offs  # (M, 4, S, P, 2)
-    flat = pts.reshape(1, -1, 2).astype(np.float32)
-    vals = cv2.remap(gray, flat, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    v = vals.reshape(m, 4, SAMPLES_PER_EDGE, PROFILE_POINTS).astype(np.float64)
-    lo = v[..., :2].reshape(m, -1).mean(axis=1)[:, None, None, None]
-    hi = v[..., -2:].reshape(m, -1).mean(axis=1)[:, None, None, None]
-    vn = np.clip((v - lo) / np.maximum(hi - lo, 1.0), 0.0, 1.0)
+    d = c[:, _NEXT] - c
+    length = np.sqrt(np.einsum("mki,mki->mk", d, d))
+    # outward normal for clockwise corners: the edge direction turned a quarter
+    normal = np.stack([d[..., 1], -d[..., 0]], axis=-1) / np.maximum(length, 1e-9)[..., None]
+    # profile half-length, inside one module (a sixth of the side)
+    half = np.clip(length.mean(axis=1) * (0.7 / 6.0), 1.2, 4.0)  # (M,)
+    base = c[:, :, None, :] + _T[None, None, :, None] * d[:, :, None, :]  # (M, 4, S, 2)
+    step = normal * half[:, None, None]  # (M, 4, 2)
+    # profile sample positions (M, 4, S, P), x and y apart (cheaper than one (..., 2) array)
+    px = (base[..., 0, None] + _S * step[:, :, None, 0, None]).astype(np.float32)
+    py = (base[..., 1, None] + _S * step[:, :, None, 1, None]).astype(np.float32)
+    vals = cv2.remap(gray, px.reshape(1, -1), py.reshape(1, -1), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
+    v = vals.reshape(m, -1, PROFILE_POINTS).astype(np.float64)
+    lo = v[..., :2].mean(axis=(1, 2))
+    hi = v[..., -2:].mean(axis=(1, 2))
+    vn = (v - lo[:, None, None]) / np.maximum(hi - lo, 1.0)[:, None, None]
+    np.clip(vn, 0.0, 1.0, out=vn)
     # Step at e in [-1, 1]: integral of the normalised profile over [-1, 1] is 1 - e.
-    area = np.trapezoid(vn, s, axis=-1)
-    e = (1.0 - area) * half[..., 0][:, :, None]  # pixels along the outward normal
-    return base + e[..., None] * normal[:, :, None, :]
+    e = (1.0 - vn @ _TRAPZ).reshape(m, 4, SAMPLES_PER_EDGE)  # half-lengths along the normal
+    return base + (e * half[:, None, None])[..., None] * normal[:, :, None, :]
 
 
 def fit_squares(
@@ -57,36 +70,60 @@ def fit_squares(
 
     Returns poses (M, 3) with theta = phi + pi/2 (the printed top direction) and sides (M,).
     Points further off the current square than OUTLIER_M and than 3 times the mean
-    residual (a corrupted profile) get no weight.
+    residual (a corrupted profile) get no weight; the weights start from `init` and are
+    renewed from each fit, `iterations` fits at most.
+
+    Each fit is exact, not a Gauss-Newton step: a point p on edge k (outward normal n_k =
+    R(phi) N_k) has the residual (p - centre) . n_k - half, which is linear in
+    z = (cos phi, sin phi, u, v, half), u and v being the centre turned by phi. Least squares
+    over (u, v, half) leaves a 2x2 problem in (cos phi, sin phi) on the unit circle: its
+    eigenvector of the smallest eigenvalue (the sign that gives half > 0).
     """
     m = len(world)
+    if m == 0:
+        return np.zeros((0, 3)), np.zeros(0)
     pts = world.reshape(m, 4, -1, 2)
-    ok = np.all(np.isfinite(pts), axis=-1)
-    pts = np.where(ok[..., None], pts, 0.0)
-    x, y, phi = init[:, 0].copy(), init[:, 1].copy(), init[:, 2] - np.pi / 2
-    half = np.asarray(sizes, float) / 2
-    ones = -np.ones(ok.shape)
-    for _ in range(iterations):
-        c, s = np.cos(phi), np.sin(phi)
-        # world normals of the 4 edges (M, 4, 2): R(phi) applied to the local normals
-        n = np.stack([c[:, None] * _NORMALS[:, 0] - s[:, None] * _NORMALS[:, 1],
-                      s[:, None] * _NORMALS[:, 0] + c[:, None] * _NORMALS[:, 1]], -1)
-        rel = pts - np.stack([x, y], -1)[:, None, None, :]
-        r = (rel * n[:, :, None, :]).sum(-1) - half[:, None, None]
-        dr = rel[..., 1] * n[:, :, None, 0] - rel[..., 0] * n[:, :, None, 1]  # d r / d phi
-        jac = np.stack([np.broadcast_to(-n[:, :, None, 0], r.shape),
-                        np.broadcast_to(-n[:, :, None, 1], r.shape), dr, ones], -1)
-        mean_abs = np.abs(np.where(ok, r, 0.0)).reshape(m, -1).mean(axis=1)
-        limit = np.maximum(OUTLIER_M, 3.0 * mean_abs)[:, None, None]
-        wgt = (ok & (np.abs(r) < limit)).astype(float)
-        j = jac.reshape(m, -1, 4)
-        jw = (j * wgt.reshape(m, -1, 1)).transpose(0, 2, 1)
-        a = jw @ j + 1e-12 * np.eye(4)
-        b = -(jw @ r.reshape(m, -1, 1))
-        step = np.linalg.solve(a, b)[..., 0]
-        x, y, phi, half = x + step[:, 0], y + step[:, 1], phi + step[:, 2], half + step[:, 3]
+    ok = np.isfinite(pts).all(axis=-1)
+    ref = np.asarray(init, float)[:, :2]  # points relative to the first guess: conditioning
+    rel = np.where(ok[..., None], pts - ref[:, None, None, :], 0.0)
+    k = rel.shape[2]
+    a = np.empty((m, 4, k, 5))
+    a[..., :2] = rel @ _XY[None]
+    a[..., 2:] = _CONST[None, :, None, :]
+    a = a.reshape(m, -1, 5)
+    okf = ok.reshape(m, -1)
+    phi0 = np.asarray(init, float)[:, 2] - np.pi / 2
+    z = np.column_stack([np.cos(phi0), np.sin(phi0), np.zeros(m), np.zeros(m),
+                         np.asarray(sizes, float) / 2])
+    wgt = None
+    for _ in range(max(1, iterations)):
+        r = (a @ z[:, :, None])[..., 0]
+        mean_abs = np.abs(np.where(okf, r, 0.0)).mean(axis=1)
+        limit = np.maximum(OUTLIER_M, 3.0 * mean_abs)[:, None]
+        new = okf & (np.abs(r) < limit)
+        if wgt is not None and np.array_equal(new, wgt):
+            break  # same weights: the same fit again
+        wgt = new
+        aw = a * wgt[..., None]
+        mm = aw.transpose(0, 2, 1) @ a
+        myy = mm[:, 2:, 2:] + 1e-12 * np.eye(3)
+        g = np.linalg.solve(myy, mm[:, 2:, :2])  # (M, 3, 2): y = -g @ (c, s)
+        red = mm[:, :2, :2] - mm[:, :2, 2:] @ g
+        # smallest eigenvector of the symmetric 2x2 [[p, q], [q, s]]
+        p_, q_, s_ = red[:, 0, 0], red[:, 0, 1], red[:, 1, 1]
+        ang = 0.5 * np.arctan2(2.0 * q_, p_ - s_) + np.pi / 2
+        cs = np.column_stack([np.cos(ang), np.sin(ang)])
+        y = -(g @ cs[:, :, None])[..., 0]
+        flip = y[:, 2] < 0
+        cs[flip] *= -1
+        y[flip] *= -1
+        z = np.column_stack([cs, y])
+    c, s, u, v, half = z.T
+    x = ref[:, 0] + s * u + c * v
+    yy = ref[:, 1] - c * u + s * v
+    phi = np.arctan2(s, c)
     theta = np.arctan2(np.cos(phi), -np.sin(phi))
-    return np.column_stack([x, y, theta]), 2.0 * half
+    return np.column_stack([x, yy, theta]), 2.0 * half
 
 
 def refine_poses(
@@ -100,8 +137,16 @@ def refine_poses(
     """Refined poses (M, 3) and fitted sides (M,) of markers with detected corners (M, 4, 2)."""
     if len(corners) == 0:
         return np.zeros((0, 3)), np.zeros(0)
-    img_pts = edge_points(gray, corners)
-    m = len(corners)
+    return fit_on_planes(calib, edge_points(gray, corners), init, sizes, heights)
+
+
+def fit_on_planes(calib: CameraCalibration, img_pts: Array, init: Array, sizes: Array,
+                  heights: Array) -> tuple[Array, Array]:
+    """Poses (M, 3) and sides (M,) of the squares fitted to edge points (M, 4, S, 2) in the
+    image, undistorted and cast onto the planes z = heights."""
+    m = len(img_pts)
+    if m == 0:
+        return np.zeros((0, 3)), np.zeros(0)
     h = np.repeat(np.asarray(heights, float), img_pts[0].size // 2)
     world = intersect_plane(calib, img_pts.reshape(-1, 2), h)[:, :2].reshape(m, 4, -1, 2)
     return fit_squares(world, init, sizes)

@@ -1,9 +1,11 @@
-"""Robot poses from camera frames: detect markers (in windows around predictions, the whole
-frame periodically and after a loss), place them on their planes, filter, reject jumps, coast.
+"""Robot poses from camera frames: detect markers (in windows around predictions, one strip of
+the frame per tick for the robots not found there, the whole frame only when no robot is
+tracked), place them on their planes, filter, reject jumps, coast.
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -11,7 +13,7 @@ import numpy as np
 from nxtform.config import FleetConfig
 from nxtform.geometry import Array, wrap
 from nxtform.vision.aruco import Detections, MarkerDetector, plane_poses, to_gray
-from nxtform.vision.calibration import CameraCalibration
+from nxtform.vision.calibration import CameraCalibration, intersect_plane
 from nxtform.vision.filter import ConstantVelocityFilter
 from nxtform.vision.refine import refine_poses
 from nxtform.vision.verify import follow
@@ -22,8 +24,8 @@ class TrackerParams:
     """Tuning of the tracker; the defaults suit robots of up to 1 m/s seen at 30 fps."""
 
     coast_s: float = 0.5  # keep predicting a lost robot this long
-    full_frame_every: int = 15  # frames between whole-frame searches
-    lost_full_every: int = 3  # while a robot is lost, a whole-frame search this often
+    full_frame_every: int = 60  # with every robot seen, the frame is still scanned once this often
+    scan_strips: int = 6  # the frame is scanned in this many overlapping vertical strips
     window_sides: float = 2.4  # search window width in marker sides
     window_margin_m: float = 0.01  # plus this, plus a quarter of max speed x time since seen
     max_speed_mps: float = 1.0  # widens windows and the jump gate with time since last seen
@@ -49,6 +51,7 @@ class TrackResult:
     rejected_size: int = 0  # detections refused for a wrong apparent size (cumulative)
     full_frame: bool = False  # this frame was searched whole
     unknown_by_id: dict[int, int] = field(default_factory=dict)
+    strip: int = -1  # the strip of the frame scanned in this frame (-1: none)
 
 
 class Tracker:
@@ -71,7 +74,9 @@ class Tracker:
         self._pending = [0] * n  # consecutive rejected jumps
         self._pending_pose: list[Array | None] = [None] * n
         self._frames = 0
-        self._since_full = 10**9
+        self._since_scan = 10**9
+        self._strip = 0
+        self._strips = strips(calib, self.sizes, self.heights, self.params.scan_strips)
         self._seen_last = np.zeros(n, bool)
         self.unknown_ids = 0
         self.unknown_by_id: dict[int, int] = {}
@@ -92,36 +97,37 @@ class Tracker:
             raise ValueError(f"frame is {w}x{h} but the camera calibration is for {cw}x{ch}")
         p = self.params
         valid = self._valid(t_capture)
-        lost = ~self._seen_last
-        full = (
-            self._since_full >= p.full_frame_every
-            or (bool(np.any(lost)) and self._since_full >= p.lost_full_every)
-            or not bool(np.any(valid))
-        )
-        seen = np.zeros(len(self.ids), bool)
-        if full:
-            det = self.detector.detect(gray)
-            self._since_full = 0
-        else:
-            search = valid.copy()
-            if p.follow and p.refine:
-                seen = self._follow(gray, t_capture, valid & self._seen_last)
-                search &= ~seen
-            det = self.detector.detect_windows(gray, self._windows(t_capture, search))
-        self._since_full += 1
         self._frames += 1
-        seen |= self._ingest(gray, det, t_capture, exclude=seen)
-        missed = valid & ~seen
-        if not full and np.any(missed):
-            # A loss: search the whole frame now for the robots that the windows missed.
-            full = True
-            self._since_full = 1
-            det = self.detector.detect(gray)
-            keep = np.isin(det.ids, self.ids[missed])
-            seen |= self._ingest(gray, Detections(det.ids[keep], det.corners[keep]), t_capture,
+        self._since_scan += 1
+        if not bool(np.any(valid)):
+            # Nothing to follow (start-up, or every robot lost): the whole frame at once.
+            seen = self._ingest(gray, self.detector.detect(gray), t_capture)
+            self._since_scan = 0
+            self._seen_last = seen
+            return self._result(t_capture, seen, True)
+        seen = np.zeros(len(self.ids), bool)
+        search = valid.copy()
+        if p.follow and p.refine:
+            seen = self._follow(gray, t_capture, valid & self._seen_last)
+            search &= ~seen
+        wins = self._windows(t_capture, search)
+        if wins:
+            seen |= self._ingest(gray, self.detector.detect_windows(gray, wins), t_capture,
                                  exclude=seen)
+        # One strip of the frame: every tick while a robot is unseen (a lost one is found
+        # again within `scan_strips` frames), else often enough to cover the frame every
+        # `full_frame_every` frames. A whole-frame search would cost one slow tick.
+        strip = -1
+        period = max(1, -(-p.full_frame_every // len(self._strips)))
+        if not bool(np.all(seen)) or self._since_scan >= period:
+            strip = self._strip
+            self._strip = (self._strip + 1) % len(self._strips)
+            self._since_scan = 0
+            x0, x1 = self._strips[strip]
+            det = self.detector.detect_strip(gray, x0, x1)
+            seen |= self._ingest(gray, det, t_capture, exclude=seen)
         self._seen_last = seen
-        return self._result(t_capture, seen, full)
+        return self._result(t_capture, seen, False, strip)
 
     # ------------------------------------------------------------------ internals
     def _valid(self, t: float) -> Array:
@@ -129,14 +135,21 @@ class Tracker:
         return (t - self.last_seen) <= self.params.coast_s
 
     def _windows(self, t: float, valid: Array) -> list[tuple[int, int, int, int]]:
-        """Search windows (x0, y0, x1, y1) around the predicted marker of each valid robot."""
+        """Search windows (x0, y0, x1, y1) around the predicted marker of each valid robot, and
+        around the last refused measurement of a robot whose jump is not confirmed yet (so a
+        carried robot is measured there on the next frames, without a frame-wide search)."""
         idx = np.flatnonzero(valid)
+        pred = self.filter.predicted(t)[idx]
+        dt = np.clip(t - self.last_seen[idx], 0.0, self.params.coast_s)
+        jumped = [i for i, q in enumerate(self._pending_pose) if q is not None and valid[i]]
+        if jumped:
+            pred = np.concatenate([pred, np.array([self._pending_pose[i] for i in jumped])])
+            dt = np.concatenate([dt, np.full(len(jumped), 1 / 30)])
+            idx = np.concatenate([idx, np.array(jumped, int)])
         if len(idx) == 0:
             return []
-        pred = self.filter.predicted(t)[idx]
         h = self.heights[idx]
         s = self.sizes[idx]
-        dt = np.clip(t - self.last_seen[idx], 0.0, self.params.coast_s)
         reach = (s * self.params.window_sides / 2 + self.params.window_margin_m
                  + 0.25 * self.params.max_speed_mps * dt)
         pts = np.concatenate([
@@ -172,6 +185,9 @@ class Tracker:
             self.filter.update(idx[ok], poses[ok], t)
             self.last_seen[idx[ok]] = t
             seen[idx[ok]] = True
+            for i in idx[ok]:  # where predicted: any jump seen before was not a move
+                self._pending[i] = 0
+                self._pending_pose[i] = None
         return seen
 
     def _ingest(self, gray: Array, det: Detections, t: float,
@@ -250,7 +266,7 @@ class Tracker:
         self._pending_pose[i] = None
         return "update"
 
-    def _result(self, t: float, seen: Array, full: bool) -> TrackResult:
+    def _result(self, t: float, seen: Array, full: bool, strip: int = -1) -> TrackResult:
         """The filter's state at time t as a TrackResult."""
         valid = self._valid(t) & self.filter.initialised
         poses = self.filter.predicted(t)
@@ -269,4 +285,34 @@ class Tracker:
             rejected_size=self.rejected_size,
             full_frame=full,
             unknown_by_id=dict(self.unknown_by_id),
+            strip=strip,
         )
+
+
+def strips(calib: CameraCalibration, sizes: Array, heights: Array, count: int
+           ) -> list[tuple[int, int]]:
+    """`count` vertical strips (x0, x1) covering the image, overlapping so that any marker of
+    the given sizes and heights lies whole inside at least one of them, wherever it is seen."""
+    w, h = calib.image_size
+    count = max(1, int(count))
+    if count == 1:
+        return [(0, w)]
+    # Widest image extent of a marker (turned 45 degrees) over a grid of places in the image.
+    gu, gv = np.meshgrid(np.linspace(0, w - 1, 7), np.linspace(0, h - 1, 5))
+    px = np.column_stack([gu.ravel(), gv.ravel()])
+    extent = 0.0
+    for size, height in {(float(a), float(b)) for a, b in zip(sizes, heights, strict=True)}:
+        centre = intersect_plane(calib, px, height)
+        ok = np.all(np.isfinite(centre), axis=1)
+        if not np.any(ok):
+            continue
+        r = size / np.sqrt(2.0)
+        pts = np.concatenate([centre[ok] + np.array([dx, dy, 0.0])
+                              for dx, dy in ((r, 0), (-r, 0), (0, r), (0, -r))])
+        u = calib.project(pts)[:, 0].reshape(4, -1)
+        extent = max(extent, float(np.nanmax(u.max(axis=0) - u.min(axis=0))))
+    overlap = int(np.ceil(1.2 * extent)) + 4  # blur, motion within a frame, border pixels
+    edges = np.linspace(0, w, count + 1).round().astype(int)
+    # A marker whose left edge is in [a, b) lies whole in [a - 4, b + overlap).
+    return [(max(int(a) - 4, 0), min(int(b) + overlap, w))
+            for a, b in itertools.pairwise(edges)]

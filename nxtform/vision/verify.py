@@ -17,13 +17,17 @@ import numpy as np
 from nxtform.geometry import Array
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.markers import MODULES, marker_corners_local, marker_image
-from nxtform.vision.refine import refine_poses
+from nxtform.vision.refine import edge_points, fit_on_planes
 
 MIN_CONTRAST = 40.0
 MAX_DATA_ERRORS = 1
 MAX_BORDER_ERRORS = 1
 MAX_QUIET_ERRORS = 3
-REFIT_FRACTION = 0.01  # of the marker side: 0.5 mm for 5 cm
+# Fit again a marker whose first fit moved more than this fraction of its side from the
+# prediction (0.25 mm for 5 cm). Measured on tools/bench_tracker.py: 0.01 gave a position p95 of
+# 0.067 mm, 0.005 gives 0.057 mm (heading 0.073 -> 0.069 deg) for about 0.1 ms a frame more;
+# 0 (always) gains nothing more there and costs 0.4 ms a frame on the dry run's view.
+REFIT_FRACTION = 0.005
 
 
 @lru_cache(maxsize=256)
@@ -69,44 +73,82 @@ def project_squares(calib: CameraCalibration, poses: Array, sizes: Array, height
     return calib.project(w.reshape(-1, 3)).reshape(-1, 4, 2)
 
 
+@lru_cache(maxsize=64)
+def _data_patterns(ids: tuple[int, ...]) -> Array:
+    """The printed data cells (M, 16) of markers `ids`, True = white."""
+    return np.stack([_pattern(i).ravel()[_DATA] for i in ids])
+
+
+_LOCAL = np.concatenate([_CELLS, _QUIET])  # where verify() samples, unit marker
+_DATA = np.flatnonzero(~_BORDER)
+_BORDER_I = np.flatnonzero(_BORDER)
+
+
 def verify(gray: Array, calib: CameraCalibration, poses: Array, ids: Array, sizes: Array,
            heights: Array) -> Array:
     """For each marker pose, whether the image shows that id's pattern there (M,) bool."""
     m = len(poses)
     if m == 0:
         return np.zeros(0, bool)
-    local = np.concatenate([_CELLS, _QUIET])
-    w = _to_world(local, poses, np.asarray(sizes, float), np.asarray(heights, float))
+    w = _to_world(_LOCAL, poses, np.asarray(sizes, float), np.asarray(heights, float))
     uv = calib.project(w.reshape(-1, 3)).astype(np.float32).reshape(1, -1, 2)
     vals = cv2.remap(gray, uv, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                      borderValue=0).reshape(m, -1).astype(float)
     cells, quiet = vals[:, :36], vals[:, 36:]
-    pattern = np.stack([_pattern(int(i)).ravel() for i in ids])  # (M, 36) True = white
-    dark = cells[:, _BORDER].mean(axis=1)
+    pattern = _data_patterns(tuple(int(i) for i in ids))  # (M, 16) True = white
+    border = cells[:, _BORDER_I]
+    dark = border.mean(axis=1)
     bright = quiet.mean(axis=1)
     thr = 0.5 * (bright + dark)[:, None]
-    white = cells > thr
-    data = ~_BORDER
     return (
         (bright - dark >= MIN_CONTRAST)
-        & (np.count_nonzero(white[:, _BORDER], axis=1) <= MAX_BORDER_ERRORS)
-        & (np.count_nonzero(white[:, data] != pattern[:, data], axis=1) <= MAX_DATA_ERRORS)
+        & (np.count_nonzero(border > thr, axis=1) <= MAX_BORDER_ERRORS)
+        & (np.count_nonzero((cells[:, _DATA] > thr) != pattern, axis=1) <= MAX_DATA_ERRORS)
         & (np.count_nonzero(quiet <= thr, axis=1) <= MAX_QUIET_ERRORS)
     )
 
 
+def line_corners(pts: Array) -> Array:
+    """Corners (M, 4, 2) of the quadrilaterals whose edges pass through edge points
+    (M, 4, S, 2): a line fitted to each edge (total least squares), adjacent lines intersected
+    (NaN where two are parallel)."""
+    c = pts.mean(axis=2)  # a point of each edge line (M, 4, 2)
+    d = pts - c[:, :, None, :]
+    sxx = np.einsum("mks,mks->mk", d[..., 0], d[..., 0])
+    syy = np.einsum("mks,mks->mk", d[..., 1], d[..., 1])
+    sxy = np.einsum("mks,mks->mk", d[..., 0], d[..., 1])
+    ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # principal direction
+    u = np.stack([np.cos(ang), np.sin(ang)], axis=-1)  # (M, 4, 2)
+    # corner k starts edge k and ends edge k - 1: c[k-1] + t u[k-1] = c[k] + s u[k]
+    cp, up = c[:, _PREV], u[:, _PREV]
+    cross = up[..., 0] * u[..., 1] - up[..., 1] * u[..., 0]
+    dc = c - cp
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (dc[..., 0] * u[..., 1] - dc[..., 1] * u[..., 0]) / cross
+    return cp + t[..., None] * up
+
+
+_PREV = np.array([3, 0, 1, 2])  # the edge that ends at each corner
+
+
 def follow(gray: Array, calib: CameraCalibration, predicted: Array, ids: Array, sizes: Array,
            heights: Array) -> tuple[Array, Array, Array]:
-    """Measure markers near their predicted poses: (poses (M, 3), sides (M,), verified (M,))."""
+    """Measure markers near their predicted poses: (poses (M, 3), sides (M,), verified (M,)).
+
+    Edge points are found across the predicted square's edges. A step off a profile's centre
+    is measured with a small bias, so where the edges they show lie further than
+    REFIT_FRACTION of the side from the predicted ones (lines fitted to them, in the image),
+    the profiles are taken again, centred there. The square is then fitted on its plane.
+    """
     corners = project_squares(calib, predicted, sizes, heights)
-    poses, sides = refine_poses(gray, calib, corners, predicted, sizes, heights)
-    # The edge profiles are centred on the predicted edges; where the prediction was off by
-    # more than a fraction of a module, fit again from the first fit.
-    moved = np.linalg.norm(poses[:, :2] - predicted[:, :2], axis=1) > REFIT_FRACTION * sizes
+    pts = edge_points(gray, corners)
+    found = line_corners(pts)
+    side_px = np.linalg.norm(corners - np.roll(corners, -1, axis=1), axis=2).mean(axis=1)
+    shift = np.linalg.norm((found - corners).mean(axis=1), axis=1)  # of the centre
+    moved = np.isfinite(shift) & (shift > REFIT_FRACTION * side_px)
     if np.any(moved):
-        again = project_squares(calib, poses[moved], sizes[moved], heights[moved])
-        poses[moved], sides[moved] = refine_poses(gray, calib, again, poses[moved],
-                                                  sizes[moved], heights[moved])
+        pts[moved] = edge_points(gray, found[moved])
+    poses, sides = fit_on_planes(calib, pts, predicted, sizes, heights)
     finite = np.all(np.isfinite(poses), axis=1)
     poses = np.where(finite[:, None], poses, predicted)
     ok = finite & verify(gray, calib, poses, ids, sizes, heights)
