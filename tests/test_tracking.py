@@ -36,7 +36,8 @@ def converge_times(path, starts, ctrl, horizon_s=20.0):
     steps = int(horizon_s / DT)
     for k in range(steps + 1):
         t = k * DT
-        out = ctrl.compute(pose, slot_states(path.state(t), slots))
+        # dt: the law as flown, integral action included (it must not slow convergence).
+        out = ctrl.compute(pose, slot_states(path.state(t), slots), dt=DT)
         ok = (out.e_l < TOL_M) & (np.abs(out.e_theta) < TOL_RAD) & (np.abs(out.e_y) < TOL_M)
         ok_since = np.where(ok, np.where(np.isnan(ok_since), t, ok_since), np.nan)
         v, w, _ = bases.saturate(out.v, out.w, np.full(n, WHEEL_MAX))

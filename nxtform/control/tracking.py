@@ -5,11 +5,16 @@
   / 2, speed from V1 = e_l^2 / 2 (docs/control.md), with each of its singularities handled;
 - `PurePursuitController`, a plain baseline that steers for a point ahead of the slot.
 Both are vectorised: one call computes every robot's command with no Python loop over robots.
+
+The vector-field law carries integral action (docs/control.md §3.1): per-robot corrections of
+the turn rate and the speed, integrated from e_theta and the along-path lag near the slot, that
+reject constant turn-rate and speed biases (a motor's gain and deadband against the nominal
+calibration). It integrates only when `compute` is given `dt`; `reset(mask)` zeroes it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -33,11 +38,21 @@ class ControlOutput:
 
 
 class Controller(Protocol):
-    """A tracking law: poses `(N, 3)` and references `(N, 5)` -> commands for every robot."""
+    """A tracking law: poses `(N, 3)` and references `(N, 5)` -> commands for every robot.
+
+    `dt` is the time (s) since the previous call, a scalar or one per robot (0 holds a robot's
+    internal state); None, as in one-off calls, advances no state. `reset(mask)` clears the
+    internal state of the robots in `mask` (dropped from the formation, or given another slot).
+    A stateless law ignores both.
+    """
 
     name: str
 
-    def compute(self, poses: Array, refs: Array) -> ControlOutput: ...
+    def compute(
+        self, poses: Array, refs: Array, dt: float | Array | None = None
+    ) -> ControlOutput: ...
+
+    def reset(self, mask: Array) -> None: ...
 
 
 def _offsets(poses: Array, refs: Array) -> tuple[Array, Array, Array, Array]:
@@ -78,9 +93,45 @@ class VectorFieldController:
     # "arc": V1 = s^2 / 2 on the arc length s from the target along the follower's concentric
     # circle (docs/control.md); "seed": V1 = e_l^2 / 2 on the straight distance (the paper's).
     speed_law: str = "arc"
+    # Integral action (docs/control.md §3.1): w += u_w with du_w/dt = -k_i_theta e_theta, and
+    # v's (v_t - k_l s) += u_v with du_v/dt = -k_i_s s. It integrates only near the slot
+    # (|e_y|, |s| < i_gate_m and |e_theta| < i_gate_rad) once the robot has stayed there for
+    # i_dwell_s (so not the proportional law's own approach transient), with a moving target,
+    # while the creep floor is not holding the speed (u_v only), and for robots whose `dt` is
+    # > 0; each correction is clamped to its limit, and a step's dt to i_dt_max.
+    integral: bool = True
+    k_i_theta: float = 1.0  # 1/s^2
+    k_i_s: float = 0.25  # 1/s^2
+    i_w_max: float = 0.6  # rad/s
+    i_v_max: float = 0.06  # m/s
+    i_gate_m: float = 0.1
+    i_gate_rad: float = 0.3
+    i_dwell_s: float = 2.0
+    i_dt_max: float = 0.2  # s
     name: str = "vf"
+    # Integrator state (N,): the turn-rate and speed corrections now.
+    u_w: Array = field(default_factory=lambda: np.zeros(0), init=False, repr=False,
+                       compare=False)
+    u_v: Array = field(default_factory=lambda: np.zeros(0), init=False, repr=False,
+                       compare=False)
+    # Time each robot has stayed within the gate (s).
+    dwell: Array = field(default_factory=lambda: np.zeros(0), init=False, repr=False,
+                         compare=False)
 
-    def compute(self, poses: Array, refs: Array) -> ControlOutput:
+    def reset(self, mask: Array | None = None) -> None:
+        """Zero the integrators of the robots in `mask` (all robots when None)."""
+        m = np.ones(self.u_w.shape, dtype=bool) if mask is None else np.asarray(mask, bool)
+        if m.shape == self.u_w.shape:
+            self.u_w = np.where(m, 0.0, self.u_w)
+            self.u_v = np.where(m, 0.0, self.u_v)
+            self.dwell = np.where(m, 0.0, self.dwell)
+
+    def compute(
+        self, poses: Array, refs: Array, dt: float | Array | None = None
+    ) -> ControlOutput:
+        n = len(poses)
+        if self.u_w.shape != (n,):
+            self.u_w, self.u_v, self.dwell = np.zeros(n), np.zeros(n), np.zeros(n)
         dx, dy, ex, ey = _offsets(poses, refs)
         v_t = refs[:, V]
         w_t = refs[:, W]
@@ -103,32 +154,40 @@ class VectorFieldController:
         phi = np.where(near, theta_t, np.arctan2(-ey, -ex))
         q_t = theta_t - phi
         q_c = theta_c - phi
+        # Arc length from the target to the follower about the common centre (> 0: ahead).
+        curved = np.abs(kappa) > 1e-9
+        s_arc = np.where(curved, f.tau / np.where(curved, kappa, 1.0), dxt)
+        standing = speed_t < vectorfield.V_STILL
+        e_theta = wrap(theta_c - f.theta_d)
+        u_v = self.u_v * ~standing if self.integral else 0.0
         if self.speed_law == "seed":
             cq = np.cos(q_c)
             inv_cos = cq / np.maximum(cq * cq, self.cos_floor**2)
-            v_c = (speed_t * np.cos(q_t) + self.k_l * e_l) * inv_cos
+            v_c = (speed_t * np.cos(q_t) + self.k_l * e_l) * inv_cos + u_v
         else:
-            # Arc length from the target to the follower about the common centre; the
-            # follower's concentric circle is D times the target's, so it must go D times faster.
-            curved = np.abs(kappa) > 1e-9
-            s_arc = np.where(curved, f.tau / np.where(curved, kappa, 1.0), dxt)
+            # The follower's concentric circle is D times the target's, so it must go D times
+            # faster.
             cq = np.cos(theta_c - theta_t - f.tau)
             inv_cos = cq / np.maximum(cq * cq, self.cos_floor**2)
-            v_c = f.radius_ratio * (speed_t - self.k_l * s_arc) * inv_cos
-        standing = speed_t < vectorfield.V_STILL
+            v_c = f.radius_ratio * (speed_t - self.k_l * s_arc + u_v) * inv_cos
+        floored = np.zeros(n, dtype=bool)
         if not self.reverse_allowed:
             off = np.minimum(1.0, np.abs(f.e_y) / self.creep_offset_m)
             floor = speed_t * (self.creep + (1.0 - self.creep) * off)
+            floored = ~standing & (v_c < floor)
             v_c = np.where(standing, v_c, np.maximum(v_c, floor))
 
         # V2: heading error to the field, and the field's rate along the robot's motion.
-        e_theta = wrap(theta_c - f.theta_d)
         rel = theta_c - theta_t
         ddx = v_c * np.cos(rel) - speed_t + w_t * dyt
         ddy = v_c * np.sin(rel) - w_t * dxt
         dtheta_d = w_t + f.dtheta_ddx * ddx + f.dtheta_ddy * ddy
         dtheta_d = np.where(f.at_centre, 0.0, dtheta_d)
         w_c = dtheta_d - self.k_theta * e_theta
+        if self.integral:
+            w_c = w_c + self.u_w * ~standing
+            if dt is not None:  # after use: this tick's errors act from the next tick
+                self._integrate(dt, e_theta, s_arc, f.e_y, standing | f.at_centre, floored)
         v_c = sign * v_c
         if standing.any():
             # A standing target (the end of a path) is a point to park on, where a field that
@@ -142,6 +201,25 @@ class VectorFieldController:
             w_c = np.where(standing, w_t - self.k_theta * e_park, w_c)
             e_theta = np.where(standing, e_park, e_theta)
         return ControlOutput(v_c, w_c, e_l, e_theta, sign * f.e_y)
+
+    def _integrate(
+        self, dt: float | Array, e_theta: Array, s_arc: Array, e_y: Array, off: Array,
+        floored: Array,
+    ) -> None:
+        """One step of the integrators, for the robots near their slot (conditional
+        integration: far from the slot the vector field's own convergence rules)."""
+        step = np.clip(np.broadcast_to(np.asarray(dt, dtype=float), e_theta.shape),
+                       0.0, self.i_dt_max)
+        near = (
+            ~off & (np.abs(e_y) < self.i_gate_m) & (np.abs(s_arc) < self.i_gate_m)
+            & (np.abs(e_theta) < self.i_gate_rad)
+        )
+        self.dwell = np.where(near, self.dwell + step, 0.0)
+        step = np.where(near & (self.dwell >= self.i_dwell_s), step, 0.0)
+        self.u_w = np.clip(self.u_w - self.k_i_theta * e_theta * step,
+                           -self.i_w_max, self.i_w_max)
+        step_v = np.where(floored, 0.0, step)
+        self.u_v = np.clip(self.u_v - self.k_i_s * s_arc * step_v, -self.i_v_max, self.i_v_max)
 
 
 @dataclass
@@ -158,7 +236,12 @@ class PurePursuitController:
     k_turn: float = 1.5
     name: str = "pursuit"
 
-    def compute(self, poses: Array, refs: Array) -> ControlOutput:
+    def reset(self, mask: Array | None = None) -> None:
+        """Stateless: nothing to reset."""
+
+    def compute(
+        self, poses: Array, refs: Array, dt: float | Array | None = None
+    ) -> ControlOutput:
         dx, dy, ex, ey = _offsets(poses, refs)
         c, s = np.cos(refs[:, THETA]), np.sin(refs[:, THETA])
         gx = refs[:, X] + self.lookahead_m * c - poses[:, 0]

@@ -63,6 +63,10 @@ class FlightParts:
     # The mission's timeline; `on_world_event` acts out lose/restore/add_obstacle in a dry run.
     events: tuple[MissionEvent, ...] = ()
     on_world_event: Callable[[MissionEvent], None] | None = None
+    # Also restart the law's internal state (integral action) for a robot given another slot,
+    # not only for one out of the formation. Off by default: the bias it has learnt belongs to
+    # the robot's motors, and keeping it settles switches faster (docs/control.md §3.1).
+    reset_law_on_slot_change: bool = False
 
 
 class Flight:
@@ -88,6 +92,11 @@ class Flight:
         self.last_seen: Array | None = None
         self.limited_ticks = 0
         self._next_event = 0
+        # For the controller's internal state (integral action): the last tick's time, slot
+        # offsets, and which robots' commands were cut after the law (saturation, avoidance).
+        self._t_last: float | None = None
+        self._offsets: Array | None = None
+        self._cut: Array = np.zeros(self.n, dtype=bool)
 
     def _run_events(self, t_rel: float) -> None:
         p = self.p
@@ -130,8 +139,18 @@ class Flight:
         t_act = t + p.link_latency_s
         poses = self.predictor.predict(measured, reading.t_capture, t_act)
         refs = p.supervisor.references(t_act - self.t0)
-        out = p.controller.compute(poses, refs)
         active = usable & p.supervisor.active
+        # The law's state restarts for a robot out of the formation (and, if asked, for one
+        # given another slot), and holds (dt 0) for one not flown now or whose command was cut
+        # after the law on the last tick (saturation, avoidance, the safety filter).
+        renew = ~p.supervisor.active
+        if p.reset_law_on_slot_change and self._offsets is not None:
+            renew = renew | np.any(p.supervisor.offsets != self._offsets, axis=1)
+        self._offsets = p.supervisor.offsets.copy()
+        p.controller.reset(renew)
+        dt = 0.0 if self._t_last is None else t - self._t_last
+        self._t_last = t
+        out = p.controller.compute(poses, refs, dt=np.where(active & ~self._cut, dt, 0.0))
         v, w = out.v, out.w
         if p.avoidance is not None:
             v, w = p.avoidance.steer(poses, out, active)
@@ -139,6 +158,8 @@ class Flight:
         if p.avoidance is not None:
             v, w, limited = p.avoidance.guard(poses, v, w, active)
             self.limited_ticks += int(limited.any())
+        self._cut = (~np.isclose(v, out.v, rtol=0.0, atol=1e-6)
+                     | ~np.isclose(w, out.w, rtol=0.0, atol=1e-6))
         v = np.where(active, v, 0.0)
         w = np.where(active, w, 0.0)
         powers = p.motors.powers(p.bases.wheel_speeds(v, w))
