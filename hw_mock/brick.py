@@ -154,6 +154,11 @@ class MockBrickServer:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    @property
+    def connected(self) -> bool:
+        """A pty is open for the host (not dropped, not switched off)."""
+        return self._master is not None
+
     def applied_log(self) -> list[Applied]:
         """A copy of what the brick applied, oldest first."""
         with self._lock:

@@ -26,6 +26,8 @@ from __future__ import annotations
 import time
 from typing import TYPE_CHECKING, Any
 
+from hw_mock.world_events import apply_world_event
+
 if TYPE_CHECKING:
     from hw_mock.process import WorldProcess
 
@@ -69,8 +71,6 @@ class Stepper:
         with wp.clock.mutex:
             now = wp.clock.now()
             for ev in events:
-                from hw_mock.world_events import apply_world_event
-
                 apply_world_event(wp, ev)
             for server in wp.farm.servers:
                 server.admit_held(now + self.host_delay_s)
@@ -100,7 +100,7 @@ class Stepper:
         """Wait until every brick has read what the controller wrote to it (bounded)."""
         servers = [(self.wp.farm.server(name), int(n)) for name, n in expect.items()]
         t_end = time.monotonic() + BARRIER_S
-        while any(s.frames_in_session < n and s._master is not None for s, n in servers):
+        while any(s.frames_in_session < n and s.connected for s, n in servers):
             if time.monotonic() > t_end:
                 self.barrier_timeouts += 1
                 return
