@@ -257,3 +257,12 @@ def test_shipped_camera_device_file_matches_the_shipped_calibration():
     s = camera_device(ROOT / "configs/camera_device.yaml", calib, ROOT / "calibration/camera.yaml")
     assert (s.width, s.height, s.fps, s.fourcc) == (1280, 720, 30.0, "MJPG")
     assert s.exposure is None and s.focus is None
+
+
+def test_fast_without_dry_run_is_refused(monkeypatch, capsys):
+    """Hardware runs on the wall's time: --fast alone is a usage error, before anything opens."""
+    from nxtform.cli import main
+
+    monkeypatch.chdir(ROOT)
+    assert main(["fly", "--formation", "wedge", "--fast"]) == 2
+    assert "--fast: simulated time needs --dry-run" in capsys.readouterr().err
