@@ -110,7 +110,7 @@ def configure_timeouts(brick: nxt.brick.Brick, read_timeout_s: float) -> int | N
 
 class _CountingSock:
     """nxt-python's socket with a count of the telegrams written through it: what a lockstep
-    world waits to have read before it moves time on (`LinkSet.telegrams`)."""
+    world waits to have read before it moves time on (`NxtLink.telegrams`, `LinkSet.flush`)."""
 
     def __init__(self, inner: Any) -> None:
         self._inner = inner

@@ -22,8 +22,8 @@ from nxtform.drive.diffdrive import DriveBases, MotorCalibration
 from nxtform.geometry import Array
 from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.mission import MissionEvent
-from nxtform.runtime.report import RunRecorder
-from nxtform.runtime.supervisor import Supervisor
+from nxtform.runtime.report import RunRecorder, closest_approach_after
+from nxtform.runtime.supervisor import Supervisor, transition_summary
 from nxtform.runtime.telemetry import TelemetryWriter
 
 
@@ -114,9 +114,6 @@ class Flight:
         """The behaviours' figures for summary.json: formation switches and recoveries (how
         long the team took to settle), how close it got back to its slots after the last
         mission event, and how often the safety filter had to cut in."""
-        from nxtform.runtime.report import closest_approach_after
-        from nxtform.runtime.supervisor import transition_summary
-
         last = max(events_at, default=0.0)
         out: dict[str, object] = dict(transition_summary(self.p.supervisor.transitions))
         out["last_event_s"] = last
@@ -144,9 +141,10 @@ class Flight:
         # given another slot), and holds (dt 0) for one not flown now or whose command was cut
         # after the law on the last tick (saturation, avoidance, the safety filter).
         renew = ~p.supervisor.active
-        if p.reset_law_on_slot_change and self._offsets is not None:
-            renew = renew | np.any(p.supervisor.offsets != self._offsets, axis=1)
-        self._offsets = p.supervisor.offsets.copy()
+        if p.reset_law_on_slot_change:
+            if self._offsets is not None:
+                renew = renew | np.any(p.supervisor.offsets != self._offsets, axis=1)
+            self._offsets = p.supervisor.offsets.copy()
         p.controller.reset(renew)
         dt = 0.0 if self._t_last is None else t - self._t_last
         self._t_last = t

@@ -22,6 +22,8 @@ import socket
 import time
 from typing import Any
 
+import numpy as np
+
 from nxtform.drive.nxt_link import LinkSet
 from nxtform.runtime.mission import MissionEvent
 from nxtform.vision.camera import Frame, FrameSource
@@ -195,8 +197,6 @@ class LockstepClock:
         return reply
 
     def stats(self) -> dict[str, Any]:
-        import numpy as np
-
         a = np.asarray(self.advance_ms) if self.advance_ms else np.zeros(1)
         return {"advances": self.advances, "barrier_timeouts": self.barrier_timeouts,
                 "advance_p50_ms": float(np.median(a)),
