@@ -260,7 +260,7 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
         if state["silent"]:
             status = f"stopped: the camera gave no frame for {CAMERA_SILENCE_S:g} s"
         elif watchdog.fired:
-            status = f"stopped: the loop did not tick for {LOOP_STALL_S:g} s"
+            status = f"stopped: the loop did not tick for {watchdog.stall_s:g} s"
         elif loop.stop_requested:
             status, code = "stopped by SIGTERM", 0
         else:
