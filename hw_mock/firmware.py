@@ -1,4 +1,4 @@
-"""The NXT firmware's direct-command handling for one brick, as NXT_FACTS.md describes it.
+"""The NXT firmware's direct-command handling for one brick, as docs/nxt_protocol.md describes it.
 
 `MockBrick.handle(telegram)` takes one unframed telegram and returns the unframed reply, or None
 when none is due (0x80/0x81 suppress every reply, errors included). Motor outputs drive a robot of
@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 from hw_mock.world import PORTS, World
 
-# Telegram types and opcodes (NXT_FACTS.md, "Direct commands").
+# Telegram types and opcodes (docs/nxt_protocol.md, "The commands used").
 DIRECT, SYSTEM, REPLY, NO_REPLY = 0x00, 0x01, 0x02, 0x80
 PLAYTONE, SETOUTPUTSTATE, GETOUTPUTSTATE = 0x03, 0x04, 0x06
 RESETMOTORPOSITION, GETBATTERYLEVEL, KEEPALIVE = 0x0A, 0x0B, 0x0D

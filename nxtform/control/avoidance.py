@@ -1,6 +1,6 @@
 """Avoidance: the modified vector field around obstacles, and a safety filter on the commands.
 
-Two layers, as in DESIGN.md ("Obstacles (modified field)"):
+Two layers around the path field of docs/control.md:
 
 - `ObstacleField` bends the path field's desired heading theta_d around static obstacles
   (circles, and axis-aligned rectangles through their nearest point). Around each obstacle it
@@ -146,7 +146,7 @@ def _smoothstep(x: Array) -> Array:
 
 
 class ObstacleField:
-    """The path field modified around static obstacles (DESIGN.md, "Obstacles").
+    """The path field (docs/control.md, section 2) modified around static obstacles.
 
     For robot i and obstacle j, with n the outward normal at the nearest obstacle point,
     gamma its angle and e = (surface distance) - (robot radius + margin) the radial error to the

@@ -1,4 +1,4 @@
-"""The brick-side dead man: a tacho-limit lease kept ahead of every motor (NXT_FACTS.md).
+"""The brick-side dead man: a tacho-limit lease kept ahead of every motor (docs/nxt_protocol.md).
 
 UPDATE_RESET_COUNT (0x21) zeroes a motor's TachoCount and its tacho-limit target; a
 SETOUTPUTSTATE with limit L right after it leaves the motor L degrees to run from where it is. L is

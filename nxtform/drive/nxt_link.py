@@ -2,14 +2,14 @@
 
 Each `NxtLink` owns a daemon thread and a one-slot mailbox: `command()` only stores the newest
 powers (a stale unsent one is dropped) and wakes the thread, which sends SETOUTPUTSTATE without a
-reply. With a lease (NXT_FACTS.md, `nxtform.drive.lease`) every command is UPDATE_RESET_COUNT +
-SETOUTPUTSTATE with a tacho limit per motor, so a robot stops by itself about `lease_s` after its
-host falls silent. Liveness: a KEEPALIVE (or, every `battery_period_s`, GETBATTERYLEVEL) is sent
-with a reply every `heartbeat_s`, pipelined: the thread keeps sending commands while the reply is
-on its way, and a reply later than `reply_timeout_s`, a write or read error, or bytes nobody
-asked for mark the link down. Connecting runs in a worker with a deadline (a Bluetooth connect can
-hang); a down link reconnects with back-off. Device reads get a timeout from the tty (VMIN 0,
-VTIME) or the socket, so no nxt-python call can block forever.
+reply. With a lease (docs/nxt_protocol.md, `nxtform.drive.lease`) every command is
+UPDATE_RESET_COUNT + SETOUTPUTSTATE with a tacho limit per motor, so a robot stops by itself about
+`lease_s` after its host falls silent. Liveness: a KEEPALIVE (or, every `battery_period_s`,
+GETBATTERYLEVEL) is sent with a reply every `heartbeat_s`, pipelined: the thread keeps sending
+commands while the reply is on its way, and a reply later than `reply_timeout_s`, a write or read
+error, or bytes nobody asked for mark the link down. Connecting runs in a worker with a deadline (a
+Bluetooth connect can hang); a down link reconnects with back-off. Device reads get a timeout from
+the tty (VMIN 0, VTIME) or the socket, so no nxt-python call can block forever.
 """
 
 from __future__ import annotations
