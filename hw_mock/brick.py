@@ -9,13 +9,14 @@ server; every wait is a select with a timeout; fd changes happen on that thread 
 In lockstep (`hold()`, the world's clock held by a controller: `hw_mock.lockstep`) the thread only
 reads: complete telegrams are kept until the stepper admits them (`admit_held`) at the time the
 controller's tick handed them over, and the stepper delivers them and writes the replies as it
-steps the world (`next_due`, `run_due`). `release()` hands both jobs back to the thread.
+steps the world (`next_due_ns`, `run_due`). `release()` hands both jobs back to the thread.
+The schedule (arrivals, deliveries, replies, stalls) is kept in integer nanoseconds of the
+world's clock (`clock_ns`), so the stepper steps to a delivery's exact time and finds it due.
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import select
 import struct
@@ -39,21 +40,31 @@ from hw_mock.firmware import (
 )
 from hw_mock.world import RobotBody, World
 from nxtform.config import FleetConfig, RobotConfig
+from nxtform.timebase import NS_PER_S, ns_to_s, s_to_ns
 
 __all__ = ["Applied", "BtTiming", "MockBrick", "MockBrickFarm", "MockBrickServer", "make_world"]
 
 MAX_FRAME = 256  # a length prefix beyond this is noise: the input is discarded to resync
-_POLL_S = 0.02
-_PREWARM_S = 0.003
+_POLL_NS = 20_000_000
+_PREWARM_NS = 3_000_000
 
 
 @dataclass(frozen=True)
 class Applied:
-    """One telegram as the brick applied it: when it arrived, when it took effect, and its bytes."""
+    """One telegram as the brick applied it: when it arrived, when it took effect (world time,
+    ns), and its bytes."""
 
-    t_arrival: float
-    t_applied: float
+    t_arrival_ns: int
+    t_applied_ns: int
     telegram: bytes
+
+    @property
+    def t_arrival(self) -> float:
+        return ns_to_s(self.t_arrival_ns)
+
+    @property
+    def t_applied(self) -> float:
+        return ns_to_s(self.t_applied_ns)
 
     @property
     def opcode(self) -> int:
@@ -89,10 +100,11 @@ class MockBrickServer:
         link_dir: str | Path | None = None,
         seed: int = 0,
         log_size: int = 200_000,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self.brick = brick
         self.timing = timing or BtTiming()
-        self.clock = brick.clock
+        self.clock_ns = clock_ns  # the brick's firmware reads the same clock in seconds
         self.name = name or f"nxt{brick.robot}"
         self._own_dir = link_dir is None
         self._dir = Path(link_dir) if link_dir is not None else Path(tempfile.mkdtemp("-nxtmock"))
@@ -107,8 +119,8 @@ class MockBrickServer:
         self._inbuf = bytearray()
         self._channel = Channel(self.timing)
         self._deliveries: deque[Delivery] = deque()
-        self._replies: deque[tuple[float, bytes]] = deque()
-        self._stall_until = 0.0
+        self._replies: deque[tuple[int, bytes]] = deque()
+        self._stall_until_ns = 0
         self._drain_after_stall = False
         # Lockstep: telegrams read but not yet admitted to the channel; the deliveries and the
         # replies change hands between this thread and the stepper under `_io`.
@@ -173,7 +185,7 @@ class MockBrickServer:
     def restore(self) -> None:
         """End a drop or stall: a fresh pty appears at the same `.path`."""
         def act() -> None:
-            self._stall_until = 0.0
+            self._stall_until_ns = 0
             if self._master is None and not self.off:
                 self._open_pty()
         self._on_thread(act)
@@ -181,7 +193,7 @@ class MockBrickServer:
     def stall(self, seconds: float) -> None:
         """The link stalls: nothing is read, delivered or answered; what was sent is lost."""
         def act() -> None:
-            self._stall_until = self.clock() + seconds
+            self._stall_until_ns = self.clock_ns() + s_to_ns(seconds)
             self._drain_after_stall = True
             with self._io:
                 self._held_frames.clear()
@@ -214,7 +226,7 @@ class MockBrickServer:
             self.off = False
             self.brick.world.set_enabled(self.brick.robot, True)
             self.brick.reset()
-            self._stall_until = 0.0
+            self._stall_until_ns = 0
             if self._master is None:
                 self._open_pty()
         self._on_thread(act)
@@ -271,8 +283,8 @@ class MockBrickServer:
     def _run(self) -> None:
         while not self._stop.is_set():
             self._serve_requests()
-            now = self.clock()
-            stalled = now < self._stall_until
+            now = self.clock_ns()
+            stalled = now < self._stall_until_ns
             fds = [self._wake_r]
             if self._master is not None and not stalled:
                 if self._drain_after_stall:
@@ -280,15 +292,15 @@ class MockBrickServer:
                 fds.append(self._master)
             held = self._held
             if (not held and self._deliveries
-                    and self._deliveries[0].t_effect - now <= _PREWARM_S):
+                    and self._deliveries[0].t_effect_ns - now <= _PREWARM_NS):
                 # Bring the world to now shortly before a delivery, so that applying it costs a
                 # substep or two rather than every substep since the world was last touched.
-                self.brick.world.advance_to(now)
-                now = self.clock()
-            timeout = _POLL_S if held else self._timeout(now)
+                self.brick.world.advance_to(ns_to_s(now))
+                now = self.clock_ns()
+            timeout = _POLL_NS if held else self._timeout_ns(now)
             if stalled:
-                timeout = min(timeout, max(0.0, self._stall_until - now))
-            readable, _, _ = select.select(fds, [], [], timeout)
+                timeout = min(timeout, max(0, self._stall_until_ns - now))
+            readable, _, _ = select.select(fds, [], [], timeout / NS_PER_S)
             if self._wake_r in readable:
                 with contextlib.suppress(OSError):
                     os.read(self._wake_r, 4096)
@@ -296,7 +308,7 @@ class MockBrickServer:
                 self._read()
             with self._io:
                 if not self._held:
-                    now = self.clock()
+                    now = self.clock_ns()
                     self._deliver(now)
                     self._write_replies(now)
 
@@ -310,38 +322,39 @@ class MockBrickServer:
     def release(self) -> None:
         """Lockstep ends: what is held is admitted now and the thread serves on its own."""
         with self._io:
-            self._admit_held(self.clock())
+            self._admit_held(self.clock_ns())
             self._held = False
         self._wake()
 
-    def admit_held(self, t_arrival: float) -> int:
-        """Admit the telegrams read while held as arriving at `t_arrival`; returns how many."""
+    def admit_held(self, t_arrival_ns: int) -> int:
+        """Admit the telegrams read while held as arriving at `t_arrival_ns`; returns how
+        many."""
         with self._io:
-            return self._admit_held(t_arrival)
+            return self._admit_held(t_arrival_ns)
 
-    def next_due(self) -> float:
-        """When the next delivery or reply is due (inf when none)."""
+    def next_due_ns(self) -> int | None:
+        """When the next delivery or reply is due (ns), None when nothing is."""
         with self._io:
-            t = self._deliveries[0].t_effect if self._deliveries else math.inf
+            due = [self._deliveries[0].t_effect_ns] if self._deliveries else []
             if self._replies and self._master is not None:
-                t = min(t, self._replies[0][0])
-            return t
+                due.append(self._replies[0][0])
+            return min(due) if due else None
 
-    def run_due(self, now: float) -> None:
-        """Deliver and answer what is due by `now` (the stepper, world already at `now`)."""
+    def run_due(self, now: int) -> None:
+        """Deliver and answer what is due by `now` (ns; the stepper, world already at now)."""
         with self._io:
             self._deliver(now)
             if self._master is None:
                 self._replies.clear()  # no host end: nobody to answer
             self._write_replies(now)
 
-    def _admit_held(self, t_arrival: float) -> int:
+    def _admit_held(self, t_arrival: int) -> int:
         frames, self._held_frames = self._held_frames, []
         for frame in frames:
             self._admit(t_arrival, frame)
         return len(frames)
 
-    def _admit(self, t: float, frame: bytes) -> None:
+    def _admit(self, t: int, frame: bytes) -> None:
         wants_reply = frame[0] in (0x00, 0x01) and not frame[0] & NO_REPLY
         delivery, _ = self._channel.admit(t, frame, wants_reply)
         if not self._deliveries or self._deliveries[-1] is not delivery:
@@ -358,14 +371,14 @@ class MockBrickServer:
             finally:
                 done.set()
 
-    def _timeout(self, now: float) -> float:
-        nxt = now + _POLL_S
+    def _timeout_ns(self, now: int) -> int:
+        nxt = now + _POLL_NS
         if self._deliveries:
-            due = self._deliveries[0].t_effect
-            nxt = min(nxt, due if due - now <= _PREWARM_S else due - _PREWARM_S)
+            due = self._deliveries[0].t_effect_ns
+            nxt = min(nxt, due if due - now <= _PREWARM_NS else due - _PREWARM_NS)
         if self._replies:
             nxt = min(nxt, self._replies[0][0])
-        return max(0.0, nxt - now)
+        return max(0, nxt - now)
 
     def _drain(self) -> None:
         """Discard what piled up during a stall."""
@@ -387,7 +400,7 @@ class MockBrickServer:
         except OSError:
             time.sleep(0.005)  # no host end open right now: nothing to read
             return
-        t = self.clock()
+        t = self.clock_ns()
         self._inbuf += data
         while len(self._inbuf) >= 2:
             (plen,) = struct.unpack_from("<H", self._inbuf)
@@ -406,25 +419,25 @@ class MockBrickServer:
                 self.frames_in += 1
                 self.frames_in_session += 1
 
-    def _deliver(self, now: float) -> None:
-        while self._deliveries and self._deliveries[0].t_effect <= now:
+    def _deliver(self, now: int) -> None:
+        while self._deliveries and self._deliveries[0].t_effect_ns <= now:
             d = self._deliveries.popleft()
             if d is self._channel.open:
                 self._channel.close_burst()
             for t_arrival, frame, reply_at in d.telegrams:
                 reply = self.brick.handle(frame)
-                t_applied = self.clock()
+                t_applied = self.clock_ns()
                 with self._lock:
                     self.applied.append(Applied(t_arrival, t_applied, frame))
                 if reply is not None:
                     framed = struct.pack("<H", len(reply)) + reply
                     self._replies.append((max(reply_at, t_applied), framed))
 
-    def _write_replies(self, now: float) -> None:
+    def _write_replies(self, now: int) -> None:
         while self._replies and self._replies[0][0] <= now and self._master is not None:
             _, framed = self._replies.popleft()
             try:
-                os.write(self._master, framed)  # one write per framed reply (NXT_FACTS.md)
+                os.write(self._master, framed)  # one write per framed reply (nxt_protocol.md)
                 self.replies_out += 1
             except OSError:
                 return
@@ -460,9 +473,12 @@ class MockBrickFarm:
         world: World,
         timing: BtTiming | None = None,
         *,
-        clock: Callable[[], float] = time.monotonic,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
         lease_opcode: bool = True,
     ) -> None:
+        def clock() -> float:
+            return ns_to_s(clock_ns())
+
         if abs(world.t - clock()) > 1.0:
             raise ValueError(
                 f"world time {world.t:.3f} is not the clock's {clock():.3f}: build the World "
@@ -476,7 +492,8 @@ class MockBrickFarm:
                              f"{i % 256:02X}")
             brick = MockBrick(world, i, info=info, clock=clock, lease_opcode=lease_opcode)
             self.servers.append(
-                MockBrickServer(brick, timing, name=body.name, link_dir=self._dir, seed=i)
+                MockBrickServer(brick, timing, name=body.name, link_dir=self._dir, seed=i,
+                                clock_ns=clock_ns)
             )
 
     def start(self) -> MockBrickFarm:

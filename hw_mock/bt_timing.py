@@ -1,19 +1,23 @@
 """Bluetooth timing of an NXT link: when a telegram written by the host takes effect on the brick.
 
-Published figures (NXT_FACTS.md, "Timing"): about 250 one-way messages a second and about 13
-request/reply round trips a second. The model: telegrams share one channel, each occupying it for
-`msg_cost_s`; a telegram takes effect `latency_s` after it is through; a reply leaves the brick
-`rtt_s` after its request entered the channel. Telegrams written back to back (less than
-`burst_gap_s` apart) travel as one Bluetooth packet and take effect in the same firmware
-millisecond, which is what lets UPDATE_RESET_COUNT + SETOUTPUTSTATE act as one lease renewal
-(a telegram that asks for a reply is never part of a burst).
+Published figures (docs/nxt_protocol.md, "Bluetooth timing"): about 250 one-way messages a second
+and about 13 request/reply round trips a second. The model: telegrams share one channel, each
+occupying it for `msg_cost_s`; a telegram takes effect `latency_s` after it is through; a reply
+leaves the brick `rtt_s` after its request entered the channel. Telegrams written back to back (less
+than `burst_gap_s` apart) travel as one Bluetooth packet and take effect in the same firmware
+millisecond, which is what lets UPDATE_RESET_COUNT + SETOUTPUTSTATE act as one lease renewal (a
+telegram that asks for a reply is never part of a burst).
 Whether one-way traffic keeps flowing while a reply is pending is not published; by default it
 does (`reply_blocks_channel=False`), and with True the channel is held until the reply is out.
+The channel schedules in integer nanoseconds (`nxtform.timebase`): a delivery is due at one
+exact time, which the lockstep stepper steps to and compares against without rounding.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
+from nxtform.timebase import s_to_ns
 
 
 @dataclass(frozen=True)
@@ -40,40 +44,45 @@ class BtTiming:
 
 @dataclass
 class Delivery:
-    """A group of telegrams that take effect together at `t_effect`."""
+    """A group of telegrams that take effect together at `t_effect_ns`."""
 
-    t_effect: float
-    # (arrival time, telegram, earliest reply time)
-    telegrams: list[tuple[float, bytes, float]] = field(default_factory=list)
+    t_effect_ns: int
+    # (arrival time ns, telegram, earliest reply time ns)
+    telegrams: list[tuple[int, bytes, int]] = field(default_factory=list)
 
 
-@dataclass
 class Channel:
-    """Schedules telegrams through the channel: returns their effect and reply times."""
+    """Schedules telegrams through the channel: returns their effect and reply times (ns)."""
 
-    timing: BtTiming
-    free_at: float = 0.0
-    last_arrival: float = -1.0
-    open: Delivery | None = None
+    def __init__(self, timing: BtTiming) -> None:
+        self.timing = timing
+        self.cost_ns = s_to_ns(timing.msg_cost_s)
+        self.latency_ns = s_to_ns(timing.latency_s)
+        self.reply_ns = max(s_to_ns(timing.rtt_s), self.cost_ns + self.latency_ns)
+        self.burst_gap_ns = s_to_ns(timing.burst_gap_s)
+        self.free_at_ns = 0
+        self.last_arrival_ns: int | None = None
+        self.open: Delivery | None = None
 
-    def admit(self, t_arrival: float, telegram: bytes, wants_reply: bool) -> tuple[Delivery, float]:
-        """Place one telegram; returns its delivery (maybe shared with its burst) and reply time."""
-        tm = self.timing
-        start = max(t_arrival, self.free_at)
-        self.free_at = start + tm.msg_cost_s
-        t_effect = self.free_at + tm.latency_s
-        reply_at = start + max(tm.rtt_s, tm.msg_cost_s + tm.latency_s)
-        if wants_reply and tm.reply_blocks_channel:
-            self.free_at = max(self.free_at, reply_at)
+    def admit(self, t_arrival_ns: int, telegram: bytes, wants_reply: bool
+              ) -> tuple[Delivery, int]:
+        """Place one telegram; returns its delivery (maybe shared with its burst) and reply
+        time."""
+        start = max(t_arrival_ns, self.free_at_ns)
+        self.free_at_ns = start + self.cost_ns
+        t_effect = self.free_at_ns + self.latency_ns
+        reply_at = start + self.reply_ns
+        if wants_reply and self.timing.reply_blocks_channel:
+            self.free_at_ns = max(self.free_at_ns, reply_at)
         # A request does not ride in a burst of commands: it is its own message.
-        burst = (self.open is not None and not wants_reply
-                 and t_arrival - self.last_arrival <= tm.burst_gap_s)
-        self.last_arrival = t_arrival
+        burst = (self.open is not None and not wants_reply and self.last_arrival_ns is not None
+                 and t_arrival_ns - self.last_arrival_ns <= self.burst_gap_ns)
+        self.last_arrival_ns = t_arrival_ns
         if burst and self.open is not None:
-            self.open.t_effect = max(self.open.t_effect, t_effect)
-            self.open.telegrams.append((t_arrival, telegram, reply_at))
+            self.open.t_effect_ns = max(self.open.t_effect_ns, t_effect)
+            self.open.telegrams.append((t_arrival_ns, telegram, reply_at))
             return self.open, reply_at
-        self.open = Delivery(t_effect, [(t_arrival, telegram, reply_at)])
+        self.open = Delivery(t_effect, [(t_arrival_ns, telegram, reply_at)])
         return self.open, reply_at
 
     def close_burst(self) -> None:

@@ -5,9 +5,9 @@
   (and by the bricks and the camera whenever they touch it), which also samples the true poses;
 - the mock bricks on ptys (`MockBrickFarm` with Bluetooth timing), one thread each;
 - the synthetic camera, rendering at `--fps` into a shared-memory frame ring
-  (`nxtform.vision.frame_bus`), each frame stamped with the world's clock (`hw_mock.clock`) at
-  mid-exposure and published once its exposure has ended and it is drawn (about 1 + 3 to 6 ms
-  after that time);
+  (`nxtform.vision.frame_bus`), frame k stamped with the world's clock (`hw_mock.clock`, integer
+  ns) at mid-exposure on the grid t0 + k / fps (`hw_mock.schedule`) and published once its
+  exposure has ended and it is drawn (about 1 + 3 to 6 ms after that time);
 - a control socket for what a lab has but the robots' controller does not: ground truth, motor
   states as the bricks applied them, faults (camera off), mission events acted out (a robot lost
   or back, an obstacle put down: `hw_mock.world_events`), and lockstep: a controller on simulated
@@ -49,11 +49,14 @@ from hw_mock.bt_timing import BtTiming
 from hw_mock.camera import SyntheticCamera
 from hw_mock.clock import WorldClock
 from hw_mock.firmware import SETOUTPUTSTATE
-from hw_mock.lockstep import Stepper
+from hw_mock.lockstep import RENDER_MODEL_NS, Stepper
+from hw_mock.schedule import Grid
 from hw_mock.world import PORTS, MotorModel, RobotBody, World, WorldParams
+from hw_mock.world_events import apply_world_event
 from nxtform.config import ArenaConfig, FleetConfig, load_arena
 from nxtform.control.reference import ReferencePath
 from nxtform.runtime.pipeline import raise_priority, realtime_thread
+from nxtform.timebase import NS_PER_S, ns_to_s, parse_s_ns, period_ns, s_to_ns
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.frame_bus import FrameBusWriter
 
@@ -61,6 +64,9 @@ WORLD_FILE = "world.json"
 PHYSICS_PERIOD_S = 0.002
 TRUTH_HZ = 100.0
 TRUTH_KEEP_S = 900.0
+# The world's clock starts at this time (seconds, exact decimal) instead of the machine's
+# monotonic clock: for tests of a machine that has been up for months. `--clock-start-s` too.
+ENV_CLOCK_START = "NXTFORM_WORLD_CLOCK_START_S"
 
 
 @dataclass(frozen=True)
@@ -75,6 +81,7 @@ class WorldInfo:
     fps: float
     image_size: tuple[int, int]
     t_start: float
+    t_start_ns: int
     # Host hands a command to its link -> the brick applies it, with the lease (4 telegrams).
     command_latency_s: float
 
@@ -111,6 +118,8 @@ class WorldOptions:
     host_delay_s: float = 0.006
     # A mission file: its arena, path and formation take the place of the three above.
     mission: Path | None = None
+    # The world clock's start (ns); None: the machine's monotonic clock, as nxtform's.
+    clock_start_ns: int | None = None
 
 
 def mission_scene(o: WorldOptions) -> tuple[ArenaConfig, ReferencePath, str]:
@@ -167,16 +176,21 @@ class WorldProcess:
         self.camera = SyntheticCamera(calib, self.fleet, arena, seed=o.seed)
         self.timing = BtTiming()
         starts = mission_starts(self.fleet, o, bodies)
-        self.clock = WorldClock()
+        self.clock = WorldClock(o.clock_start_ns)
+        t0_ns = self.clock.now_ns()
         self.world = World(bodies, starts, WorldParams(motor=MotorModel()), o.seed,
-                           self.clock.now())
+                           ns_to_s(t0_ns))
         self.world.set_obstacles(arena.circles_array(), arena.walls_array())
-        self.farm = MockBrickFarm(self.world, self.timing, clock=self.clock.now)
-        # The camera's frame grid, frame_t0 + k / fps, and the next frame to draw on it.
-        self.frame_t0 = self.world.t
-        self.frame_period_s = 1.0 / o.fps
+        self.farm = MockBrickFarm(self.world, self.timing, clock_ns=self.clock.now_ns)
+        # The camera's frame grid (mid-exposure of frame k, ns) and the next frame to draw on
+        # it; on held time frame k is published at frame_grid.at(k) + publish_lag_ns.
+        self.frame_grid = Grid(t0_ns, period_ns(o.fps))
+        self.exposure_ns = s_to_ns(o.exposure_s)
+        self.publish_lag_ns = self.exposure_ns // 2 + RENDER_MODEL_NS
         self.next_frame = 1
-        self.next_truth = self.world.t
+        # True poses on a grid of their own, from the start.
+        self.truth_grid = Grid(t0_ns, period_ns(TRUTH_HZ))
+        self.next_truth = 0
         self.host_delay_s = o.host_delay_s
         self._lockstep_busy = threading.Lock()
         w, h = calib.image_size
@@ -188,7 +202,7 @@ class WorldProcess:
         self.frames_skipped = 0
         self.render_ms: deque[float] = deque(maxlen=300)
         self.publish_ms: deque[float] = deque(maxlen=300)  # capture time -> frame on the bus
-        self._truth: deque[tuple[float, np.ndarray]] = deque(maxlen=int(TRUTH_HZ * TRUTH_KEEP_S))
+        self._truth: deque[tuple[int, np.ndarray]] = deque(maxlen=int(TRUTH_HZ * TRUTH_KEEP_S))
         self._stop = threading.Event()
         self._ctl_dir = tempfile.mkdtemp(prefix="nxw-")
         self.control_path = os.path.join(self._ctl_dir, "ctl.sock")
@@ -218,6 +232,7 @@ class WorldProcess:
             pid=os.getpid(), shm=self.bus.name, bricks=bricks, control=self.control_path,
             names=self.fleet.names(), fps=self.o.fps,
             image_size=(self.bus.width, self.bus.height), t_start=self.world.t,
+            t_start_ns=self.frame_grid.t0_ns,
             command_latency_s=4 * tm.msg_cost_s + tm.latency_s,
         )
 
@@ -238,51 +253,69 @@ class WorldProcess:
     # -------------------------------------------------------------------- threads
 
     def _physics(self) -> None:
-        """Advance the world to now every couple of ms; sample the true poses at TRUTH_HZ.
+        """Advance the world to now every couple of ms; sample the true poses on their grid.
         Idle while a controller holds the clock (its stepper does both)."""
         realtime_thread()  # keeps time; the bricks' threads (tty I/O) stay at nice -20
         while not self._stop.wait(PHYSICS_PERIOD_S):
             with self.clock.mutex:
                 if self.clock.held:
                     continue
-                now = self.clock.now()
-                self.world.advance_to(now)
-                if now >= self.next_truth:
+                now = self.clock.now_ns()
+                self.advance_to_ns(now)
+                if now >= self.truth_grid.at(self.next_truth):
                     self.sample_truth()
 
+    # What the lockstep stepper moves (`hw_mock.lockstep.SteppedWorld`).
+
+    @property
+    def bricks(self) -> list[MockBrickServer]:
+        return self.farm.servers
+
+    @property
+    def frames_published(self) -> int:
+        return self.bus.frames
+
+    def advance_to_ns(self, t_ns: int) -> None:
+        self.world.advance_to(ns_to_s(t_ns))
+
+    def act(self, event: dict[str, Any]) -> dict[str, Any]:
+        return apply_world_event(self, event)
+
     def sample_truth(self) -> None:
-        """Keep the true poses now; the next sample is due 1 / TRUTH_HZ later."""
+        """Keep the true poses now (the world is at the clock's time); the next sample is the
+        next point of the truth grid."""
+        now = self.clock.now_ns()
         with self.world.lock:
-            self._truth.append((self.world.t, self.world.pose.copy()))
-        self.next_truth = self.clock.now() + 1.0 / TRUTH_HZ
+            self._truth.append((now, self.world.pose.copy()))
+        self.next_truth = self.truth_grid.first_after(now)
 
     def frame_time(self, k: int) -> float:
-        """Mid-exposure time of frame k on the camera's grid."""
-        return self.frame_t0 + k * self.frame_period_s
+        """Mid-exposure time of frame k on the camera's grid (seconds)."""
+        return ns_to_s(self.frame_grid.at(k))
 
     def _camera(self) -> None:
         """Frames on the grid t0 + k / fps: drawn after the exposure ends, stamped mid-exposure.
         Idle while a controller holds the clock (its stepper draws them)."""
         realtime_thread()
-        half = self.o.exposure_s / 2
-        self.next_frame = math.ceil((self.clock.now() - self.frame_t0) / self.frame_period_s) + 1
+        half = self.exposure_ns // 2
+        grid = self.frame_grid
+        self.next_frame = grid.first_after(self.clock.now_ns())
         while not self._stop.is_set():
             if self.clock.held:
                 self._stop.wait(0.01)
                 continue
             k = self.next_frame
-            delay = self.frame_time(k) + half - self.clock.now()
-            if delay > 0:  # short waits: a hold in between is noticed within 10 ms
-                self._stop.wait(min(delay, 0.01))
+            delay_ns = grid.at(k) + half - self.clock.now_ns()
+            if delay_ns > 0:  # short waits: a hold in between is noticed within 10 ms
+                self._stop.wait(min(delay_ns / NS_PER_S, 0.01))
                 continue
             with self.clock.mutex:
                 if self.clock.held or self.next_frame != k:
                     continue
-                self.world.advance_to(self.clock.now())
+                self.advance_to_ns(self.clock.now_ns())
                 self.publish_frame(k)
                 nxt = k + 1
-                newest = math.floor((self.clock.now() - half - self.frame_t0)
-                                    / self.frame_period_s)
+                newest = grid.first_after(self.clock.now_ns() - half) - 1
                 if newest > nxt:  # fell behind: skip to the newest frame time, never burst
                     self.frames_skipped += newest - nxt
                     nxt = newest
@@ -292,15 +325,16 @@ class WorldProcess:
         """Draw frame k from the world's pose history and put it on the bus (camera on)."""
         if not self.camera_on.is_set():
             return
-        t_k = self.frame_time(k)
+        t_k_ns = self.frame_grid.at(k)
+        t_k = ns_to_s(t_k_ns)
         w0 = time.perf_counter()
         poses = self.world.pose_at(t_k)
         v, w = self.world.velocities()
         img, _ = self.camera.render(poses, t_k, np.column_stack([v, w]),
                                     exposure_s=self.o.exposure_s, visible=~self.hidden)
-        self.bus.write(img, t_k, k)
+        self.bus.write(img, t_k_ns, k)
         self.render_ms.append((time.perf_counter() - w0) * 1e3)
-        self.publish_ms.append((self.clock.now() - t_k) * 1e3)
+        self.publish_ms.append((self.clock.now_ns() - t_k_ns) / 1e6)
 
     def _control(self) -> None:
         """Accept connections; each is served on a thread of its own (a lockstep session
@@ -349,7 +383,7 @@ class WorldProcess:
             conn.sendall(b'{"error": "another controller holds the clock"}\n')
             return
         handover_s = float(req.get("handover_s", 2.0))
-        stepper = Stepper(self, float(req.get("host_delay_s", self.host_delay_s)))
+        stepper = Stepper(self, int(req.get("host_delay_ns", s_to_ns(self.host_delay_s))))
         why = "released"
         try:
             conn.sendall(json.dumps(stepper.begin()).encode() + b"\n")
@@ -370,10 +404,10 @@ class WorldProcess:
                     r = json.loads(line)
                     cmd = r.get("cmd")
                     if cmd == "advance":
-                        reply = stepper.advance(float(r["to"]), dict(r.get("expect", {})),
+                        reply = stepper.advance(int(r["to_ns"]), dict(r.get("expect", {})),
                                                 list(r.get("events", [])))
                     elif cmd == "release":
-                        conn.sendall(json.dumps({"t": stepper.end()}).encode() + b"\n")
+                        conn.sendall(json.dumps({"t_ns": stepper.end()}).encode() + b"\n")
                         return
                     else:
                         reply = self.handle(r)
@@ -384,7 +418,7 @@ class WorldProcess:
             why = f"connection lost ({exc})"
         finally:
             if self.clock.held:
-                t = stepper.end()
+                t = ns_to_s(stepper.end())
                 print(f"lockstep ended at world time {t:.3f}: {why}; the world runs free",
                       flush=True)
             self._lockstep_busy.release()
@@ -396,7 +430,7 @@ class WorldProcess:
         if cmd == "status":
             return self.status()
         if cmd == "clock":
-            return {"t": self.clock.now(), "held": self.clock.held}
+            return {"t_ns": self.clock.now_ns(), "held": self.clock.held}
         if cmd == "camera":
             if req.get("on", True):
                 self.camera_on.set()
@@ -404,19 +438,17 @@ class WorldProcess:
                 self.camera_on.clear()
             return {"camera_on": self.camera_on.is_set()}
         if cmd == "event":
-            from hw_mock.world_events import apply_world_event
-
-            return apply_world_event(self, req)
+            return self.act(req)
         if cmd == "truth":
-            return self.truth(float(req["t_from"]), float(req["t_to"]), req.get("out"))
+            return self.truth(int(req["t_from_ns"]), int(req["t_to_ns"]), req.get("out"))
         return {"error": f"unknown request {cmd!r}"}
 
     def status(self) -> dict[str, Any]:
         """Motor states now (after bringing the world to now) and the bricks' last commands."""
-        now = self.clock.now()
+        now_ns = self.clock.now_ns()
         w = self.world
         with self.clock.mutex:
-            w.advance_to(self.clock.now())
+            self.advance_to_ns(self.clock.now_ns())
         with w.lock:
             applied = w.power * w.enabled[:, None]
             power = applied.tolist()
@@ -430,7 +462,8 @@ class WorldProcess:
             last[body.name] = _last_settings(server)
         rm, pm = list(self.render_ms), list(self.publish_ms)
         return {
-            "t": now, "t_world": t_world, "pid": os.getpid(), "names": [b.name for b in w.bodies],
+            "t": ns_to_s(now_ns), "t_ns": now_ns, "t_world": t_world, "pid": os.getpid(),
+            "names": [b.name for b in w.bodies],
             "power": power, "driving": driving, "shaft_dps": shaft, "last_set": last,
             "camera_on": self.camera_on.is_set(), "frames": self.bus.frames,
             "scheduling": self.scheduling, "lockstep": self.clock.held,
@@ -442,10 +475,11 @@ class WorldProcess:
             "collisions_total": w.collisions, "obstacle_collisions_total": w.obstacle_collisions,
         }
 
-    def truth(self, t_from: float, t_to: float, out: str | None) -> dict[str, Any]:
-        """True poses sampled in [t_from, t_to], collisions and closest approach in that window;
-        written to `out`/truth.csv and `out`/world_summary.json when `out` is given."""
-        samples = [(t, p) for t, p in list(self._truth) if t_from <= t <= t_to]
+    def truth(self, t_from_ns: int, t_to_ns: int, out: str | None) -> dict[str, Any]:
+        """True poses sampled in [t_from_ns, t_to_ns], collisions and closest approach in that
+        window; written to `out`/truth.csv (t in seconds) and `out`/world_summary.json when
+        `out` is given."""
+        samples = [(t, p) for t, p in list(self._truth) if t_from_ns <= t <= t_to_ns]
         radius = self.world.radius
         summary: dict[str, Any] = {"samples": len(samples), "truth_hz": TRUTH_HZ,
                                    "collisions_total": self.world.collisions,
@@ -462,7 +496,7 @@ class WorldProcess:
             names = [b.name for b in self.world.bodies]
             lines = ["t,robot,x,y,theta\n"]
             for t, p in samples:
-                lines.extend(f"{t:.4f},{n},{x:.6f},{y:.6f},{th:.6f}\n"
+                lines.extend(f"{ns_to_s(t):.6f},{n},{x:.6f},{y:.6f},{th:.6f}\n"
                              for n, (x, y, th) in zip(names, p, strict=True))
             (d / "truth.csv").write_text("".join(lines), encoding="utf-8")
             (d / "world_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -612,17 +646,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host-delay-ms", type=float, default=6.0,
                    help="lockstep: the controller's computing time per tick, as measured on the "
                         "real-time loop (tracker and control, about 6 ms here)")
+    p.add_argument("--clock-start-s", default=os.environ.get(ENV_CLOCK_START),
+                   help="start the world's clock at this time (seconds) instead of the "
+                        f"machine's monotonic clock, to test long uptimes (or ${ENV_CLOCK_START})")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    a = build_parser().parse_args(argv)
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    clock_start_ns = None
+    if a.clock_start_s is not None:
+        try:
+            clock_start_ns = parse_s_ns(a.clock_start_s)
+        except ValueError as exc:
+            parser.error(f"--clock-start-s / {ENV_CLOCK_START}: {exc}")
+        if clock_start_ns < 0:
+            parser.error(f"--clock-start-s / {ENV_CLOCK_START}: expected a time >= 0 s, got "
+                         f"{a.clock_start_s!r}")
     cv2.setNumThreads(1)  # the machine's other core is the controller's (see whole_loop)
     run_dir = a.run_dir or Path("runs") / time.strftime("world-%Y%m%d-%H%M%S")
     run_dir.mkdir(parents=True, exist_ok=True)
     o = WorldOptions(a.fleet, a.robots, a.seed, a.camera, a.arena, a.formations, a.formation,
                      a.path, a.fps, a.exposure_ms / 1000, run_dir, a.parent_pid, a.linger_s,
-                     a.host_delay_ms / 1000, a.mission)
+                     a.host_delay_ms / 1000, a.mission, clock_start_ns)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

@@ -116,6 +116,10 @@ class World:
             {b.left_port: LEFT, b.right_port: RIGHT} for b in self.bodies
         ]
         self.t = float(t0)
+        # Time is t0 + substeps * substep_s, not a running sum: a sum drifts by an ulp a substep
+        # when t0 is large (a world started at a long uptime).
+        self._t0 = float(t0)
+        self._substeps = 0
         self.pose = start.copy()
         self.power = np.zeros((n, 2))  # applied power per motor
         self.shaft_dps = np.zeros((n, 2))  # shaft speed, deg/s (motor frame)
@@ -241,7 +245,8 @@ class World:
             noise = 1.0 + self.params.speed_noise * self.rng.standard_normal(self.power.shape)
         v, w = self._body_velocity(noise)
         self.pose = integrate_unicycle(self.pose, v, w, dt)
-        self.t += dt
+        self._substeps += 1
+        self.t = self._t0 + self._substeps * dt
         self._record()
         if self.t >= self._next_contact_check - 1e-12:
             self._check_contacts()

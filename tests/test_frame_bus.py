@@ -28,12 +28,12 @@ def test_reader_gets_the_newest_frame_once(bus):
     try:
         assert r.read(0.0) is None
         for k in range(1, 4):
-            bus.write(frame(k), 100.0 + k, k)
+            bus.write(frame(k), (100 + k) * 10**9, k)
         f = r.read(0.1)
         assert f is not None and f.index == 3 and f.t_capture == 103.0
         assert np.all(f.image == 3) and f.image.shape == (48, 64)
         assert r.read(0.0) is None  # nothing new
-        bus.write(frame(9), 109.0, 9)
+        bus.write(frame(9), 109 * 10**9, 9)
         f = r.read(0.1)
         assert f is not None and f.index == 9 and np.all(f.image == 9)
     finally:
@@ -53,7 +53,7 @@ def test_read_waits_no_longer_than_its_timeout(bus):
 def test_read_returns_a_frame_written_while_waiting(bus):
     r = FrameBusReader(bus.name)
     try:
-        timer = threading.Timer(0.05, lambda: bus.write(frame(5), 5.0, 5))
+        timer = threading.Timer(0.05, lambda: bus.write(frame(5), 5 * 10**9, 5))
         timer.start()
         t0 = time.monotonic()
         f = r.read(2.0)
@@ -72,7 +72,7 @@ def test_no_torn_frame_while_the_writer_races():
         k = 0
         while not stop.is_set():
             k += 1
-            w.write(frame(k, (720, 1280)), float(k), k)
+            w.write(frame(k, (720, 1280)), k * 10**9, k)
 
     th = threading.Thread(target=write, daemon=True)
     th.start()
@@ -96,7 +96,7 @@ def test_no_torn_frame_while_the_writer_races():
 
 
 def test_a_reader_process_ending_leaves_the_memory_to_its_writer(bus):
-    bus.write(frame(7), 7.0, 7)
+    bus.write(frame(7), 7 * 10**9, 7)
     code = (
         "import sys; from nxtform.vision.frame_bus import FrameBusReader\n"
         f"r = FrameBusReader({bus.name!r}); f = r.read(1.0); r.close()\n"
@@ -108,7 +108,7 @@ def test_a_reader_process_ending_leaves_the_memory_to_its_writer(bus):
     assert "leaked shared_memory" not in proc.stderr
     r = FrameBusReader(bus.name)  # still there
     try:
-        bus.write(frame(8), 8.0, 8)
+        bus.write(frame(8), 8 * 10**9, 8)
         f = r.read(0.5)
         assert f is not None and f.index == 8
     finally:
@@ -120,7 +120,7 @@ def test_not_a_bus_is_refused():
 
     shm = shared_memory.SharedMemory(create=True, size=4096)
     try:
-        with pytest.raises(ValueError, match="not a version 1 frame bus"):
+        with pytest.raises(ValueError, match="not a version 2 frame bus"):
             FrameBusReader(shm.name)
     finally:
         shm.close()
@@ -133,4 +133,4 @@ def test_bad_geometry_and_wrong_image_shape(bus):
     with pytest.raises(ValueError):
         FrameBusWriter(0, 10)
     with pytest.raises(ValueError, match="expected"):
-        bus.write(np.zeros((10, 10), np.uint8), 0.0, 0)
+        bus.write(np.zeros((10, 10), np.uint8), 0, 0)

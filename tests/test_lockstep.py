@@ -28,7 +28,8 @@ from hw_mock.clock import WorldClock
 from hw_mock.process import spawn_world, stop_world, world_request
 from nxtform.config import load_fleet
 from nxtform.drive.nxt_link import LinkSet, NxtLink, devfile_connector
-from nxtform.runtime.lockstep import LockstepClock, LockstepFrames, world_clock_offset
+from nxtform.runtime.lockstep import LockstepClock, LockstepFrames, world_clock_offset_ns
+from nxtform.timebase import NS_PER_S, ns_to_s
 from nxtform.vision.frame_bus import FrameBusReader
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,24 +56,24 @@ def test_world_clock_holds_still_and_runs_on_from_where_it_was_left():
     clock = WorldClock()
     t_held = clock.hold()
     time.sleep(0.02)
-    assert clock.now() == t_held and clock.held
-    clock.set(t_held + 5.0)  # lockstep ran ahead of the wall
-    clock.set(t_held + 1.0)  # never backwards
-    assert clock.now() == t_held + 5.0
+    assert clock.now_ns() == t_held and clock.held
+    clock.set_ns(t_held + 5 * NS_PER_S)  # lockstep ran ahead of the wall
+    clock.set_ns(t_held + NS_PER_S)  # never backwards
+    assert clock.now_ns() == t_held + 5 * NS_PER_S
     t_free = clock.release()
-    assert not clock.held and abs(t_free - (t_held + 5.0)) < 0.01
+    assert not clock.held and abs(t_free - (t_held + 5 * NS_PER_S)) < 10_000_000
     time.sleep(0.02)
-    assert clock.now() > t_free + 0.015
+    assert clock.now_ns() > t_free + 15_000_000
 
 
 def test_held_world_moves_only_when_advanced_and_applies_commands_at_the_modelled_time(world):
     info, _ = world
     fleet = load_fleet(ROOT / "configs/fleet.yaml")
     robot = fleet.robots[0]
-    offset = world_clock_offset(info.control)
-    clock = LockstepClock(info.control, offset=offset)
+    offset = world_clock_offset_ns(info.control)
+    clock = LockstepClock(info.control, offset_ns=offset)
     links = LinkSet([NxtLink(robot, connect=devfile_connector(info.bricks[robot.brick.address]),
-                             lease_s=0.25, clock=clock.now)]).start()
+                             lease_s=0.25, clock_ns=clock.now_ns)]).start()
     clock.links = links
     frames = LockstepFrames(FrameBusReader(info.shm), clock)
     try:
@@ -80,21 +81,22 @@ def test_held_world_moves_only_when_advanced_and_applies_commands_at_the_modelle
         while not links.up_mask().all():
             assert time.monotonic() < t_end, links.links[0].last_error
             time.sleep(0.02)
-        t0 = clock.take()
+        t0_ns = clock.take()
+        t0 = ns_to_s(t0_ns)
         st0 = world_request(info, {"cmd": "status"})
         time.sleep(0.3)  # wall time passes; world time does not
         st1 = world_request(info, {"cmd": "status"})
-        assert st1["lockstep"] and st1["t"] == st0["t"] == t0
+        assert st1["lockstep"] and st1["t_ns"] == st0["t_ns"] == t0_ns
         assert st1["frames"] == st0["frames"]
 
         # a command handed over while the clock is held
         links.command(np.array([[40.0, -40.0]]))
-        clock.sleep_until(t0 + 0.1)
+        clock.sleep_until_ns(t0_ns + NS_PER_S // 10)
         st = world_request(info, {"cmd": "status"})
-        assert st["t"] == pytest.approx(t0 + 0.1)
+        assert st["t_ns"] == t0_ns + NS_PER_S // 10  # exactly where it was asked to go
         applied = [p["t_applied"] for p in st["last_set"][robot.name].values()]
         tm = BtTiming()
-        host = clock.grid["host_delay_s"]
+        host = clock.modelled_delay_s
         # the first command anchors both leases: 0x21 + SETOUTPUTSTATE per motor, 4 telegrams
         assert min(applied) >= t0 + host + tm.msg_cost_s + tm.latency_s - 1e-9
         assert max(applied) <= t0 + host + 4 * tm.msg_cost_s + tm.latency_s + 0.0011
@@ -129,16 +131,18 @@ def test_a_second_controller_cannot_take_a_held_clock(world):
         with pytest.raises(RuntimeError, match="another controller holds the clock"):
             LockstepClock(info.control).take()
         with pytest.raises(RuntimeError, match="holds the world's clock"):
-            world_clock_offset(info.control)
+            world_clock_offset_ns(info.control)
     finally:
         first.release()
     assert not world_request(info, {"cmd": "status"})["lockstep"]
 
 
-def fly(args: list[str], out: Path, env_world: Path | None = None, **kw) -> subprocess.Popen:
+def fly(args: list[str], out: Path, env_world: Path | None = None,
+        extra_env: dict[str, str] | None = None, **kw) -> subprocess.Popen:
     env = {k: v for k, v in os.environ.items() if k != "NXTFORM_WORLD"}
     if env_world is not None:
         env["NXTFORM_WORLD"] = str(env_world)
+    env.update(extra_env or {})
     return subprocess.Popen(
         [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--fast", "--quiet",
          "--out", str(out), "--motors", str(out.parent / "no-motors.yaml"), *args],
@@ -176,6 +180,72 @@ def test_fast_dry_run_holds_the_wedge_through_pixels_and_ptys(tmp_path):
     assert len(a) == 4 * s["ticks"] and np.isfinite(a).all()
     err = np.hypot(a[:, 0] - a[:, 2], a[:, 1] - a[:, 3])
     assert np.percentile(err, 95) < 0.003
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("start_s", ["0", "2444.2", "100000", "10000000"])
+def test_fast_dry_run_completes_whatever_the_world_clock_started_at(tmp_path, start_s):
+    """A world started at any time (a machine up for seconds or for months) flies on held time
+    with one advance a tick, each bringing that tick's frame: frames are due on an integer
+    grid that both processes read the same way."""
+    out = tmp_path / "run"
+    code, err = finish(fly(["--formation", "wedge", "--robots", "4", "--duration", "4",
+                            "--seed", "1"], out,
+                           extra_env={"NXTFORM_WORLD_CLOCK_START_S": start_s}), 120)
+    assert code == 0, err[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed" and s["mode"] == "fast"
+    assert s["ticks"] == 121 and s["deadline_misses"] == 0
+    assert s["camera"]["stale_ticks"] == 0 and s["camera"]["frames_used"] >= s["ticks"]
+    # one advance a tick, plus the tracker's warm-up (9 frames) and the hand-back
+    assert s["lockstep"]["advances"] <= s["ticks"] + 10
+    assert s["lockstep"]["barrier_timeouts"] == 0
+    assert s["formation_rms_m"] < 0.03 and s["collisions"] == 0
+    # the world's clock did start there: its true poses are stamped on it
+    t_first = float((out / "truth.csv").read_text().splitlines()[1].split(",")[0])
+    assert float(start_s) <= t_first < float(start_s) + 30.0
+
+
+def test_a_world_that_does_not_start_is_named_with_its_log_and_the_run_leaves_what_it_has(
+        tmp_path):
+    out = tmp_path / "run"
+    proc = fly(["--duration", "2"], out, extra_env={"NXTFORM_WORLD_CLOCK_START_S": "-1"})
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 1, stderr[-2000:]
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith("nxtform fly: failed: the simulated world did not start: ")
+    assert "--clock-start-s" in last and "expected a time >= 0 s" in last  # the world's log
+    # every file the run says it wrote is there, and it wrote what it had
+    wrote = [ln for ln in stdout.splitlines() if ln.startswith("wrote ")]
+    assert len(wrote) == 1
+    named = [x.strip() for x in wrote[0].rsplit("/", 1)[1].split(",")]
+    assert {"telemetry.csv", "summary.json", "world.log"} <= set(named), wrote
+    assert all((out / x).exists() for x in named), wrote
+    assert "trajectories.png" not in named
+    assert (out / "telemetry.csv").read_text().startswith("t,robot,")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"].startswith("failed: the simulated world did not start")
+
+
+def test_a_held_world_whose_camera_gives_nothing_ends_the_run_with_one_true_line(
+        tmp_path, world):
+    info, wfile = world
+    world_request(info, {"cmd": "camera", "on": False})
+    try:
+        out = tmp_path / "run"
+        proc = fly(["--duration", "2", "--robots", "2"], out, env_world=wfile)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        world_request(info, {"cmd": "camera", "on": True})
+    assert proc.returncode == 1, stderr[-2000:]
+    # (the ring still held the frame drawn last before the camera went off: it gave one)
+    assert stderr.strip().splitlines()[-1] == (
+        "nxtform fly: failed: the camera stopped giving frames while starting")
+    wrote = next(ln for ln in stdout.splitlines() if ln.startswith("wrote "))
+    named = [x.strip() for x in wrote.rsplit("/", 1)[1].split(",")]
+    assert named == ["telemetry.csv", "summary.json"]  # a world started by hand: no log here
+    assert all((out / x).exists() for x in named)
+    assert not world_request(info, {"cmd": "status"})["lockstep"]  # handed back
 
 
 @pytest.mark.slow
@@ -255,8 +325,8 @@ def test_sigkill_on_held_time_hands_the_world_back_and_the_leases_stop_every_mot
         assert world_request(info, {"cmd": "status"})["frames"] > f0
         # its time now runs seconds ahead of the wall (held time went faster): a controller in
         # real time reads that offset and flies it as any world
-        ahead = world_clock_offset(info.control)
-        assert ahead > 0.5, ahead
+        ahead = world_clock_offset_ns(info.control)
+        assert ahead > NS_PER_S // 2, ahead
         rt = tmp_path / "realtime"
         env = {**os.environ, "NXTFORM_WORLD": str(run_dir / "world.json")}
         code, err = finish(subprocess.Popen(

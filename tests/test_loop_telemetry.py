@@ -24,7 +24,7 @@ def test_overrun_is_counted_and_skipped_not_burst():
     def tick(t):
         seen.append(t)
         if len(seen) == 3:
-            clock.t += 0.05  # this tick takes 2.5 periods
+            clock.t_ns += 50_000_000  # this tick takes 2.5 periods
         return True
 
     stats = FixedRateLoop(50.0, clock).run(tick, duration_s=0.2)

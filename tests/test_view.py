@@ -291,13 +291,14 @@ def test_view_feeder_annotates_off_the_caller_thread_and_writes_video(
 def test_view_on_held_time_is_paced_by_simulated_time_and_drops_nothing(
     frame: np.ndarray, tmp_path: Path, held_time: bool
 ) -> None:
-    """Two simulated seconds of 30 Hz ticks offered as fast as the loop goes on held time: at
-    15 fps of simulated time that is exactly 30 frames, every one drawn (a video at true
-    speed). Paced by the wall instead, offers that come faster than it draws are dropped."""
+    """Two simulated seconds of 30 Hz ticks offered as fast as the loop goes on held time: every
+    second tick (15 fps of simulated time) is exactly 30 frames, every one drawn (a video at
+    true speed). Paced by the wall instead, offers that come faster than it draws are
+    dropped."""
     w, h = CALIB.image_size
     video = VideoSink(tmp_path / "view.avi", 15.0, (w, h), queue_size=100)
     feeder = ViewFeeder(ViewAnnotator(CALIB, FLEET.names(), HEIGHTS), None, video,
-                        max_fps=15.0, held_time=held_time).start()
+                        max_fps=15.0, held_every=2 if held_time else 0).start()
     try:
         for k in range(60):
             feeder.offer(frame, POSES, SEEN, SLOTS, (1.0, 2.6), np.full(3, 0.01), k / 30,

@@ -22,6 +22,7 @@ from hw_mock.process import contact_summary
 from nxtform.config import load_arena, mock_fleet
 from nxtform.runtime.pipeline import TrackerPoseSource
 from nxtform.runtime.whole_loop import interpolate_poses, read_truth
+from nxtform.timebase import ns_to_s, s_to_ns
 from nxtform.vision.calibration import default_camera
 from nxtform.vision.frame_bus import FrameBusReader, FrameBusWriter
 from nxtform.vision.tracker import Tracker
@@ -100,9 +101,9 @@ def test_a_robot_unseen_past_coasting_is_not_valid():
     valid, err = [], []
     try:
         for k in range(40):
-            t = 100.0 + k / 30
+            t = ns_to_s(s_to_ns(100.0 + k / 30))  # the bus carries whole ns
             img, _ = cam.render(poses, t, visible=np.array([True, k < 10]))
-            bus.write(img, t, k)
+            bus.write(img, s_to_ns(t), k)
             r = src.read(t + 0.005)
             assert r.t_capture == t
             valid.append(r.valid.copy())
@@ -134,7 +135,7 @@ def test_no_new_frame_reuses_the_last_with_its_own_capture_time():
                             clock=lambda: now[0])
     try:
         img, _ = cam.render(np.array([[2.0, 1.5, 0.0]]), 50.0)
-        bus.write(img, 50.0, 1)
+        bus.write(img, s_to_ns(50.0), 1)
         first = src.read(50.01)
         now[0] = 50.05
         again = src.read(50.05)
@@ -157,11 +158,11 @@ def test_a_waiting_frame_is_caught_up_not_taken_for_silence():
                             clock=lambda: now[0])
     try:
         img, _ = cam.render(np.array([[2.0, 1.5, 0.0]]), 10.0)
-        bus.write(img, 10.0, 1)
+        bus.write(img, s_to_ns(10.0), 1)
         src.read(10.0)
         now[0] = 10.8  # this process stalled 0.8 s; the camera went on
         assert src.silent_for(10.8) > 0.5 and not src.catch_up()
-        bus.write(img, 10.77, 2)
+        bus.write(img, s_to_ns(10.77), 2)
         assert src.catch_up() and src.silent_for(10.8) < 0.1 and src.t_capture == 10.77
     finally:
         reader.close()

@@ -369,5 +369,15 @@ def _print_summary(s: dict[str, Any], out: Path) -> None:
         f"collisions {s['collisions']}, min pair distance {f('min_pair_distance_m', 1, ' m')}, "
         f"loop {f('loop_rate_hz', 1, ' Hz')}, deadline misses {s['deadline_misses']}, "
         f"tick p99 {f('tick_p99_ms', 1, ' ms')}\n"
-        f"wrote {out}/telemetry.csv, summary.json, trajectories.png"
+        f"wrote {out}/{', '.join(_written(out))}"
     )
+
+
+# What a run leaves in its folder, in the order a reader wants them named.
+RUN_FILES = ("telemetry.csv", "summary.json", "trajectories.png", "truth.csv",
+             "world_summary.json", "world.log")
+
+
+def _written(out: Path) -> list[str]:
+    """The run's files that are there (a run that failed at start has only some of them)."""
+    return [name for name in RUN_FILES if (out / name).exists()]

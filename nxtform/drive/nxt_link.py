@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 import os
 import select
 import struct
@@ -42,6 +41,7 @@ from nxtform.drive.lease import (
     reset_count_telegram,
     send_reset_count,
 )
+from nxtform.timebase import NS_PER_S, ns_to_s, s_to_ns
 
 Connector = Callable[[], nxt.brick.Brick]
 
@@ -50,11 +50,15 @@ Connector = Callable[[], nxt.brick.Brick]
 logging.getLogger("nxt").addHandler(logging.NullHandler())
 
 IDLE, CONNECTING, UP, DOWN, CLOSED = "idle", "connecting", "up", "down", "closed"
+# The link's schedule (heartbeats, anchors, reply deadlines) is kept in integer ns of its clock,
+# so that on held time a decision such as "is the anchor 0.2 s old" has the same answer at any
+# start time (`nxtform.timebase`).
 # While commands flow, a due heartbeat waits this long for one to carry it.
-RIDE_WINDOW_S = 0.1
+RIDE_WINDOW_NS = 100_000_000
 # How often a lease is anchored again with UPDATE_RESET_COUNT (and at every change of direction):
 # between anchors the target can drift from the motor by the speed model's error over this time.
-ANCHOR_PERIOD_S = 0.2
+ANCHOR_PERIOD_NS = 200_000_000
+_NEVER = -(2**62)  # a time before any other (ns)
 # What a broken link raises inside nxt-python: a closed pty (OSError/EIO), a short read
 # (struct.error), a reply that does not decode (ProtocolError, ValueError from an enum).
 LINK_ERRORS: tuple[type[BaseException], ...] = (
@@ -130,7 +134,7 @@ class _Command:
 
     left: int
     right: int
-    t_issued: float
+    t_issued_ns: int
     brake: threading.Event | None = None
 
 
@@ -139,8 +143,8 @@ class _Pending:
     """A request on its way: what it was, when it went out, how to read its reply."""
 
     opcode: Opcode
-    t_sent: float
-    deadline: float
+    t_sent_ns: int
+    deadline_ns: int
     decode: Callable[[Telegram], Any]
 
 
@@ -172,7 +176,7 @@ class NxtLink:
         lease_model: LeaseModel | None = None,
         backoff_s: tuple[float, float] = (0.1, 2.0),
         keep_log: int = 0,
-        clock: Callable[[], float] = time.monotonic,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         for key, value in (("lease_s", lease_s), ("connect_timeout_s", connect_timeout_s),
                            ("battery_period_s", battery_period_s), ("heartbeat_s", heartbeat_s),
@@ -182,10 +186,10 @@ class NxtLink:
                     f"robot {robot.name}: {key}: expected a number >= 0, got {value!r}")
         self.robot = robot
         self.name = robot.name
-        # The time of the lease, heartbeats, reply deadlines and statistics: wall time on
-        # hardware, the world's held clock in a lockstep dry run. Bounded waits for threads and
-        # connects stay on wall time.
-        self.clock = clock
+        # The time of the lease, heartbeats, reply deadlines and statistics (integer ns): wall
+        # time on hardware, the world's held clock in a lockstep dry run. Bounded waits for
+        # threads and connects stay on wall time.
+        self.clock_ns = clock_ns
         self._connect = connect if connect is not None else default_connector(robot)
         self.lease_s = float(lease_s)
         self.lease_model = lease_model or LeaseModel()
@@ -193,6 +197,10 @@ class NxtLink:
         self.battery_period_s = float(battery_period_s)
         self.heartbeat_s = float(heartbeat_s)
         self.reply_timeout_s = float(reply_timeout_s)
+        self._lease_ns = s_to_ns(self.lease_s)
+        self._battery_period_ns = s_to_ns(self.battery_period_s)
+        self._heartbeat_ns = s_to_ns(self.heartbeat_s)
+        self._reply_timeout_ns = s_to_ns(self.reply_timeout_s)
         self.backoff_s = backoff_s
         self._ports = (nxt.motor.Port[robot.left_port], nxt.motor.Port[robot.right_port])
         self._lock = threading.Lock()
@@ -206,13 +214,13 @@ class NxtLink:
         self._pending: _Pending | None = None
         self._state = IDLE
         self._ever_up = False
-        self._next_beat = 0.0
-        self._t_last_cmd = -1e9
-        self._anchored_at = [-math.inf, -math.inf]  # per motor: last UPDATE_RESET_COUNT
+        self._next_beat = 0
+        self._t_last_cmd = _NEVER
+        self._anchored_at = [_NEVER, _NEVER]  # per motor: last UPDATE_RESET_COUNT (ns)
         self._anchor_sign = [0, 0]
-        self._extended_at = [-math.inf, -math.inf]
+        self._extended_at = [_NEVER, _NEVER]
         self._anchored_session: object | None = None  # a new session anchors first
-        self._next_battery = 0.0
+        self._next_battery = 0
         # statistics
         self.sent = 0
         self.dropped = 0
@@ -223,8 +231,8 @@ class NxtLink:
         self.battery_mv: int | None = None
         self.lease_supported: bool | None = None
         self.last_error: str | None = None
-        self.last_contact: float | None = None
-        self.t_down: float | None = None
+        self.last_contact: int | None = None  # ns
+        self.t_down: int | None = None  # ns
         self._rtt_ms: deque[float] = deque(maxlen=256)
         self._send_ms: deque[float] = deque(maxlen=256)  # issue -> last telegram written
         self.sent_log: deque[tuple[float, float, int, int]] = deque(maxlen=max(0, keep_log))
@@ -239,9 +247,10 @@ class NxtLink:
             self._thread.start()
         return self
 
-    def command(self, left_power: int, right_power: int, t_issued: float | None = None) -> None:
+    def command(self, left_power: int, right_power: int, t_issued_ns: int | None = None
+                ) -> None:
         """Leave the newest powers (robot frame, + forward) for the thread; never blocks/raises."""
-        t = self.clock() if t_issued is None else float(t_issued)
+        t = self.clock_ns() if t_issued_ns is None else int(t_issued_ns)
         cmd = _Command(_clip(left_power), _clip(right_power), t)
         with self._lock:
             if self._state != UP:
@@ -256,7 +265,7 @@ class NxtLink:
         """Brake both motors (best effort, bounded): True once the brake went out."""
         done = threading.Event()
         with self._lock:
-            self._slot = _Command(0, 0, self.clock(), brake=done)
+            self._slot = _Command(0, 0, self.clock_ns(), brake=done)
         self._wake()
         if self._state != UP or self._thread is None or not self._thread.is_alive():
             return False
@@ -308,7 +317,7 @@ class NxtLink:
         with self._lock:
             rtt = list(self._rtt_ms)
             send = list(self._send_ms)
-        now = self.clock()
+        now = self.clock_ns()
         return {
             "state": self._state,
             "sent": self.sent,
@@ -326,7 +335,8 @@ class NxtLink:
                 "p50": float(np.percentile(send, 50)) if send else None,
                 "p99": float(np.percentile(send, 99)) if send else None,
             },
-            "last_contact_age_s": None if self.last_contact is None else now - self.last_contact,
+            "last_contact_age_s": (None if self.last_contact is None
+                                   else ns_to_s(now - self.last_contact)),
             "battery_mv": self.battery_mv,
             "lease_supported": self.lease_supported,
             "lease_s": self.lease_s if self.lease_supported else None,
@@ -367,8 +377,8 @@ class NxtLink:
     def _back_off(self, seconds: float) -> None:
         """Wait `seconds` on the link's clock before the next connect (held time moves only
         with the loop: polled in short wall-time waits), or until the link is closed."""
-        t_retry = self.clock() + seconds
-        while not self._closing.is_set() and self.clock() < t_retry:
+        t_retry = self.clock_ns() + s_to_ns(seconds)
+        while not self._closing.is_set() and self.clock_ns() < t_retry:
             self._closing.wait(min(0.02, seconds))
 
     def _open_session(self) -> bool:
@@ -413,15 +423,15 @@ class NxtLink:
             self._state = DOWN
             return False
         s: _Session = box["session"]
-        now = self.clock()
+        now = self.clock_ns()
         self._session, self._pending = s, None
         self.lease_supported = s.lease
         self.battery_mv = s.battery_mv
         self.last_contact = now
-        self._next_beat = now + self.heartbeat_s
-        self._next_battery = now + self.battery_period_s
+        self._next_beat = now + self._heartbeat_ns
+        self._next_battery = now + self._battery_period_ns
         with self._lock:
-            if self._slot is not None and now - self._slot.t_issued > self.lease_s:
+            if self._slot is not None and now - self._slot.t_issued_ns > self._lease_ns:
                 self._slot = None  # too old to act on after a reconnect
             if self._ever_up:
                 self.reconnects += 1
@@ -436,10 +446,10 @@ class NxtLink:
         left = nxt.motor.Motor(brick, self._ports[0])  # sends GETOUTPUTSTATE
         right = nxt.motor.Motor(brick, self._ports[1])
         lease = self.lease_s > 0 and probe_reset_count(brick, self._ports[0].value)
-        t0 = self.clock()
+        t0 = self.clock_ns()
         battery = brick.get_battery_level()
         with self._lock:
-            self._rtt_ms.append((self.clock() - t0) * 1e3)
+            self._rtt_ms.append((self.clock_ns() - t0) / 1e6)
         return _Session(brick, left, right, fd, lease, battery)
 
     def _mark_down(self, exc: BaseException) -> None:
@@ -447,7 +457,7 @@ class NxtLink:
         self._pending = None
         self.errors += 1
         self.last_error = f"{type(exc).__name__}: {exc}"
-        self.t_down = self.clock()
+        self.t_down = self.clock_ns()
         self._state = DOWN
         if session is not None:
             with contextlib.suppress(Exception):
@@ -457,9 +467,9 @@ class NxtLink:
         """One turn: wait for a command, a reply or a heartbeat time; act on what came."""
         s = self._session
         assert s is not None
-        now = self.clock()
-        due = self._pending.deadline if self._pending else self._beat_due_at(s, now)
-        timeout = min(0.05, max(0.0, due - now))
+        now = self.clock_ns()
+        due = self._pending.deadline_ns if self._pending else self._beat_due_at(s, now)
+        timeout = min(0.05, max(0, due - now) / NS_PER_S)
         fds = [self._wake_r] if s.fd is None else [self._wake_r, s.fd]
         readable, _, _ = select.select(fds, [], [], timeout)
         if self._wake_r in readable:
@@ -475,18 +485,18 @@ class NxtLink:
                 self._send(s, cmd)
         finally:
             self._sending = False
-        now = self.clock()
-        if self._pending is not None and now > self._pending.deadline:
+        now = self.clock_ns()
+        if self._pending is not None and now > self._pending.deadline_ns:
             raise LinkTimeoutError(
                 f"no reply to {self._pending.opcode.name} within {self.reply_timeout_s:g} s")
         if self._pending is None and now >= self._beat_due_at(s, now):
             self._heartbeat(s, now)
 
-    def _beat_due_at(self, s: _Session, now: float) -> float:
+    def _beat_due_at(self, s: _Session, now: int) -> int:
         """When to send a heartbeat of its own: later while lease commands can carry it."""
         ride = (s.lease and s.fd is not None and now < self._next_battery
-                and now - self._t_last_cmd < RIDE_WINDOW_S)
-        return self._next_beat + (RIDE_WINDOW_S if ride else 0.0)
+                and now - self._t_last_cmd < RIDE_WINDOW_NS)
+        return self._next_beat + (RIDE_WINDOW_NS if ride else 0)
 
     def _send(self, s: _Session, cmd: _Command) -> None:
         """Motor powers out as SETOUTPUTSTATE without reply (with a lease renewal if known)."""
@@ -496,7 +506,7 @@ class NxtLink:
             cmd.brake.set()
             return
         d = self.robot.motor_direction
-        now = self.clock()
+        now = self.clock_ns()
         self._t_last_cmd = now
         # A heartbeat due (and not a battery read) rides on this command: its first
         # UPDATE_RESET_COUNT asks for a reply, which costs no extra telegram in the channel.
@@ -511,7 +521,7 @@ class NxtLink:
             # Anchor on a new session, a change of direction, when the last anchor is old, or
             # when a heartbeat is due (it rides on the anchor's reply: no KEEPALIVE needed).
             if (ride or s is not self._anchored_session or sign != self._anchor_sign[k]
-                    or now - self._anchored_at[k] >= ANCHOR_PERIOD_S):
+                    or now - self._anchored_at[k] >= ANCHOR_PERIOD_NS):
                 if ride:
                     self._request(s, reset_count_telegram(port.value, reply=True), _decode_status)
                     ride = False
@@ -520,29 +530,30 @@ class NxtLink:
                 motor.weak_turn(power, self.lease_model.degrees(power, self.lease_s))
                 self._anchored_at[k], self._anchor_sign[k] = now, sign
             else:
-                extra = self.lease_model.extension(power, now - self._extended_at[k])
+                extra = self.lease_model.extension(power, ns_to_s(now - self._extended_at[k]))
                 motor.weak_turn(power, extra)
             self._extended_at[k] = now
         if s.lease and s is not self._anchored_session:
             self._anchored_session = s
             # Stagger the motors' periodic anchors by half a period, so that no command
             # carries two resets (four telegrams) once the session is under way.
-            self._anchored_at[1] -= ANCHOR_PERIOD_S / 2
+            self._anchored_at[1] -= ANCHOR_PERIOD_NS // 2
         self.sent += 1
-        t_sent = self.clock()
+        t_sent = self.clock_ns()
         with self._lock:
-            self._send_ms.append((t_sent - cmd.t_issued) * 1e3)
+            self._send_ms.append((t_sent - cmd.t_issued_ns) / 1e6)
         if self.sent_log.maxlen:
-            self.sent_log.append((cmd.t_issued, t_sent, cmd.left, cmd.right))
+            self.sent_log.append((ns_to_s(cmd.t_issued_ns), ns_to_s(t_sent), cmd.left,
+                                  cmd.right))
 
-    def _heartbeat(self, s: _Session, now: float) -> None:
+    def _heartbeat(self, s: _Session, now: int) -> None:
         """Ask for KEEPALIVE, or the battery when due; pipelined unless the socket has no fd."""
         if now >= self._next_battery:
-            self._next_battery = now + self.battery_period_s
+            self._next_battery = now + self._battery_period_ns
             opcode, decode = Opcode.DIRECT_GET_BATT_LVL, _decode_battery
         else:
             opcode, decode = Opcode.DIRECT_KEEP_ALIVE, _decode_keepalive
-        self._next_beat = now + self.heartbeat_s
+        self._next_beat = now + self._heartbeat_ns
         if s.fd is None:  # no fd to watch: a blocking request through nxt-python's own method
             battery = decode is _decode_battery
             value = s.brick.get_battery_level() if battery else s.brick.keep_alive()
@@ -552,11 +563,11 @@ class NxtLink:
 
     def _request(self, s: _Session, tgram: Telegram, decode: Callable[[Telegram], Any]) -> None:
         """Send a telegram that asks for a reply and go on: the reply is read when it comes."""
-        now = self.clock()
+        now = self.clock_ns()
         with s.brick._lock:
             s.brick._sock.send(tgram.to_bytes())
-        self._pending = _Pending(tgram.opcode, now, now + self.reply_timeout_s, decode)
-        self._next_beat = now + self.heartbeat_s
+        self._pending = _Pending(tgram.opcode, now, now + self._reply_timeout_ns, decode)
+        self._next_beat = now + self._heartbeat_ns
 
     def _read_reply(self, s: _Session) -> None:
         """Bytes from the brick: the pending reply, or noise that means the line is corrupt."""
@@ -570,12 +581,12 @@ class NxtLink:
         tgram = Telegram(pending.opcode, pkt=pkt)
         tgram.check_status()
         self._pending = None
-        self._got_reply(pending.decode, pending.decode(tgram), pending.t_sent)
+        self._got_reply(pending.decode, pending.decode(tgram), pending.t_sent_ns)
 
-    def _got_reply(self, decode: Callable[[Telegram], Any], value: Any, t_sent: float) -> None:
-        now = self.clock()
+    def _got_reply(self, decode: Callable[[Telegram], Any], value: Any, t_sent_ns: int) -> None:
+        now = self.clock_ns()
         with self._lock:
-            self._rtt_ms.append((now - t_sent) * 1e3)
+            self._rtt_ms.append((now - t_sent_ns) / 1e6)
         self.last_contact = now
         if decode is _decode_battery:
             self.battery_mv = int(value)
@@ -607,7 +618,8 @@ class LinkSet:
 
     def __init__(self, links: Iterable[NxtLink]) -> None:
         self.links = list(links)
-        self.clock: Callable[[], float] = self.links[0].clock if self.links else time.monotonic
+        self.clock_ns: Callable[[], int] = (self.links[0].clock_ns if self.links
+                                            else time.monotonic_ns)
 
     def __len__(self) -> int:
         return len(self.links)
@@ -625,7 +637,7 @@ class LinkSet:
         p = np.asarray(powers)
         if p.shape != (len(self.links), 2):
             raise ValueError(f"powers: expected shape ({len(self.links)}, 2), got {p.shape}")
-        t = self.clock()
+        t = self.clock_ns()
         for link, (left, right) in zip(self.links, p.tolist(), strict=True):
             link.command(left, right, t)
 

@@ -3,10 +3,12 @@
 The very same pipeline as in real time (pixels from the world's camera through the tracker,
 commands through nxt-python to the mock bricks on ptys) runs on the world's clock, which this
 side holds: time stands still while a tick computes and moves when the loop waits. A wait is an
-advance: `LockstepClock.sleep_until(t)` first makes sure the bricks have read what the links
+advance: `LockstepClock.sleep_until_ns(t)` first makes sure the bricks have read what the links
 wrote (`LinkSet.flush`, the world's barrier), then asks the world to step to t, acting out
 the mission events posted since the last advance at that moment. `LockstepFrames` is the
-camera: a read that has to wait for the next frame advances time to when it is published.
+camera: a read that has to wait for the next frame advances time to when it is published, an
+integer the world sends with every reply, so that the world and this side never compute the same
+instant two ways (`nxtform.timebase`).
 
 Before the loop and after it the world runs free (connecting the links needs replies in wall
 time); `take()` holds its clock, `release()` hands it back, and the world takes it back by
@@ -17,7 +19,6 @@ by their leases as on a real floor. Protocol in `hw_mock.lockstep`.
 from __future__ import annotations
 
 import json
-import math
 import socket
 import time
 from typing import Any
@@ -26,6 +27,7 @@ import numpy as np
 
 from nxtform.drive.nxt_link import LinkSet
 from nxtform.runtime.mission import MissionEvent
+from nxtform.timebase import NS_PER_S, ns_to_s, s_to_ns
 from nxtform.vision.camera import Frame, FrameSource
 
 # Each request gets this long (wall time) for its reply; an advance draws a frame or two.
@@ -34,31 +36,32 @@ REPLY_TIMEOUT_S = 10.0
 HANDOVER_S = 2.0
 # Held time given to the last commands before the clock is handed back: the Bluetooth model
 # delivers a brake within about 30 ms.
-RELEASE_SETTLE_S = 0.05
+RELEASE_SETTLE_NS = 50_000_000
 
 
 class LockstepError(RuntimeError):
     """The world refused a request or did not answer in time."""
 
 
-def world_clock_offset(control_path: str, tries: int = 5) -> float:
-    """The world's time minus `time.monotonic()` (0 for a world that never was in lockstep;
-    after lockstep its time runs on from where the controller left it): the midpoint of the
-    quickest of a few round trips, good to a fraction of a millisecond."""
-    best: tuple[float, float] | None = None
+def world_clock_offset_ns(control_path: str, tries: int = 5) -> int:
+    """The world's time minus `time.monotonic_ns()`, in ns (0 for a world that never was in
+    lockstep and started on this machine's clock; after lockstep its time runs on from where
+    the controller left it): the midpoint of the quickest of a few round trips, good to a
+    fraction of a millisecond."""
+    best: tuple[int, int] | None = None
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
         s.settimeout(REPLY_TIMEOUT_S)
         s.connect(control_path)
         buf = b""
         for _ in range(tries):
-            t0 = time.monotonic()
+            t0 = time.monotonic_ns()
             s.sendall(b'{"cmd": "clock"}\n')
             while b"\n" not in buf:
                 chunk = s.recv(4096)
                 if not chunk:
                     raise LockstepError("the world closed its control connection")
                 buf += chunk
-            t1 = time.monotonic()
+            t1 = time.monotonic_ns()
             line, buf = buf.split(b"\n", 1)
             reply = json.loads(line)
             if "error" in reply:
@@ -66,41 +69,30 @@ def world_clock_offset(control_path: str, tries: int = 5) -> float:
             if reply.get("held"):
                 raise LockstepError("another controller holds the world's clock")
             if best is None or t1 - t0 < best[0]:
-                best = (t1 - t0, float(reply["t"]) - (t0 + t1) / 2)
+                best = (t1 - t0, int(reply["t_ns"]) - (t0 + t1) // 2)
     assert best is not None
     return best[1]
 
 
-class WorldTime:
-    """A free-running world's clock as seen from this process, monotonic plus an offset: the
-    real-time loop's clock (offset 0 on hardware)."""
-
-    def __init__(self, offset: float = 0.0) -> None:
-        self.offset = offset
-
-    def now(self) -> float:
-        return time.monotonic() + self.offset
-
-    def sleep_until(self, t: float) -> None:
-        delay = t - self.now()
-        if delay > 0:
-            time.sleep(delay)
-
-
 class LockstepClock:
-    """The loop's clock, held: `now()` is the world's time, `sleep_until` steps the world."""
+    """The loop's clock, held: `now_ns()` is the world's time, `sleep_until_ns` steps the
+    world. Every time exchanged with the world is an integer of ns."""
 
     def __init__(self, control_path: str, links: LinkSet | None = None,
-                 host_delay_s: float | None = None, offset: float = 0.0) -> None:
+                 host_delay_s: float | None = None, offset_ns: int = 0) -> None:
         self.control_path = control_path
         self.links = links
         self.host_delay_s = host_delay_s
         self._sock: socket.socket | None = None
         self._buf = b""
-        self._t = math.nan
-        self._offset = offset  # world time - monotonic while the world runs free
+        self._t_ns = 0
+        self._offset_ns = int(offset_ns)  # world time - monotonic while the world runs free
         self._events: list[dict[str, Any]] = []
         self.grid: dict[str, Any] = {}
+        # The tick's computing time as the world models it (seconds), known once taken.
+        self.modelled_delay_s: float | None = None
+        # When the next frame the world will draw is published (from its every reply).
+        self.next_publication_ns = 0
         self.frames = 0
         self.advances = 0
         self.barrier_timeouts = 0
@@ -112,18 +104,20 @@ class LockstepClock:
     def held(self) -> bool:
         return self._sock is not None
 
-    def take(self) -> float:
-        """Hold the world's clock; returns the world time it stands at."""
+    def take(self) -> int:
+        """Hold the world's clock; returns the world time it stands at (ns)."""
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         s.settimeout(REPLY_TIMEOUT_S)
         s.connect(self.control_path)
         self._sock, self._buf = s, b""
         req: dict[str, Any] = {"cmd": "lockstep", "handover_s": HANDOVER_S}
         if self.host_delay_s is not None:
-            req["host_delay_s"] = self.host_delay_s
+            req["host_delay_ns"] = s_to_ns(self.host_delay_s)
         self.grid = self._ask(req)
-        self._t = float(self.grid["t"])
-        return self._t
+        self._t_ns = int(self.grid["t_ns"])
+        self.next_publication_ns = int(self.grid["next_publication_ns"])
+        self.modelled_delay_s = ns_to_s(int(self.grid["host_delay_ns"]))
+        return self._t_ns
 
     def release(self) -> None:
         """Let the world's bricks take what the links wrote last, and run the world free."""
@@ -131,9 +125,9 @@ class LockstepClock:
             return
         try:
             if self.links is not None:  # the last commands (the brakes) land on held time
-                self._advance(self._t + RELEASE_SETTLE_S, self.links.flush())
+                self._advance(self._t_ns + RELEASE_SETTLE_NS, self.links.flush())
             reply = self._ask({"cmd": "release"})
-            self._offset = float(reply["t"]) - time.monotonic()
+            self._offset_ns = int(reply["t_ns"]) - time.monotonic_ns()
         finally:
             self._close()
 
@@ -146,19 +140,22 @@ class LockstepClock:
 
     # ------------------------------------------------------------------------ the clock
 
-    def now(self) -> float:
-        return self._t if self._sock is not None else time.monotonic() + self._offset
+    def now_ns(self) -> int:
+        return self._t_ns if self._sock is not None else time.monotonic_ns() + self._offset_ns
 
-    def sleep_until(self, t: float) -> None:
-        """Flush the links, then step the world to t (no-op for a time already past)."""
+    def now(self) -> float:
+        return ns_to_s(self.now_ns())
+
+    def sleep_until_ns(self, t_ns: int) -> None:
+        """Flush the links, then step the world to t_ns (no-op for a time already past)."""
         if self._sock is None:
-            delay = t - self.now()
+            delay = t_ns - self.now_ns()
             if delay > 0:
-                time.sleep(delay)
+                time.sleep(delay / NS_PER_S)
             return
-        if t > self._t or self._events:
+        if t_ns > self._t_ns or self._events:
             expect = self.links.flush() if self.links is not None else {}
-            self._advance(max(t, self._t), expect)
+            self._advance(max(t_ns, self._t_ns), expect)
 
     def post_event(self, ev: MissionEvent) -> None:
         """A mission event for the world, acted out at the start of the next advance."""
@@ -166,12 +163,14 @@ class LockstepClock:
 
         self._events.append(event_request(ev))
 
-    def _advance(self, t: float, expect: dict[str, int]) -> None:
+    def _advance(self, t_ns: int, expect: dict[str, int]) -> None:
         w0 = time.perf_counter()
         events, self._events = self._events, []
-        reply = self._ask({"cmd": "advance", "to": t, "expect": expect, "events": events})
+        reply = self._ask({"cmd": "advance", "to_ns": int(t_ns), "expect": expect,
+                           "events": events})
         self.advance_ms.append((time.perf_counter() - w0) * 1e3)
-        self._t = float(reply["t"])
+        self._t_ns = int(reply["t_ns"])
+        self.next_publication_ns = int(reply["next_publication_ns"])
         self.frames = int(reply["frames"])
         self.barrier_timeouts = int(reply["barrier_timeouts"])
         self.advances += 1
@@ -201,38 +200,33 @@ class LockstepClock:
         return {"advances": self.advances, "barrier_timeouts": self.barrier_timeouts,
                 "advance_p50_ms": float(np.median(a)),
                 "advance_p99_ms": float(np.percentile(a, 99)),
-                "host_delay_s": self.grid.get("host_delay_s")}
+                "host_delay_s": self.modelled_delay_s}
 
 
 class LockstepFrames:
-    """The world's frame ring read on held time: waiting for a frame advances to its
-    publication (or to the end of the wait, when the camera gives none)."""
+    """The world's frame ring read on held time: waiting for a frame advances to the world's
+    next publication, the integer time the world itself publishes it at (or to the end of the
+    wait, when that comes first)."""
 
     def __init__(self, inner: FrameSource, clock: LockstepClock) -> None:
         self.inner = inner
         self.clock = clock
-        self.t_capture = -math.inf  # the newest frame returned
 
     def read(self, timeout_s: float = 1.0) -> Frame | None:
         frame = self.inner.read(0.0)
         if frame is None and timeout_s > 0 and self.clock.held:
-            deadline = self.clock.now() + timeout_s
-            t_pub = self._next_publication()
-            self.clock.sleep_until(min(deadline, t_pub))
-            frame = self.inner.read(0.0)
+            # held time: from publication to publication (a camera switched off publishes
+            # nothing) until a frame comes or the wait is over
+            deadline = self.clock.now_ns() + s_to_ns(timeout_s)
+            while frame is None and self.clock.now_ns() < deadline:
+                t_pub = self.clock.next_publication_ns
+                # (the world names a publication after its time; were it not, wait it out)
+                due = t_pub if t_pub > self.clock.now_ns() else deadline
+                self.clock.sleep_until_ns(min(deadline, due))
+                frame = self.inner.read(0.0)
         elif frame is None and timeout_s > 0:
             frame = self.inner.read(timeout_s)
-        if frame is not None:
-            self.t_capture = frame.t_capture
         return frame
-
-    def _next_publication(self) -> float:
-        """When the first frame after the newest one returned is published."""
-        g = self.clock.grid
-        t0, period, lag = g["frame_t0"], g["frame_period_s"], g["publish_lag_s"]
-        now = self.clock.now()
-        k = math.floor((max(self.t_capture, now - lag) - t0) / period + 1e-9) + 1
-        return t0 + k * period + lag
 
     def close(self) -> None:
         self.inner.close()

@@ -1,9 +1,12 @@
 """A fixed-rate loop on an injectable clock, with tick timing statistics.
 
-`RealClock` runs on `time.monotonic()` for hardware and real-time dry runs; `SimClock` jumps
-straight to each deadline (and lets a simulated world catch up), for tests and fast dry runs.
-The loop never bursts to catch up: a tick that overruns its period is counted as a deadline
-miss and the next tick starts on the next free slot of the grid.
+Clocks keep integer nanoseconds (`nxtform.timebase`) and give seconds as a view of them:
+`RealClock` runs on `time.monotonic_ns()` for hardware and real-time dry runs; `SimClock` jumps
+straight to each deadline (and lets a simulated world catch up), for tests and fast dry runs;
+the held world clock of `nxtform.runtime.lockstep` is one too. The loop's grid is integer ns, so
+on held time its deadlines can be the camera's publications exactly (`period_ns`). The loop
+never bursts to catch up: a tick that overruns its period is counted as a deadline miss and the
+next tick starts on the next free slot of the grid.
 """
 
 from __future__ import annotations
@@ -16,42 +19,62 @@ from typing import Protocol
 
 import numpy as np
 
+from nxtform.timebase import NS_PER_S, ns_to_s, s_to_ns
+from nxtform.timebase import period_ns as grid_period_ns
+
 
 class Clock(Protocol):
-    """Where the loop gets the time and how it waits."""
+    """Where the loop gets the time and how it waits: integer ns, and seconds as a view."""
+
+    def now_ns(self) -> int: ...
 
     def now(self) -> float: ...
 
-    def sleep_until(self, t: float) -> None: ...
+    def sleep_until_ns(self, t_ns: int) -> None: ...
 
 
 class RealClock:
-    """Wall time: `time.monotonic()`, the one clock of every frame and command."""
+    """Wall time: `time.monotonic_ns()` plus an offset (0 on hardware; a free-running
+    simulated world's time minus this machine's monotonic clock in a real-time dry run)."""
+
+    def __init__(self, offset_ns: int = 0) -> None:
+        self.offset_ns = int(offset_ns)
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns() + self.offset_ns
 
     def now(self) -> float:
-        return time.monotonic()
+        return ns_to_s(self.now_ns())
 
-    def sleep_until(self, t: float) -> None:
-        delay = t - time.monotonic()
+    def sleep_until_ns(self, t_ns: int) -> None:
+        delay = t_ns - self.now_ns()
         if delay > 0:
-            time.sleep(delay)
+            time.sleep(delay / NS_PER_S)
 
 
 class SimClock:
-    """Simulated time that moves only when the loop waits; `on_advance(t)` steps the world."""
+    """Simulated time that moves only when the loop waits; `on_advance(t)` steps the world
+    (t in seconds)."""
 
     def __init__(self, t0: float = 0.0, on_advance: Callable[[float], None] | None = None):
-        self.t = t0
+        self.t_ns = s_to_ns(t0)
         self.on_advance = on_advance
 
+    def now_ns(self) -> int:
+        return self.t_ns
+
     def now(self) -> float:
-        return self.t
+        return ns_to_s(self.t_ns)
+
+    def sleep_until_ns(self, t_ns: int) -> None:
+        if t_ns > self.t_ns:
+            if self.on_advance is not None:
+                self.on_advance(ns_to_s(t_ns))
+            self.t_ns = t_ns
 
     def sleep_until(self, t: float) -> None:
-        if t > self.t:
-            if self.on_advance is not None:
-                self.on_advance(t)
-            self.t = t
+        """`sleep_until_ns` for a time in seconds (tests stepping by hand)."""
+        self.sleep_until_ns(s_to_ns(t))
 
 
 @dataclass
@@ -83,12 +106,15 @@ class LoopStats:
 
 
 class FixedRateLoop:
-    """Calls `tick(t)` at `rate_hz` on `clock` until `tick` returns False or time is up."""
+    """Calls `tick(t)` at `rate_hz` (or every `period_ns`) on `clock` until `tick` returns False
+    or time is up; the grid is t0 + k * period in integer ns."""
 
-    def __init__(self, rate_hz: float, clock: Clock, wall: Callable[[], float] = time.perf_counter):
+    def __init__(self, rate_hz: float, clock: Clock, wall: Callable[[], float] = time.perf_counter,
+                 period_ns: int | None = None):
         if not rate_hz > 0:
             raise ValueError(f"rate must be positive, got {rate_hz}")
-        self.period = 1.0 / rate_hz
+        self.period_ns = period_ns if period_ns is not None else grid_period_ns(rate_hz)
+        self.period = ns_to_s(self.period_ns)
         self.clock = clock
         self.wall = wall
         self.stats = LoopStats(self.period)
@@ -100,16 +126,19 @@ class FixedRateLoop:
 
     def run(self, tick: Callable[[float], bool], duration_s: float | None = None) -> LoopStats:
         st = self.stats
-        t0 = self.clock.now()
-        st.t_start = t0
+        period = self.period_ns
+        t0 = self.clock.now_ns()
+        st.t_start = ns_to_s(t0)
+        end = None if duration_s is None else t0 + s_to_ns(duration_s)
         k = 0
         while not self.stop_requested:
-            deadline = t0 + k * self.period
-            if duration_s is not None and deadline - t0 > duration_s + 1e-9:
+            deadline = t0 + k * period
+            if end is not None and deadline > end:
                 break
-            self.clock.sleep_until(deadline)
-            now = self.clock.now()
-            st.lateness_s.append(max(0.0, now - deadline))
+            self.clock.sleep_until_ns(deadline)
+            now_ns = self.clock.now_ns()
+            now = ns_to_s(now_ns)
+            st.lateness_s.append(max(0, now_ns - deadline) / NS_PER_S)
             w0 = self.wall()
             keep_going = tick(now)
             st.durations_s.append(self.wall() - w0)
@@ -118,11 +147,11 @@ class FixedRateLoop:
             if not keep_going:
                 break
             # The next slot: k + 1, unless this tick ran past it (then skip, never burst).
-            after = self.clock.now()
+            after = self.clock.now_ns()
             next_k = k + 1
-            if after > t0 + next_k * self.period:
+            if after > t0 + next_k * period:
                 st.deadline_misses += 1
-                behind = math.floor((after - t0) / self.period) + 1
+                behind = (after - t0) // period + 1
                 st.skipped_slots += behind - next_k
                 next_k = behind
             k = next_k

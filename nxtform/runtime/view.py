@@ -660,9 +660,11 @@ class ViewFeeder:
     The loop thread calls `offer(...)` with references to what it already has (the frame and a
     few small arrays); the newest offer wins, so annotation (a few ms) and JPEG or video
     encoding never run on the loop thread and never hold it up. `max_fps` caps the work.
-    On held time (`held_time=True`, `--fast`) the view is paced by the offers' own times
-    instead: one every 1 / max_fps simulated seconds, none dropped (an offer waits, bounded, for
-    the one before to be taken: time stands still meanwhile), so a video plays at true speed.
+    On held time (`held_every=n`, `--fast`) the view is paced by the loop instead: every n-th
+    offer (a tick on held time is never late, so that is one every n periods of simulated
+    time, counted, not compared), none dropped (an offer waits, bounded, for the one before to
+    be taken: time stands still meanwhile), so a video at the loop's rate / n plays at true
+    speed.
     """
 
     def __init__(
@@ -672,7 +674,7 @@ class ViewFeeder:
         video: VideoSink | None = None,
         max_fps: float = 15.0,
         trail: int = 300,
-        held_time: bool = False,
+        held_every: int = 0,
     ) -> None:
         self.annotator = annotator
         self.server = server
@@ -686,8 +688,12 @@ class ViewFeeder:
         self._stop = threading.Event()
         self.drawn = 0
         self.errors = 0
-        self.held_time = held_time
-        self._next_offer_t = -math.inf  # held time: the next offer's time to take
+        if held_every < 0:
+            raise ValueError(f"held_every: expected 0 (wall time) or a count >= 1, got "
+                             f"{held_every}")
+        self.held_every = held_every
+        self.held_time = held_every > 0
+        self._offers = 0  # held time: offers made, every held_every-th is taken
         self._taken = threading.Event()
         self._taken.set()
         self._thread = threading.Thread(target=self._run, name="view", daemon=True)
@@ -700,9 +706,9 @@ class ViewFeeder:
               target_xy: tuple[float, float], errors_m: Array, t: float, status: str) -> None:
         """Hand over the newest state (never blocks; an unread older offer is replaced)."""
         if self.held_time:
-            if t < self._next_offer_t - 1e-9:
+            k, self._offers = self._offers, self._offers + 1
+            if k % self.held_every:
                 return
-            self._next_offer_t = max(t, self._next_offer_t) + self.period
             self._taken.wait(1.0)  # held time: waiting costs no simulated time
             self._taken.clear()
         with self._lock:

@@ -54,8 +54,13 @@ from nxtform.drive.lease import LeaseModel
 from nxtform.drive.nxt_link import Connector, LinkSet, NxtLink, default_connector, devfile_connector
 from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.flight import Flight, FlightParts
-from nxtform.runtime.lockstep import LockstepClock, LockstepFrames, WorldTime, world_clock_offset
-from nxtform.runtime.loop import Clock, FixedRateLoop
+from nxtform.runtime.lockstep import (
+    LockstepClock,
+    LockstepError,
+    LockstepFrames,
+    world_clock_offset_ns,
+)
+from nxtform.runtime.loop import Clock, FixedRateLoop, RealClock
 from nxtform.runtime.mission import check_robot_names
 from nxtform.runtime.pipeline import (
     ENV_NO_PRIORITY,
@@ -70,6 +75,7 @@ from nxtform.runtime.supervisor import Supervisor
 from nxtform.runtime.telemetry import TelemetryWriter, fill_true_poses
 from nxtform.runtime.view import MjpegServer, VideoSink, ViewAnnotator, ViewFeeder
 from nxtform.runtime.world_events import WorldEventForwarder
+from nxtform.timebase import ns_to_s, s_to_ns
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.camera import DeviceSettings, FrameSource, load_device_settings
 from nxtform.vision.tracker import Tracker
@@ -97,14 +103,17 @@ FRAME_WAIT = 0.4
 # measured here, a full-frame detection takes 5.8 ms on one thread and 8.0 ms on two (and
 # 25-38 ms with the world process busy on the other core).
 CV_THREADS = 1
+# The live view and the video: at most this many frames a second.
+VIEW_FPS = 15.0
 
 
 class _RunEndedError(Exception):
-    """A run that cannot go on, with the status line and exit code to end it with."""
+    """A run that cannot go on, with the status line and exit code to end it with; `device`
+    when the camera or a brick (in a dry run: the world process) is the cause."""
 
-    def __init__(self, status: str, code: int = 1) -> None:
+    def __init__(self, status: str, code: int = 1, device: bool = False) -> None:
         super().__init__(status)
-        self.status, self.code = status, code
+        self.status, self.code, self.device = status, code, device
 
 
 class _TerminatedError(Exception):
@@ -143,22 +152,9 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
     out: Path = a.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
 
-    from_env = os.environ.get(ENV_WORLD)
-    world_proc = info = None
-    if from_env or a.dry_run:
-        from hw_mock.process import WorldInfo, spawn_world
-
-        if from_env:
-            info = WorldInfo.load(from_env)
-        else:
-            world_proc, info = spawn_world(_world_args(a, n), out)
-
-    # The one clock of frames, commands and the lease: wall time on hardware, the world's own
-    # time in a dry run (the same as wall time for a world that never was in lockstep).
-    offset = world_clock_offset(info.control) if info is not None else 0.0
-    lockstep = LockstepClock(info.control, offset=offset) if a.fast and info is not None else None
-    clock: Clock = lockstep if lockstep is not None else WorldTime(offset)
-    now = clock.now
+    world_proc: Any = None
+    info: Any = None
+    lockstep: LockstepClock | None = None
     state: dict[str, Any] = {"loop": None, "silent": False}
 
     def on_term(*_: object) -> None:
@@ -169,16 +165,25 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
     previous = signal.signal(signal.SIGTERM, on_term)
     frames: FrameSource | None = None
     links: LinkSet | None = None
-    telemetry: TelemetryWriter | None = None
     flight: Flight | None = None
     source = sink = loop = watchdog = None
     view: ViewFeeder | None = None
     forwarder: WorldEventForwarder | None = None
     status, code, t_start = "failed before the loop started", 1, math.nan
+    world_cause = False
+    # First of all, so that a run that fails at start leaves its telemetry's header.
+    telemetry = TelemetryWriter(out / "telemetry.csv", names)
     try:
+        # The one clock of frames, commands and the lease: wall time on hardware, the world's
+        # own time in a dry run (the same as wall time for a world that never was in lockstep).
+        world_proc, info, offset = _connect_world(a, n, out)
+        if a.fast and info is not None:
+            lockstep = LockstepClock(info.control, offset_ns=offset)
+        clock: Clock = lockstep if lockstep is not None else RealClock(offset)
+        now = clock.now
         frames = _open_frames(info, device)
         links = LinkSet([NxtLink(r, connect=_connector(r, info), lease_s=LEASE_S,
-                                 lease_model=LEASE_MODEL, clock=now)
+                                 lease_model=LEASE_MODEL, clock_ns=clock.now_ns)
                          for r in fleet.robots]).start()
         fps = info.fps if info is not None else 30.0
         if lockstep is not None:
@@ -188,14 +193,20 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
                                    wait_s=FRAME_WAIT * min(1.0 / a.rate, 1.0 / fps), clock=now)
         sink = LinkSink(links, source, clock=now)
         _wait_links_up(links)
+        loop_period_ns = None
         if lockstep is not None:
             lockstep.take()  # from here the world moves only when the loop waits
-        t_start, warm_ms = _phase_to_camera(source, 1.0 / a.rate, now,
-                                            lockstep.sleep_until if lockstep else None)
+            t_start_ns, warm_ms = _phase_to_held_camera(source, lockstep)
+            if a.rate == fps:  # one tick a frame: the loop's grid is the camera's, exactly
+                loop_period_ns = int(lockstep.grid["frame_period_ns"])
+        else:
+            t_start_ns, warm_ms = _phase_to_camera(source, 1.0 / a.rate, now)
+        t_start = ns_to_s(t_start_ns)
         controller = make_controller(a.controller)
         cmd_latency = info.command_latency_s if info is not None else DEFAULT_COMMAND_LATENCY_S
-        if lockstep is not None:  # the tick's computing time is modelled, not measured
-            sink.modelled_s = float(lockstep.grid["host_delay_s"])
+        if lockstep is not None and lockstep.modelled_delay_s is not None:
+            # the tick's computing time is modelled, not measured
+            sink.modelled_s = lockstep.modelled_delay_s
             warm_ms = 1e3 * sink.modelled_s - 1.0
         on_world_event = None
         if lockstep is not None:
@@ -220,12 +231,11 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
                 ev for ev in mission.events if ev.kind == "switch"),
             on_world_event=on_world_event,
         )
-        telemetry = TelemetryWriter(out / "telemetry.csv", names)
         recorder = RunRecorder(names)
         flight = Flight(parts, names, t_start, telemetry, recorder)
         _warm_controller(parts, source, t_start)
         view = _open_view(a, calib, fleet, held_time=lockstep is not None)
-        loop = FixedRateLoop(a.rate, clock)
+        loop = FixedRateLoop(a.rate, clock, period_ns=loop_period_ns)
         # On held time a stalled loop stalls the world with it: only a wedged process matters.
         watchdog = LoopWatchdog(links, loop.stop,
                                 LOOP_STALL_S if lockstep is None else LOOP_STALL_LOCKSTEP_S)
@@ -248,7 +258,7 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
             return keep
 
         state["loop"] = loop
-        clock.sleep_until(t_start)
+        clock.sleep_until_ns(t_start_ns)
         with watchdog, _Progress(flight, clock, a.duration, a.quiet):
             rt = realtime_thread()  # the loop thread only, once the others are started
             scheduling = f"{scheduling}, loop {rt}" if rt else scheduling
@@ -266,12 +276,14 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
         else:
             status, code = "completed", 0
     except _RunEndedError as end:
-        status, code = end.status, end.code
+        status, code, world_cause = end.status, end.code, end.device
     except _TerminatedError:
         status, code = "stopped by SIGTERM", 0
     except KeyboardInterrupt:
         status = "interrupted"
         raise
+    except LockstepError as exc:  # the world process did not answer or refused: its cause
+        status, world_cause = f"failed: {exc}", True
     except BaseException as exc:
         status = f"failed: {type(exc).__name__}: {exc}"
         raise
@@ -311,8 +323,20 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
             stop_world(world_proc)
     _print_summary(summary, out)
     if code and status not in ("completed",):
-        print(f"nxtform fly: {status}", file=sys.stderr)
+        # (a world that did not start at all said so in the status, with its log's end)
+        tail = _world_log_tail(out) if world_cause and world_proc is not None else ""
+        print(f"nxtform fly: {status}{tail}", file=sys.stderr)
     return code
+
+
+def _world_log_tail(out: Path, lines: int = 5) -> str:
+    """The last lines of the world process's log, for a message whose cause is the world."""
+    log = out / "world.log"
+    try:
+        text = log.read_text(encoding="utf-8", errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return f"; the end of {log}: " + " | ".join(text[-lines:]) if text else ""
 
 
 # ------------------------------------------------------------------------------ set-up
@@ -321,16 +345,18 @@ def run_whole_loop(a: argparse.Namespace, formations: dict[str, FormationSpec]) 
 def _open_view(a: argparse.Namespace, calib: CameraCalibration, fleet: Any,
                held_time: bool = False) -> ViewFeeder | None:
     """The live view (`--view PORT`: MJPEG on 127.0.0.1, `--video FILE`), or None; on held
-    time paced by simulated time, so a video plays at true speed."""
+    time one every n ticks (n the loop's rate over VIEW_FPS), so a video plays at true speed."""
     if a.view is None and a.video is None:
         return None
     heights = np.array([r.marker_height_m for r in fleet.robots])
     annotator = ViewAnnotator(calib, fleet.names(), heights)
+    every = max(1, round(a.rate / VIEW_FPS)) if held_time else 0
+    fps = a.rate / every if held_time else VIEW_FPS
     server = MjpegServer(port=a.view).start() if a.view is not None else None
-    video = VideoSink(a.video, 15.0, tuple(calib.image_size)) if a.video is not None else None
+    video = VideoSink(a.video, fps, tuple(calib.image_size)) if a.video is not None else None
     if server is not None:
         print(f"nxtform fly: live view at {server.url}", file=sys.stderr)
-    return ViewFeeder(annotator, server, video, held_time=held_time).start()
+    return ViewFeeder(annotator, server, video, max_fps=VIEW_FPS, held_every=every).start()
 
 
 def _motor_calibration(path: Path, names: list[str]) -> tuple[MotorCalibration, str]:
@@ -352,6 +378,34 @@ def _world_args(a: argparse.Namespace, n: int) -> list[str]:
     if a.mission is not None:  # its arena (posts, walls) and path place and surround the robots
         args += ["--mission", str(Path(a.mission).resolve())]
     return args
+
+
+def _connect_world(a: argparse.Namespace, n: int, out: Path) -> tuple[Any, Any, int]:
+    """(world process or None, WorldInfo or None, the world's clock minus this machine's
+    monotonic clock in ns): the running world `NXTFORM_WORLD` names, a world process started
+    for this dry run (its log in out/world.log), or none on hardware (offset 0)."""
+    from_env = os.environ.get(ENV_WORLD)
+    if not from_env and not a.dry_run:
+        return None, None, 0
+    from hw_mock.process import WorldInfo, spawn_world, stop_world
+
+    if from_env:
+        try:
+            info = WorldInfo.load(from_env)
+            return None, info, world_clock_offset_ns(info.control)
+        except (OSError, ValueError, TypeError, KeyError, LockstepError) as exc:
+            raise ConfigError(f"{ENV_WORLD}={from_env}: expected the world.json of a running "
+                              f"world (python -m hw_mock prints it): {exc}") from None
+    try:
+        proc, info = spawn_world(_world_args(a, n), out)
+    except RuntimeError as exc:  # its message ends with the world's last log lines
+        raise _RunEndedError(f"failed: {exc}", device=True) from None
+    try:
+        return proc, info, world_clock_offset_ns(info.control)
+    except (OSError, LockstepError) as exc:
+        stop_world(proc)
+        raise _RunEndedError(f"failed: the world's control socket: {exc}{_world_log_tail(out)}",
+                             device=True) from None
 
 
 def _open_frames(info: Any, device: DeviceSettings | None) -> FrameSource:
@@ -402,21 +456,49 @@ def _wait_links_up(links: LinkSet) -> None:
         time.sleep(0.02)
     down = [f"{link.name} ({link.last_error or link.state})" for link in links if not link.up]
     raise _RunEndedError(f"failed: bricks not reachable within {LINKS_UP_TIMEOUT_S:g} s: "
-                    + ", ".join(down))
+                         + ", ".join(down), device=True)
 
 
 def _phase_to_camera(source: TrackerPoseSource, period: float,
-                     now: Callable[[], float] = time.monotonic,
-                     sleep_until: Callable[[float], None] | None = None) -> tuple[float, float]:
+                     now: Callable[[], float] = time.monotonic) -> tuple[int, float]:
     """Track a few frames (warming the tracker), measure when frames arrive after their capture
-    time, and pick the loop's start just before the next arrival. Returns (start, track ms)."""
+    time, and pick the loop's start just before the next arrival. Returns (start ns, track
+    ms)."""
+    lags, caps = _warm_tracker(source, now)
+    cam_period = float(np.median(np.diff(caps))) if len(caps) > 1 else period
+    source.camera_period_s = cam_period
+    source.arrival_lag_s = float(np.percentile(lags, 25))
+    # A little before the usual arrival: the tick's read then takes the frame the moment it is
+    # there (its wait is bounded), rather than the frame waiting for the tick.
+    start = caps[-1] + float(np.percentile(lags, 25)) - 0.001
+    while start < now() + 0.05:
+        start += cam_period
+    return s_to_ns(start), float(np.median(source.track_ms[-8:]))
+
+
+def _phase_to_held_camera(source: TrackerPoseSource, clock: LockstepClock) -> tuple[int, float]:
+    """On held time: warm the tracker as `_phase_to_camera` does, and start the loop exactly
+    at the next frame's publication, the time the world itself publishes it at (ns), so that
+    the loop's own wait (one advance) brings each frame. Returns (start ns, track ms)."""
+    _warm_tracker(source, clock.now)
+    grid = clock.grid
+    source.camera_period_s = ns_to_s(int(grid["frame_period_ns"]))
+    source.arrival_lag_s = ns_to_s(int(grid["publish_lag_ns"]))
+    return clock.next_publication_ns, float(np.median(source.track_ms[-8:]))
+
+
+def _warm_tracker(source: TrackerPoseSource, now: Callable[[], float]
+                  ) -> tuple[list[float], list[float]]:
+    """Track a first frame and 8 more (the tracker's first search is of the whole frame);
+    returns each frame's arrival lag after its capture, and its capture time."""
     if source.prime(5.0) is None:
-        raise _RunEndedError("failed: the camera gave no frame within 5 s")
+        raise _RunEndedError("failed: the camera gave no frame within 5 s", device=True)
     lags, caps = [], []
     for _ in range(8):
         frame = source.frames.read(1.0)
         if frame is None:
-            raise _RunEndedError("failed: the camera stopped giving frames while starting")
+            raise _RunEndedError("failed: the camera stopped giving frames while starting",
+                                 device=True)
         lags.append(now() - frame.t_capture)
         caps.append(frame.t_capture)
         source._use(frame)
@@ -426,17 +508,7 @@ def _phase_to_camera(source: TrackerPoseSource, period: float,
                    if not s]
         print(f"nxtform fly: not in view of the camera: {', '.join(missing)} (they stay stopped "
               "until seen)", file=sys.stderr)
-    cam_period = float(np.median(np.diff(caps))) if len(caps) > 1 else period
-    source.camera_period_s = cam_period
-    source.arrival_lag_s = float(np.percentile(lags, 25))
-    # A little before the usual arrival: the tick's read then takes the frame the moment it is
-    # there (its wait is bounded), rather than the frame waiting for the tick. On held time the
-    # arrival is exact: the loop's own wait (one advance) brings the frame.
-    early = 0.001 if sleep_until is None else -1e-6
-    start = caps[-1] + float(np.percentile(lags, 25)) - early
-    while start < now() + (0.05 if sleep_until is None else 0.0):
-        start += cam_period
-    return start, float(np.median(source.track_ms[-8:]))
+    return lags, caps
 
 
 def _warm_controller(parts: FlightParts, source: TrackerPoseSource, t0: float) -> None:
@@ -537,8 +609,9 @@ def _truth_recorder(rec: RunRecorder, info: Any, out: Path, t_start: float
     from hw_mock.process import world_request
 
     t_abs = t_start + np.asarray(rec.t)
-    world = world_request(info, {"cmd": "truth", "t_from": float(t_abs[0]) - 0.05,
-                                 "t_to": float(t_abs[-1]) + 0.05, "out": str(out.resolve())},
+    world = world_request(info, {"cmd": "truth", "t_from_ns": s_to_ns(float(t_abs[0]) - 0.05),
+                                 "t_to_ns": s_to_ns(float(t_abs[-1]) + 0.05),
+                                 "out": str(out.resolve())},
                           timeout_s=10.0)
     ts, poses = read_truth(out / "truth.csv", rec.names)
     truth = interpolate_poses(ts, poses, t_abs)

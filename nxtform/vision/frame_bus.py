@@ -8,7 +8,8 @@ Layout (little-endian), in one `multiprocessing.shared_memory` block:
 
     header (64 bytes): magic "NXFB", version, width, height, channels, slots, writer pid,
                        then at byte 32 the number of frames written so far (u64, 0 = none)
-    slot headers (32 bytes each): generation (u64), t_capture (f64), frame index (u64)
+    slot headers (32 bytes each): generation (u64), t_capture (i64 nanoseconds of the
+                       writer's clock), frame index (u64)
     slot images: width * height * channels bytes each
 
 A seqlock per slot: frame n goes to slot n % slots; the writer sets the slot's generation to
@@ -16,7 +17,8 @@ A seqlock per slot: frame n goes to slot n % slots; the writer sets the slot's g
 count to n. A reader takes frame n only if the generation is 2n before and after its copy, so a
 frame overwritten during the copy is never returned torn. With 4 slots at 30 fps a slot is reused
 every 133 ms; a copy takes well under 1 ms. Readers never block without a timeout: `read` polls
-the frame count every `poll_s` until its deadline.
+the frame count every `poll_s` until its deadline. Capture times cross the process boundary as
+integers (`nxtform.timebase`); a reader's `Frame.t_capture` is the same time in seconds.
 """
 
 from __future__ import annotations
@@ -29,10 +31,11 @@ from multiprocessing import resource_tracker, shared_memory
 import numpy as np
 
 from nxtform.geometry import Array
+from nxtform.timebase import ns_to_s
 from nxtform.vision.camera import Frame
 
 MAGIC = 0x4246584E  # "NXFB" little-endian
-VERSION = 1
+VERSION = 2  # 2: capture times in integer ns (1: float seconds)
 HEADER = 64
 SLOT_HEADER = 32
 COUNT_OFFSET = 32
@@ -64,7 +67,7 @@ class FrameBusWriter:
         self._count = np.ndarray((1,), np.uint64, buf, COUNT_OFFSET)
         self._count[0] = 0
         self._gen = np.ndarray((slots,), np.uint64, buf, self._hdr_at, (SLOT_HEADER,))
-        self._t = np.ndarray((slots,), np.float64, buf, self._hdr_at + 8, (SLOT_HEADER,))
+        self._t = np.ndarray((slots,), np.int64, buf, self._hdr_at + 8, (SLOT_HEADER,))
         self._index = np.ndarray((slots,), np.uint64, buf, self._hdr_at + 16, (SLOT_HEADER,))
         shape = (height, width) if channels == 1 else (height, width, channels)
         self._images = [
@@ -73,8 +76,9 @@ class FrameBusWriter:
         ]
         self.frames = 0
 
-    def write(self, image: Array, t_capture: float, index: int) -> None:
-        """Publish one frame (uint8, the bus's shape) captured at `t_capture` (monotonic)."""
+    def write(self, image: Array, t_capture_ns: int, index: int) -> None:
+        """Publish one frame (uint8, the bus's shape) captured at `t_capture_ns` (the
+        writer's clock, integer ns)."""
         n = self.frames + 1
         k = n % self.slots
         target = self._images[k]
@@ -82,7 +86,7 @@ class FrameBusWriter:
             raise ValueError(f"frame bus: image {image.shape}, expected {target.shape}")
         self._gen[k] = 2 * n - 1
         np.copyto(target, image, casting="unsafe")
-        self._t[k] = t_capture
+        self._t[k] = int(t_capture_ns)
         self._index[k] = index
         self._gen[k] = 2 * n
         self._count[0] = n
@@ -118,7 +122,7 @@ class FrameBusReader:
         hdr_at, img_at, img_bytes = _layout(self.width, self.height, self.channels, self.slots)
         self._count = np.ndarray((1,), np.uint64, buf, COUNT_OFFSET)
         self._gen = np.ndarray((self.slots,), np.uint64, buf, hdr_at, (SLOT_HEADER,))
-        self._t = np.ndarray((self.slots,), np.float64, buf, hdr_at + 8, (SLOT_HEADER,))
+        self._t = np.ndarray((self.slots,), np.int64, buf, hdr_at + 8, (SLOT_HEADER,))
         self._index = np.ndarray((self.slots,), np.uint64, buf, hdr_at + 16, (SLOT_HEADER,))
         shape = ((self.height, self.width) if self.channels == 1
                  else (self.height, self.width, self.channels))
@@ -153,10 +157,10 @@ class FrameBusReader:
         if int(self._gen[k]) != 2 * n:
             return None
         image = self._images[k].copy()
-        t, index = float(self._t[k]), int(self._index[k])
+        t_ns, index = int(self._t[k]), int(self._index[k])
         if int(self._gen[k]) != 2 * n:
             return None
-        return Frame(image, t, index)
+        return Frame(image, ns_to_s(t_ns), index)
 
     def close(self) -> None:
         self._images.clear()
