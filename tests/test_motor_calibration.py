@@ -13,22 +13,20 @@ import numpy as np
 import pytest
 
 from hw_mock.brick import make_world
-from nxtform.cli import main
-from nxtform.commands.calibrate import write_motors
-from nxtform.config import ArenaConfig, FleetConfig, load_arena, load_fleet
-from nxtform.drive.diffdrive import DriveBase, MotorCalibration
-from nxtform.drive.motor_fit import FitError, fit_wheel, segment_motion, wheel_speeds_dps
-from nxtform.drive.motor_sweep import (
+from nxtform.calibrate.motor_fit import FitError, fit_wheel, segment_motion, wheel_speeds_dps
+from nxtform.calibrate.motor_sweep import (
     STRAIGHT,
     TURN,
     CalibrationError,
     SweepPlan,
-    dry_run_rig,
-    dry_run_starts,
     room_problems,
     run_sweep,
     segment_distance,
 )
+from nxtform.cli import main
+from nxtform.commands.calibrate import dry_run_rig, dry_run_starts, write_motors
+from nxtform.config import ArenaConfig, FleetConfig, load_arena, load_fleet
+from nxtform.drive.diffdrive import DriveBase, MotorCalibration
 from nxtform.geometry import integrate_unicycle
 from nxtform.vision.calibration import CameraCalibration
 

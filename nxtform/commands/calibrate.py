@@ -3,23 +3,32 @@ and each robot's motors (gain and deadband) from a sweep of powers watched by th
 
 Each calibration target is one sub-subcommand registered from TARGETS; to add one, write a
 `register_<name>(sub)` that adds a parser with `func` and append it (as `motors` is).
+
+The motor sweep and fit live in `nxtform.calibrate` (they see both camera and bricks); the
+dry run's rig, hw_mock in process, is built here (`dry_run_rig`), hw_mock imported lazily.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import math
 import sys
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
 
+from nxtform.calibrate.motor_sweep import MARGIN_M, CalibrationError, Rig, SweepPlan
 from nxtform.cli import UsageError
-from nxtform.config import ConfigError, FleetConfig, load_arena, load_fleet
+from nxtform.config import ArenaConfig, ConfigError, FleetConfig, load_arena, load_fleet
 from nxtform.drive.diffdrive import MotorCalibration
-from nxtform.drive.motor_sweep import SweepPlan
+from nxtform.drive.nxt_link import LinkSet, devfile_connector
+from nxtform.geometry import Array
 from nxtform.vision.calibration import CameraCalibration, default_camera
-from nxtform.vision.camera import frames_of, open_source
+from nxtform.vision.camera import SyntheticSource, frames_of, open_source
+from nxtform.vision.tracker import Tracker
 
 
 def _add_source(p: argparse.ArgumentParser) -> None:
@@ -270,16 +279,74 @@ def _hidden_report(names: list[str], cal: MotorCalibration, world: object) -> st
     return "\n".join(lines)
 
 
+def dry_run_starts(fleet: FleetConfig, arena: ArenaConfig, plan: SweepPlan) -> Array:
+    """Start poses for the dry run: rows across the arena, heading +y, room for the top level."""
+    n = len(fleet.robots)
+    top = max(plan.powers)
+    radius = max(r.radius_m for r in fleet.robots)
+    ahead = max(plan.travel_m(top, r.wheel_radius_m) for r in fleet.robots)
+    back = max(plan.back_m(top, r.wheel_radius_m) for r in fleet.robots)
+    travel = ahead + back
+    dx = max(0.5, 2 * radius + 2 * MARGIN_M + 0.05)
+    dy = travel + 2 * radius + 3 * MARGIN_M
+    width, height = arena.size
+    per_row = max(1, int((width - 2 * (radius + MARGIN_M)) // dx) + 1)
+    rows = math.ceil(n / per_row)
+    if (rows - 1) * dy + travel + 2 * (radius + MARGIN_M) > height:
+        raise CalibrationError(f"{n} robots do not fit the arena for a sweep up to power {top}")
+    cx, cy = arena.centre
+    y0 = cy - ((rows - 1) * dy + travel) / 2 + back
+    out = np.zeros((n, 3))
+    for k in range(n):
+        row, col = divmod(k, per_row)
+        in_row = min(per_row, n - row * per_row)
+        out[k] = (cx + (col - (in_row - 1) / 2) * dx, y0 + row * dy, math.pi / 2)
+    return out
+
+
+@contextlib.contextmanager
+def dry_run_rig(fleet: FleetConfig, arena: ArenaConfig, calib: CameraCalibration, plan: SweepPlan,
+                seed: int, fps: float = 30.0) -> Iterator[Rig]:
+    """hw_mock in process: a seeded World, mock bricks on ptys reached by nxt-python, and the
+    synthetic camera drawing the world in real time for the tracker."""
+    from hw_mock.brick import BtTiming, MockBrickFarm
+    from hw_mock.camera import SyntheticCamera
+    from hw_mock.world import RobotBody, World, WorldParams
+
+    starts = dry_run_starts(fleet, arena, plan)
+    camera = SyntheticCamera(calib, fleet, arena, seed=seed)  # ~1 s: before the world's clock
+    bodies = [RobotBody(r.name, r.wheel_radius_m, r.track_m, r.radius_m, r.left_port,
+                        r.right_port, r.motor_direction) for r in fleet.robots]
+    world = World(bodies, starts, WorldParams(), seed=seed, t0=time.monotonic())
+
+    def seen_at(t: float) -> tuple[Array, Array]:
+        world.advance_to(t)
+        v, w = world.velocities()
+        return world.pose_at(t), np.column_stack([v, w])
+
+    with MockBrickFarm(world, BtTiming()) as farm:
+        source = SyntheticSource(camera, seen_at, fps=fps)
+        links = LinkSet(plan.link(r, devfile_connector(farm.path(r.name)))
+                        for r in fleet.robots)
+        try:
+            yield Rig(links.start(), source, Tracker(fleet, calib), world)
+        finally:
+            links.close_all()
+            source.close()
+            # The brakes are on their way (Bluetooth latency): let the mock bricks apply them
+            # before they shut down, as real bricks would (bounded wait).
+            t_end = time.monotonic() + 0.5
+            while time.monotonic() < t_end:
+                world.advance_to(time.monotonic())
+                if not np.any(world.power):
+                    break
+                time.sleep(0.01)
+
+
 def run_motors(args: argparse.Namespace) -> int:
     """Sweep, measure, fit, write the YAML and the plot; 1 when the sweep or a fit fails."""
-    from nxtform.drive.motor_fit import FitError, fit_fleet, plot_fits
-    from nxtform.drive.motor_sweep import (
-        CalibrationError,
-        dry_run_rig,
-        hardware_rig,
-        measure,
-        run_sweep,
-    )
+    from nxtform.calibrate.motor_fit import FitError, fit_fleet, plot_fits
+    from nxtform.calibrate.motor_sweep import hardware_rig, measure, run_sweep
 
     plan = _plan(args)
     fleet = _select(load_fleet(args.fleet), args.robots)

@@ -1,5 +1,5 @@
 """The motor sweep of `nxtform calibrate motors`: the whole fleet held at powers while the camera
-watches, then turned into per-segment wheel speeds for `nxtform.drive.motor_fit`.
+watches, then turned into per-segment wheel speeds for `nxtform.calibrate.motor_fit`.
 
 For each power level p every robot runs four segments of `hold_s` each, all robots at once:
 straight ahead at +p, straight back at -p (so it returns near its start), a turn in place
@@ -33,17 +33,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nxtform.calibrate.motor_fit import FitError, RobotPoints, segment_motion
 from nxtform.config import ArenaConfig, FleetConfig, RobotConfig
 from nxtform.drive.diffdrive import DriveBase, MotorCalibration
 from nxtform.drive.lease import LeaseModel
-from nxtform.drive.motor_fit import FitError, RobotPoints, segment_motion
-from nxtform.drive.nxt_link import (
-    Connector,
-    LinkSet,
-    NxtLink,
-    default_connector,
-    devfile_connector,
-)
+from nxtform.drive.nxt_link import Connector, LinkSet, NxtLink, default_connector
 from nxtform.geometry import Array, wrap
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.camera import Frame, FrameSource
@@ -195,31 +189,6 @@ def room_problems(poses: Array, fleet: FleetConfig, arena: ArenaConfig, plan: Sw
                     f"robots {where} would come within {max(gap, 0.0):.2f} m of each other at "
                     f"power {power} (need {MARGIN_M:g} m)")
     return problems
-
-
-def dry_run_starts(fleet: FleetConfig, arena: ArenaConfig, plan: SweepPlan) -> Array:
-    """Start poses for the dry run: rows across the arena, heading +y, room for the top level."""
-    n = len(fleet.robots)
-    top = max(plan.powers)
-    radius = max(r.radius_m for r in fleet.robots)
-    ahead = max(plan.travel_m(top, r.wheel_radius_m) for r in fleet.robots)
-    back = max(plan.back_m(top, r.wheel_radius_m) for r in fleet.robots)
-    travel = ahead + back
-    dx = max(0.5, 2 * radius + 2 * MARGIN_M + 0.05)
-    dy = travel + 2 * radius + 3 * MARGIN_M
-    width, height = arena.size
-    per_row = max(1, int((width - 2 * (radius + MARGIN_M)) // dx) + 1)
-    rows = math.ceil(n / per_row)
-    if (rows - 1) * dy + travel + 2 * (radius + MARGIN_M) > height:
-        raise CalibrationError(f"{n} robots do not fit the arena for a sweep up to power {top}")
-    cx, cy = arena.centre
-    y0 = cy - ((rows - 1) * dy + travel) / 2 + back
-    out = np.zeros((n, 3))
-    for k in range(n):
-        row, col = divmod(k, per_row)
-        in_row = min(per_row, n - row * per_row)
-        out[k] = (cx + (col - (in_row - 1) / 2) * dx, y0 + row * dy, math.pi / 2)
-    return out
 
 
 # ---------------------------------------------------------------------------------------- sweep
@@ -469,43 +438,3 @@ def hardware_rig(fleet: FleetConfig, calib: CameraCalibration, plan: SweepPlan,
     finally:
         links.close_all()
         source.close()
-
-
-@contextlib.contextmanager
-def dry_run_rig(fleet: FleetConfig, arena: ArenaConfig, calib: CameraCalibration, plan: SweepPlan,
-                seed: int, fps: float = 30.0) -> Iterator[Rig]:
-    """hw_mock in process: a seeded World, mock bricks on ptys reached by nxt-python, and the
-    synthetic camera drawing the world in real time for the tracker."""
-    from hw_mock.brick import BtTiming, MockBrickFarm
-    from hw_mock.camera import SyntheticCamera
-    from hw_mock.world import RobotBody, World, WorldParams
-    from nxtform.vision.camera import SyntheticSource
-
-    starts = dry_run_starts(fleet, arena, plan)
-    camera = SyntheticCamera(calib, fleet, arena, seed=seed)  # ~1 s: before the world's clock
-    bodies = [RobotBody(r.name, r.wheel_radius_m, r.track_m, r.radius_m, r.left_port,
-                        r.right_port, r.motor_direction) for r in fleet.robots]
-    world = World(bodies, starts, WorldParams(), seed=seed, t0=time.monotonic())
-
-    def seen_at(t: float) -> tuple[Array, Array]:
-        world.advance_to(t)
-        v, w = world.velocities()
-        return world.pose_at(t), np.column_stack([v, w])
-
-    with MockBrickFarm(world, BtTiming()) as farm:
-        source = SyntheticSource(camera, seen_at, fps=fps)
-        links = LinkSet(plan.link(r, devfile_connector(farm.path(r.name)))
-                        for r in fleet.robots)
-        try:
-            yield Rig(links.start(), source, Tracker(fleet, calib), world)
-        finally:
-            links.close_all()
-            source.close()
-            # The brakes are on their way (Bluetooth latency): let the mock bricks apply them
-            # before they shut down, as real bricks would (bounded wait).
-            t_end = time.monotonic() + 0.5
-            while time.monotonic() < t_end:
-                world.advance_to(time.monotonic())
-                if not np.any(world.power):
-                    break
-                time.sleep(0.01)

@@ -1,0 +1,1 @@
+"""Motor calibration, named for the verb `nxtform calibrate`; results go to `calibration/`."""
