@@ -302,6 +302,49 @@ def test_linkset_drives_many_and_closes_all(fleet):
             assert wait_for(lambda s=s: sets(s)[-1].telegram[4] == 0x07)
 
 
+def test_stop_all_returns_once_the_brakes_are_written(fleet):
+    # Waiting on `busy`, not on the mailbox alone: a brake taken from the mailbox but still
+    # being written does not count as out yet.
+    with MockBrickFarm(make_world(fleet), BtTiming.instant()) as farm:
+        links = [NxtLink(r, connect=devfile_connector(farm.path(r.name)), heartbeat_s=60.0,
+                         battery_period_s=600.0) for r in fleet.robots]
+        with LinkSet(links) as ls:
+            assert wait_for(lambda: ls.up_mask().all())
+            ls.command(np.array([[30, 30], [40, 40]]))
+            assert wait_for(lambda: not any(link.busy for link in ls))
+            before = [link.telegrams for link in ls]
+            assert ls.stop_all() == [True, True]
+            assert [link.telegrams for link in ls] == [n + 2 for n in before]  # two brakes each
+            assert not any(link.busy for link in ls)
+
+
+def test_stop_all_on_a_down_link_is_false_at_once(fleet):
+    def refuse():
+        raise OSError("no brick")
+
+    ls = LinkSet([NxtLink(fleet.robots[0], connect=refuse, backoff_s=(0.05, 0.05))]).start()
+    try:
+        t0 = time.monotonic()
+        assert ls.stop_all(timeout_s=0.5) == [False]
+        assert time.monotonic() - t0 < 0.1
+    finally:
+        ls.close_all()
+    assert [link.state for link in ls] == ["closed"]
+
+
+def test_request_close_ends_the_thread_and_brakes_on_its_way_out(farm, fleet):
+    link = link_for(farm, fleet.robots[0])
+    server = farm.server("r1")
+    link.command(50, 50)
+    assert wait_for(lambda: len(sets(server)) >= 2)
+    link.request_close()  # returns at once
+    assert wait_for(lambda: link.state == "closed")
+    assert wait_for(lambda: {a.port: a.telegram[4] for a in sets(server)} == {1: 0x07, 2: 0x07})
+    t0 = time.monotonic()
+    link.close()  # nothing left to stop or wait for
+    assert time.monotonic() - t0 < 0.1 and link.state == "closed"
+
+
 class PlainSock:
     """A socket as nxt-python's Brick needs it (send, recv, close, type, bsize) with no fd."""
 

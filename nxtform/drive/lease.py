@@ -9,17 +9,19 @@ degrees expected since the previous command keeps the target `lease_s` ahead. An
 every command would cost two telegrams per motor and, since the two land in different
 milliseconds over Bluetooth, a few ms of coasting each time (the motor reaches its zeroed target).
 nxt-python 3.5.1 knows the opcode
-(`Opcode.DIRECT_UPDATE_RESET_COUNT`) but has no Brick method for it: the telegram is built here
-and sent through the brick's own `_cmd` / `_cmd_noreply` (private API; nxt-python is pinned).
+(`Opcode.DIRECT_UPDATE_RESET_COUNT`) but has no Brick method for it: it is sent by
+`nxtform.drive.nxt_adapter.LeasedBrick.update_reset_count`, the one place that uses nxt-python's
+private API (nxt-python is pinned).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import nxt.brick
 import nxt.error
-from nxt.telegram import CODES, Opcode, Telegram
+from nxt.telegram import CODES
+
+from nxtform.drive.nxt_adapter import LeasedBrick
 
 UNKNOWN_OPCODE = CODES[0xBE]  # the exception instance nxt-python raises for status 0xBE
 
@@ -45,22 +47,10 @@ class LeaseModel:
         return int(min(self.max_deg, max(1, round(speed * dt_s))))
 
 
-def reset_count_telegram(port: int, reply: bool) -> Telegram:
-    """UPDATE_RESET_COUNT for one output port (0-2)."""
-    tgram = Telegram(Opcode.DIRECT_UPDATE_RESET_COUNT, reply_req=reply)
-    tgram.add_u8(port)
-    return tgram
-
-
-def send_reset_count(brick: nxt.brick.Brick, port: int) -> None:
-    """Send UPDATE_RESET_COUNT without a reply, under the brick's own lock."""
-    brick._cmd_noreply(reset_count_telegram(port, reply=False))
-
-
-def probe_reset_count(brick: nxt.brick.Brick, port: int) -> bool:
+def probe_reset_count(brick: LeasedBrick, port: int) -> bool:
     """Send UPDATE_RESET_COUNT with a reply: True if the firmware knows it, False on 0xBE."""
     try:
-        brick._cmd(reset_count_telegram(port, reply=True))
+        brick.update_reset_count(port, reply=True)
     except nxt.error.DirectProtocolError as exc:
         if exc is UNKNOWN_OPCODE:
             return False

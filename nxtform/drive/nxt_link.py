@@ -9,7 +9,9 @@ GETBATTERYLEVEL) is sent with a reply every `heartbeat_s`, pipelined: the thread
 commands while the reply is on its way, and a reply later than `reply_timeout_s`, a write or read
 error, or bytes nobody asked for mark the link down. Connecting runs in a worker with a deadline (a
 Bluetooth connect can hang); a down link reconnects with back-off. Device reads get a timeout from
-the tty (VMIN 0, VTIME) or the socket, so no nxt-python call can block forever.
+the tty (VMIN 0, VTIME) or the socket, so no nxt-python call can block forever. What nxt-python
+has no public method for (0x21, a request whose reply is read later, the socket) goes through
+`nxtform.drive.nxt_adapter.LeasedBrick`, the one user of its private API.
 """
 
 from __future__ import annotations
@@ -19,7 +21,6 @@ import logging
 import os
 import select
 import struct
-import termios
 import threading
 import time
 from collections import deque
@@ -35,12 +36,8 @@ import nxt.motor
 from nxt.telegram import Opcode, Telegram
 
 from nxtform.config import ConfigError, RobotConfig
-from nxtform.drive.lease import (
-    LeaseModel,
-    probe_reset_count,
-    reset_count_telegram,
-    send_reset_count,
-)
+from nxtform.drive.lease import LeaseModel, probe_reset_count
+from nxtform.drive.nxt_adapter import LeasedBrick, reset_count_telegram
 from nxtform.timebase import NS_PER_S, ns_to_s, s_to_ns
 
 Connector = Callable[[], nxt.brick.Brick]
@@ -95,21 +92,7 @@ def devfile_connector(path: str) -> Connector:
 
 def configure_timeouts(brick: nxt.brick.Brick, read_timeout_s: float) -> int | None:
     """Give the brick's device a read timeout and flush stale bytes; returns its fd if any."""
-    sock = brick._sock
-    device = getattr(sock, "_device", None)  # nxt.backend.devfile.DevFileSock
-    if device is not None:
-        fd = device.fileno()
-        attrs = termios.tcgetattr(fd)
-        attrs[6][termios.VMIN] = 0
-        attrs[6][termios.VTIME] = max(1, min(255, round(read_timeout_s * 10)))
-        termios.tcsetattr(fd, termios.TCSANOW, attrs)
-        termios.tcflush(fd, termios.TCIOFLUSH)
-        return int(fd)
-    inner = getattr(sock, "_sock", None)  # nxt.backend.bluetooth.BluetoothSock
-    if inner is not None and hasattr(inner, "settimeout"):
-        inner.settimeout(read_timeout_s)
-        return int(inner.fileno())
-    return None
+    return LeasedBrick(brick).set_read_timeout(read_timeout_s)
 
 
 class _CountingSock:
@@ -153,6 +136,8 @@ class _Session:
     """A connected brick with its two motors and what was learned at connect."""
 
     brick: nxt.brick.Brick
+    leased: LeasedBrick  # the same brick, for what nxt-python has no public method for
+    counter: _CountingSock  # the brick's socket, counting telegrams
     left: nxt.motor.Motor
     right: nxt.motor.Motor
     fd: int | None
@@ -276,8 +261,7 @@ class NxtLink:
         t_end = time.monotonic() + timeout_s
         if self._state == UP and not self._closing.is_set():
             self.stop(timeout_s * 0.5)
-        self._closing.set()
-        self._wake()
+        self.request_close()
         if self._thread is not None:
             self._thread.join(max(0.0, t_end - time.monotonic()))
         if self._thread is None or not self._thread.is_alive():
@@ -285,6 +269,12 @@ class NxtLink:
                 with contextlib.suppress(OSError):
                     os.close(fd)
         self._state = CLOSED
+
+    def request_close(self) -> None:
+        """Ask the thread to end (it brakes on its way out) and return at once; `close()` then
+        waits for it. A link asked to close does not take a new brake in `close()`."""
+        self._closing.set()
+        self._wake()
 
     def __enter__(self) -> NxtLink:
         return self.start()
@@ -300,12 +290,11 @@ class NxtLink:
     def telegrams(self) -> int:
         """Telegrams written on the current session (0 when there is none)."""
         s = self._session
-        sock = getattr(s.brick, "_sock", None) if s is not None else None
-        return int(getattr(sock, "telegrams", 0))
+        return s.counter.telegrams if s is not None else 0
 
     @property
     def busy(self) -> bool:
-        """A command waits in the mailbox or is being written."""
+        """A command or a brake waits in the mailbox or is being written."""
         return self._slot is not None or self._sending
 
     @property
@@ -441,16 +430,17 @@ class NxtLink:
 
     def _setup(self, brick: nxt.brick.Brick) -> _Session:
         """On a fresh brick: read timeouts, both motors, the 0x21 probe, the battery."""
-        fd = configure_timeouts(brick, self.reply_timeout_s)
-        brick._sock = _CountingSock(brick._sock)
+        leased = LeasedBrick(brick)
+        fd = leased.set_read_timeout(self.reply_timeout_s)
+        counter = leased.wrap_socket(_CountingSock)
         left = nxt.motor.Motor(brick, self._ports[0])  # sends GETOUTPUTSTATE
         right = nxt.motor.Motor(brick, self._ports[1])
-        lease = self.lease_s > 0 and probe_reset_count(brick, self._ports[0].value)
+        lease = self.lease_s > 0 and probe_reset_count(leased, self._ports[0].value)
         t0 = self.clock_ns()
         battery = brick.get_battery_level()
         with self._lock:
             self._rtt_ms.append((self.clock_ns() - t0) / 1e6)
-        return _Session(brick, left, right, fd, lease, battery)
+        return _Session(brick, leased, counter, left, right, fd, lease, battery)
 
     def _mark_down(self, exc: BaseException) -> None:
         session, self._session = self._session, None
@@ -526,7 +516,7 @@ class NxtLink:
                     self._request(s, reset_count_telegram(port.value, reply=True), _decode_status)
                     ride = False
                 else:
-                    send_reset_count(s.brick, port.value)
+                    s.leased.update_reset_count(port.value, reply=False)
                 motor.weak_turn(power, self.lease_model.degrees(power, self.lease_s))
                 self._anchored_at[k], self._anchor_sign[k] = now, sign
             else:
@@ -564,15 +554,13 @@ class NxtLink:
     def _request(self, s: _Session, tgram: Telegram, decode: Callable[[Telegram], Any]) -> None:
         """Send a telegram that asks for a reply and go on: the reply is read when it comes."""
         now = self.clock_ns()
-        with s.brick._lock:
-            s.brick._sock.send(tgram.to_bytes())
+        s.leased.send_request(tgram)
         self._pending = _Pending(tgram.opcode, now, now + self._reply_timeout_ns, decode)
         self._next_beat = now + self._heartbeat_ns
 
     def _read_reply(self, s: _Session) -> None:
         """Bytes from the brick: the pending reply, or noise that means the line is corrupt."""
-        with s.brick._lock:
-            pkt = s.brick._sock.recv()
+        pkt = s.leased.read_reply()
         pending = self._pending
         if not pkt:
             raise nxt.error.ProtocolError("empty read from the brick (link closed)")
@@ -642,22 +630,20 @@ class LinkSet:
             link.command(left, right, t)
 
     def stop_all(self, timeout_s: float = 0.5) -> list[bool]:
-        """Brake every robot; all brakes are queued first, then waited for together."""
+        """Brake every robot; all brakes are queued first, then waited for together. True for a
+        link whose brake was written (as `NxtLink.stop`), not merely taken from the mailbox."""
         for link in self.links:
             link.stop(0.0)
         t_end = time.monotonic() + timeout_s
-        while time.monotonic() < t_end and any(
-            link.up and link._slot is not None for link in self.links
-        ):
+        while time.monotonic() < t_end and any(link.up and link.busy for link in self.links):
             time.sleep(0.005)
-        return [link.up and link._slot is None for link in self.links]
+        return [link.up and not link.busy for link in self.links]
 
     def close_all(self, timeout_s: float = 1.5) -> None:
         """Stop all, then close all (threads end in parallel, bounded)."""
         self.stop_all(min(0.5, timeout_s / 3))
         for link in self.links:
-            link._closing.set()
-            link._wake()
+            link.request_close()
         t_end = time.monotonic() + timeout_s
         for link in self.links:
             link.close(max(0.05, t_end - time.monotonic()))
