@@ -1,6 +1,7 @@
 """The physical world of the whole-loop dry run, as a process of its own.
 
-`python -m hw_mock --fleet configs/fleet.yaml --seed 1` runs, until SIGINT/SIGTERM:
+`python -m hw_mock --scenario scenario.json` (`hw_mock/__main__.py`; `nxtform world` writes the
+scenario and starts it) runs, until SIGINT/SIGTERM:
 - the World (robots, motors), advanced in real time by a physics thread every few milliseconds
   (and by the bricks and the camera whenever they touch it), which also samples the true poses;
 - the mock bricks on ptys (`MockBrickFarm` with Bluetooth timing), one thread each;
@@ -16,32 +17,28 @@
 
 nxtform reaches the world only as it would reach hardware: the bricks through nxt-python on the
 pty paths, the camera through the frame ring. Everything it needs to find them is written to
-`<run dir>/world.json` (removed when the world ends). Started by nxtform (`spawn_world`), the
-world outlives its parent by `--linger-s` seconds, so a killed controller leaves a world whose
-robots the brick-side lease must stop; started by hand it runs until told to stop.
+`<run dir>/world.json` (removed when the world ends). Started by nxtform
+(`nxtform.simlink.world.spawn_world`), the world outlives its parent by `--linger-s` seconds,
+so a killed controller leaves a world whose robots the brick-side lease must stop; started by
+hand it runs until told to stop.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import math
 import os
-import signal
 import socket
-import subprocess
-import sys
 import tempfile
 import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from hw_mock.brick import MockBrickFarm, MockBrickServer
@@ -53,47 +50,15 @@ from hw_mock.lockstep import RENDER_MODEL_NS, Stepper
 from hw_mock.schedule import Grid
 from hw_mock.world import PORTS, MotorModel, RobotBody, World, WorldParams
 from hw_mock.world_events import apply_world_event
-from nxtform.config import ArenaConfig, FleetConfig, load_arena
-from nxtform.control.reference import ReferencePath
-from nxtform.runtime.pipeline import raise_priority, realtime_thread
-from nxtform.timebase import NS_PER_S, ns_to_s, parse_s_ns, period_ns, s_to_ns
+from nxtform.rt import raise_priority, realtime_thread
+from nxtform.scenario.wire import WorldInfo, WorldScenario
+from nxtform.timebase import NS_PER_S, ns_to_s, period_ns, s_to_ns
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.frame_bus import FrameBusWriter
 
-WORLD_FILE = "world.json"
 PHYSICS_PERIOD_S = 0.002
 TRUTH_HZ = 100.0
 TRUTH_KEEP_S = 900.0
-# The world's clock starts at this time (seconds, exact decimal) instead of the machine's
-# monotonic clock: for tests of a machine that has been up for months. `--clock-start-s` too.
-ENV_CLOCK_START = "NXTFORM_WORLD_CLOCK_START_S"
-
-
-@dataclass(frozen=True)
-class WorldInfo:
-    """What a controller needs to reach a running world (the contents of world.json)."""
-
-    pid: int
-    shm: str
-    bricks: dict[str, str]  # mock brick name (fleet `mock:<name>`) -> pty path
-    control: str  # control socket path
-    names: list[str]
-    fps: float
-    image_size: tuple[int, int]
-    t_start: float
-    t_start_ns: int
-    # Host hands a command to its link -> the brick applies it, with the lease (4 telegrams).
-    command_latency_s: float
-
-    @staticmethod
-    def load(path: str | Path) -> WorldInfo:
-        """Read world.json (or `<dir>/world.json`)."""
-        p = Path(path)
-        if p.is_dir():
-            p = p / WORLD_FILE
-        d = json.loads(p.read_text(encoding="utf-8"))
-        d["image_size"] = tuple(d["image_size"])
-        return WorldInfo(**d)
 
 
 # ------------------------------------------------------------------------------ the world
@@ -101,14 +66,8 @@ class WorldInfo:
 
 @dataclass
 class WorldOptions:
-    fleet: Path
-    robots: int | None
-    seed: int
+    scenario: WorldScenario  # the robots, the arena, their start poses, the seed
     camera: Path
-    arena: Path
-    formations: Path
-    formation: str
-    path: str
     fps: float
     exposure_s: float
     run_dir: Path
@@ -116,51 +75,8 @@ class WorldOptions:
     linger_s: float
     # Lockstep: the controller's tick, from taking a frame to handing over its commands.
     host_delay_s: float = 0.006
-    # A mission file: its arena, path and formation take the place of the three above.
-    mission: Path | None = None
     # The world clock's start (ns); None: the machine's monotonic clock, as nxtform's.
     clock_start_ns: int | None = None
-
-
-def mission_scene(o: WorldOptions) -> tuple[ArenaConfig, ReferencePath, str]:
-    """The arena, path and starting formation: the mission file's when there is one."""
-    from nxtform.commands.fly import _path
-    from nxtform.control.formation import load_formations
-    from nxtform.runtime.mission import load_mission
-
-    if o.mission is not None:
-        m = load_mission(o.mission, load_formations(o.formations))
-        return m.arena, m.path, m.formation
-    arena = load_arena(o.arena)
-    return arena, _path(argparse.Namespace(path=o.path), arena.centre), o.formation
-
-
-def mission_starts(fleet: FleetConfig, o: WorldOptions, bodies: list[RobotBody]) -> np.ndarray:
-    """Where a person puts the robots for the mission: near their slots at mission time 0, off
-    every obstacle, drawn exactly as the `direct` dry run draws them (same seed, same
-    function)."""
-    from nxtform.commands.fly import start_poses
-    from nxtform.control.formation import load_formations, slot_states
-
-    arena, path, formation = mission_scene(o)
-    spec = load_formations(o.formations)[formation]
-    refs0 = slot_states(path.state(0.0), spec.slots_for(len(fleet.robots)))
-    placed = World(bodies, refs0[:, :3], WorldParams(), o.seed)
-    placed.set_obstacles(arena.circles_array(), arena.walls_array())
-    clearance = 2 * max(r.radius_m for r in fleet.robots)
-    return start_poses(refs0, np.random.default_rng(o.seed), clearance + 0.02,
-                       clearance=placed.obstacle_clearance, radius_m=clearance / 2)
-
-
-def load_world_fleet(path: Path, robots: int | None) -> FleetConfig:
-    """The fleet file's robots (the first `robots` of them), as `fly --dry-run` picks them."""
-    from nxtform.commands.fly import _dry_fleet
-
-    if robots is None:
-        from nxtform.config import load_fleet
-
-        return load_fleet(path)
-    return _dry_fleet(argparse.Namespace(fleet=path, robots=robots))
 
 
 class WorldProcess:
@@ -168,17 +84,17 @@ class WorldProcess:
 
     def __init__(self, o: WorldOptions) -> None:
         self.o = o
-        self.fleet = load_world_fleet(o.fleet, o.robots)
+        sc = o.scenario
+        self.fleet = sc.fleet
         bodies = [RobotBody(r.name, r.wheel_radius_m, r.track_m, r.radius_m, r.left_port,
                             r.right_port, r.motor_direction) for r in self.fleet.robots]
         calib = CameraCalibration.load(o.camera)
-        arena, _, _ = mission_scene(o)
-        self.camera = SyntheticCamera(calib, self.fleet, arena, seed=o.seed)
+        arena = sc.arena
+        self.camera = SyntheticCamera(calib, self.fleet, arena, seed=sc.seed)
         self.timing = BtTiming()
-        starts = mission_starts(self.fleet, o, bodies)
         self.clock = WorldClock(o.clock_start_ns)
         t0_ns = self.clock.now_ns()
-        self.world = World(bodies, starts, WorldParams(motor=MotorModel()), o.seed,
+        self.world = World(bodies, sc.start_poses, WorldParams(motor=MotorModel()), sc.seed,
                            ns_to_s(t0_ns))
         self.world.set_obstacles(arena.circles_array(), arena.walls_array())
         self.farm = MockBrickFarm(self.world, self.timing, clock_ns=self.clock.now_ns)
@@ -223,6 +139,7 @@ class WorldProcess:
         return self
 
     def info(self) -> WorldInfo:
+        """world.json: where this world's devices are."""
         bricks = {}
         for r in self.fleet.robots:
             key = r.brick.address if r.brick.kind == "mock" else r.name
@@ -550,151 +467,3 @@ def contact_summary(poses: Sequence[np.ndarray], radius: np.ndarray) -> dict[str
     began = contact[1:] & ~contact[:-1]
     return {"collisions": int(began.sum() + contact[0].sum()),
             "min_pair_distance_m": float(d.min())}
-
-
-# ------------------------------------------------------------------------------ controller's side
-
-
-def world_request(info: WorldInfo, req: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
-    """Send one request to a running world's control socket and return its reply."""
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
-        s.settimeout(timeout_s)
-        s.connect(info.control)
-        s.sendall(json.dumps(req).encode() + b"\n")
-        data = b""
-        while not data.endswith(b"\n"):
-            chunk = s.recv(1 << 20)
-            if not chunk:
-                break
-            data += chunk
-    reply = json.loads(data)
-    if "error" in reply:
-        raise RuntimeError(f"world: {reply['error']}")
-    return reply
-
-
-def spawn_world(args: Sequence[str], run_dir: Path, timeout_s: float = 60.0,
-                linger_s: float = 10.0) -> tuple[subprocess.Popen[bytes], WorldInfo]:
-    """Start `python -m hw_mock ARGS` in its own session (Ctrl-C on the terminal does not reach
-    it; its parent stops it), wait for its world.json; the log goes to run_dir/world.log."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    wfile = run_dir / WORLD_FILE
-    with contextlib.suppress(FileNotFoundError):
-        wfile.unlink()
-    with (run_dir / "world.log").open("wb") as log:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "hw_mock", *args, "--run-dir", str(run_dir),
-             "--parent-pid", str(os.getpid()), "--linger-s", str(linger_s)],
-            stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-    t_end = time.monotonic() + timeout_s
-    try:
-        while time.monotonic() < t_end:
-            if wfile.exists():
-                with contextlib.suppress(ValueError, KeyError, TypeError):
-                    return proc, WorldInfo.load(wfile)
-            if proc.poll() is not None:
-                break
-            time.sleep(0.05)
-    except BaseException:  # Ctrl-C while waiting: the world goes too
-        stop_world(proc)
-        raise
-    stop_world(proc)
-    tail = (run_dir / "world.log").read_text(errors="replace").strip().splitlines()[-5:]
-    raise RuntimeError("the simulated world did not start: " + " | ".join(tail))
-
-
-def stop_world(proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> None:
-    """SIGTERM, wait, then SIGKILL; always reaps."""
-    if proc.poll() is None:
-        with contextlib.suppress(ProcessLookupError):
-            proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout_s)
-
-
-# ------------------------------------------------------------------------------ main
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m hw_mock",
-        description="Run the simulated world (robots, mock bricks on ptys, camera) until "
-                    "Ctrl-C or SIGTERM.")
-    p.add_argument("--fleet", type=Path, default=Path("configs/fleet.yaml"))
-    p.add_argument("--robots", type=int, default=None, help="the first N robots (default all)")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--camera", type=Path, default=Path("calibration/camera.yaml"))
-    p.add_argument("--arena", type=Path, default=Path("configs/arena.yaml"))
-    p.add_argument("--formations", type=Path, default=Path("configs/formations.yaml"))
-    p.add_argument("--formation", default="wedge", help="robots are placed near its slots")
-    p.add_argument("--path", default="circle", help="... at the start of this path")
-    p.add_argument("--mission", type=Path, default=None,
-                   help="a mission file: its arena, path and formation instead of the three above")
-    p.add_argument("--fps", type=float, default=30.0)
-    p.add_argument("--exposure-ms", type=float, default=2.0,
-                   help="short, as for tracking: less blur (docs/vision.md) and less latency")
-    p.add_argument("--run-dir", type=Path, default=None,
-                   help="where world.json goes (default runs/world-<time>)")
-    p.add_argument("--parent-pid", type=int, default=None,
-                   help="end --linger-s seconds after this process is gone")
-    p.add_argument("--linger-s", type=float, default=10.0)
-    p.add_argument("--host-delay-ms", type=float, default=6.0,
-                   help="lockstep: the controller's computing time per tick, as measured on the "
-                        "real-time loop (tracker and control, about 6 ms here)")
-    p.add_argument("--clock-start-s", default=os.environ.get(ENV_CLOCK_START),
-                   help="start the world's clock at this time (seconds) instead of the "
-                        f"machine's monotonic clock, to test long uptimes (or ${ENV_CLOCK_START})")
-    return p
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    a = parser.parse_args(argv)
-    clock_start_ns = None
-    if a.clock_start_s is not None:
-        try:
-            clock_start_ns = parse_s_ns(a.clock_start_s)
-        except ValueError as exc:
-            parser.error(f"--clock-start-s / {ENV_CLOCK_START}: {exc}")
-        if clock_start_ns < 0:
-            parser.error(f"--clock-start-s / {ENV_CLOCK_START}: expected a time >= 0 s, got "
-                         f"{a.clock_start_s!r}")
-    cv2.setNumThreads(1)  # the machine's other core is the controller's (see whole_loop)
-    run_dir = a.run_dir or Path("runs") / time.strftime("world-%Y%m%d-%H%M%S")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    o = WorldOptions(a.fleet, a.robots, a.seed, a.camera, a.arena, a.formations, a.formation,
-                     a.path, a.fps, a.exposure_ms / 1000, run_dir, a.parent_pid, a.linger_s,
-                     a.host_delay_ms / 1000, a.mission, clock_start_ns)
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    wp = WorldProcess(o).start()
-    wfile = run_dir / WORLD_FILE
-    try:
-        info = wp.info()
-        tmp = wfile.with_suffix(".tmp")
-        tmp.write_text(json.dumps(asdict(info), indent=2) + "\n", encoding="utf-8")
-        os.replace(tmp, wfile)
-        for name, path in info.bricks.items():
-            print(f"brick mock:{name}: {path}")
-        print(f"camera: shared memory {info.shm} ({info.image_size[0]}x{info.image_size[1]} "
-              f"at {info.fps:g} fps)\ncontrol: {info.control}\nworld: {wfile.resolve()}\n"
-              f"fly it: NXTFORM_WORLD={wfile.resolve()} nxtform fly --dry-run [--fast]",
-              flush=True)
-        orphan_since: float | None = None
-        while not stop.wait(0.2):
-            if o.parent_pid is not None and os.getppid() != o.parent_pid:
-                orphan_since = orphan_since or time.monotonic()
-                if time.monotonic() - orphan_since > o.linger_s:
-                    print("parent gone: world ends", flush=True)
-                    break
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            wfile.unlink()
-        wp.close()
-    return 0

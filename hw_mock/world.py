@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nxtform.geometry import Array, integrate_unicycle
+from nxtform.geometry import Array, integrate_unicycle, surface_clearance
+from nxtform.nominal import NOMINAL_MOTOR
 
 LEFT, RIGHT = 0, 1
 PORTS = ("A", "B", "C")
@@ -29,9 +30,9 @@ PORTS = ("A", "B", "C")
 class MotorModel:
     """Nominal NXT motor: about 170 rpm unloaded at 9 V, linear in power above a deadband."""
 
-    gain_dps_per_power: float = 11.0
-    deadband_power: float = 8.0
-    lag_s: float = 0.06
+    gain_dps_per_power: float = NOMINAL_MOTOR.gain_dps_per_power
+    deadband_power: float = NOMINAL_MOTOR.deadband_power
+    lag_s: float = NOMINAL_MOTOR.lag_s
     max_power: float = 100.0
     # Per-robot, per-motor spread (standard deviation, as a fraction for gain and lag, in power
     # units for the deadband).
@@ -287,18 +288,7 @@ class World:
 
     def obstacle_clearance(self, xy: Array) -> Array:
         """Distance from each point to the nearest obstacle or wall surface (negative inside)."""
-        best = np.full(len(xy), np.inf)
-        if len(self.obstacles):
-            dc = np.linalg.norm(xy[:, None, :] - self.obstacles[None, :, :2], axis=-1)
-            best = np.minimum(best, (dc - self.obstacles[None, :, 2]).min(axis=1))
-        if len(self.walls):
-            lo, hi = self.walls[None, :, :2], self.walls[None, :, 2:]
-            p = xy[:, None, :]
-            outside = np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=-1)
-            inside = np.minimum(p - lo, hi - p).min(axis=-1)
-            dist = np.where(outside > 0, outside, -inside)
-            best = np.minimum(best, dist.min(axis=1))
-        return best
+        return surface_clearance(xy, self.obstacles, self.walls)
 
     def _record(self) -> None:
         self._hist_t[self._hist_i] = self.t

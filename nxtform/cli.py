@@ -13,13 +13,11 @@ import sys
 from collections.abc import Sequence
 
 from nxtform import __version__, commands
-from nxtform.config import ConfigError
+from nxtform.errors import ConfigError, UsageError
+
+__all__ = ["EXIT_BAD_INPUT", "UsageError", "build_parser", "main"]
 
 EXIT_BAD_INPUT = 2
-
-
-class UsageError(ValueError):
-    """A value the user gave (option, name, file) that cannot be used; the message says why."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -30,6 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"nxtform {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):  # a command's own parts, not a command
+            continue
         module = importlib.import_module(f"nxtform.commands.{info.name}")
         module.register(sub)
     return parser

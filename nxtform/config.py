@@ -17,11 +17,9 @@ from typing import Any, TypeVar
 
 import yaml
 
+from nxtform.errors import ConfigError
+
 T = TypeVar("T")
-
-
-class ConfigError(ValueError):
-    """Bad configuration: the message names the file, the key and what was expected."""
 
 
 _MISSING = object()

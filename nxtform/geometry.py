@@ -57,3 +57,23 @@ def integrate_unicycle(pose: Array, v: ArrayLike, w: ArrayLike, dt: float) -> Ar
     out[..., 1] = pose[..., 1] + ds * (s * sinc + c * cosc)
     out[..., 2] = wrap(th + dth)
     return out
+
+
+def surface_clearance(xy: ArrayLike, circles: ArrayLike, walls: ArrayLike) -> Array:
+    """Distance from each point `(N, 2)` to the nearest surface of circles `(M, 3)` x, y, r and
+    axis-aligned walls `(K, 4)` x_min, y_min, x_max, y_max; negative inside; inf with none."""
+    p_all = np.asarray(xy, dtype=float).reshape(-1, 2)
+    c = np.asarray(circles, dtype=float).reshape(-1, 3)
+    w = np.asarray(walls, dtype=float).reshape(-1, 4)
+    best = np.full(len(p_all), np.inf)
+    if len(c):
+        dc = np.linalg.norm(p_all[:, None, :] - c[None, :, :2], axis=-1)
+        best = np.minimum(best, (dc - c[None, :, 2]).min(axis=1))
+    if len(w):
+        lo, hi = w[None, :, :2], w[None, :, 2:]
+        p = p_all[:, None, :]
+        outside = np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=-1)
+        inside = np.minimum(p - lo, hi - p).min(axis=-1)
+        dist = np.where(outside > 0, outside, -inside)
+        best = np.minimum(best, dist.min(axis=1))
+    return best

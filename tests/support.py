@@ -27,3 +27,20 @@ def finish(proc: subprocess.Popen, timeout_s: float = 20.0) -> tuple[int, str]:
             proc.kill()
             proc.communicate()
     return proc.returncode, err
+
+
+def start_test_world(run_dir, robots: int, seed: int, *, linger_s: float = 5.0,
+                     mission=None, extra_args=()):
+    """A world process for the shipped fleet, arena and formations (`nxtform world`'s way:
+    resolve the scenario, hand the world its scenario.json); returns (process, WorldInfo)."""
+    from pathlib import Path
+
+    from nxtform.scenario.resolve import ScenarioOptions, resolve
+    from nxtform.simlink.world import start_world
+
+    root = Path(__file__).resolve().parents[1]
+    sc = resolve(ScenarioOptions(robots=robots, seed=seed, fleet=root / "configs/fleet.yaml",
+                                 arena=root / "configs/arena.yaml",
+                                 formations=root / "configs/formations.yaml", mission=mission))
+    return start_world(sc, run_dir, root / "calibration/camera.yaml", linger_s=linger_s,
+                       extra_args=extra_args)

@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import finish
+from support import finish, start_test_world
 
 from hw_mock.firmware import BRAKE
-from hw_mock.process import WorldInfo, spawn_world, stop_world, world_request
+from nxtform.simlink.world import WorldInfo, stop_world, world_request
 
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,12 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("world")
-    proc, info = spawn_world(
-        ["--fleet", str(ROOT / "configs/fleet.yaml"), "--robots", "4", "--seed", "1",
-         "--camera", str(ROOT / "calibration/camera.yaml"),
-         "--arena", str(ROOT / "configs/arena.yaml"),
-         "--formations", str(ROOT / "configs/formations.yaml")],
-        run_dir, linger_s=5.0)
+    proc, info = start_test_world(run_dir, robots=4, seed=1)
     try:
         yield info, run_dir / "world.json"
     finally:

@@ -1,7 +1,7 @@
 """Held time is exact: the lockstep stepper's schedule at any start time and frame rate.
 
 The stepper (`hw_mock.lockstep.Stepper`) is driven here the way nxtform drives it on held time
-(`nxtform.runtime.lockstep`): a fixed-rate loop whose waits are advances, and a frame reader
+(`nxtform.simlink.lockstep`): a fixed-rate loop whose waits are advances, and a frame reader
 that, finding no new frame, advances to the `next_publication_ns` the world sent. The world is
 a small one of the test's: the real world clock and grids, bricks whose telegrams go through
 the real Bluetooth channel model, and recorders where the physics and the camera would be.

@@ -21,31 +21,24 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import finish
+from support import finish, start_test_world
 
 from hw_mock.bt_timing import BtTiming
 from hw_mock.clock import WorldClock
-from hw_mock.process import spawn_world, stop_world, world_request
 from nxtform.config import load_fleet
 from nxtform.drive.nxt_link import LinkSet, NxtLink, devfile_connector
-from nxtform.runtime.lockstep import LockstepClock, LockstepFrames, world_clock_offset_ns
+from nxtform.simlink.lockstep import LockstepClock, LockstepFrames, world_clock_offset_ns
+from nxtform.simlink.world import stop_world, world_request
 from nxtform.timebase import NS_PER_S, ns_to_s
 from nxtform.vision.frame_bus import FrameBusReader
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def world_args(robots: int = 2) -> list[str]:
-    return ["--fleet", str(ROOT / "configs/fleet.yaml"), "--robots", str(robots), "--seed", "2",
-            "--camera", str(ROOT / "calibration/camera.yaml"),
-            "--arena", str(ROOT / "configs/arena.yaml"),
-            "--formations", str(ROOT / "configs/formations.yaml")]
-
-
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("world")
-    proc, info = spawn_world(world_args(), run_dir, linger_s=5.0)
+    proc, info = start_test_world(run_dir, robots=2, seed=2)
     try:
         yield info, run_dir / "world.json"
     finally:
@@ -291,7 +284,7 @@ def test_a_mission_on_held_time_is_acted_out_by_the_world_process(tmp_path):
 @pytest.mark.slow
 def test_sigkill_on_held_time_hands_the_world_back_and_the_leases_stop_every_motor(tmp_path):
     run_dir = tmp_path / "world"
-    wproc, info = spawn_world(world_args(4), run_dir, linger_s=5.0)
+    wproc, info = start_test_world(run_dir, robots=4, seed=2)
     out = tmp_path / "run"
     proc = fly(["--formation", "wedge", "--robots", "4", "--duration", "120", "--seed", "2"],
                out, env_world=run_dir / "world.json")

@@ -16,7 +16,7 @@ from nxt.telegram import CODES, Opcode, Telegram
 
 from nxtform.drive.lease import probe_reset_count
 from nxtform.drive.nxt_adapter import LeasedBrick, reset_count_telegram
-from nxtform.drive.nxt_link import LINK_ERRORS, _CountingSock, configure_timeouts
+from nxtform.drive.nxt_link import LINK_ERRORS, CountingSock, configure_timeouts
 
 
 @pytest.fixture
@@ -116,8 +116,8 @@ def test_send_and_recv_happen_under_the_bricks_lock(sock, brick, leased):
 
 
 def test_wrap_socket_puts_the_wrapper_in_the_bricks_path(sock, brick, leased):
-    counter = leased.wrap_socket(_CountingSock)
-    assert isinstance(counter, _CountingSock)
+    counter = leased.wrap_socket(CountingSock)
+    assert isinstance(counter, CountingSock)
     brick.play_tone(440, 100)  # nxt-python's own method goes through the wrapper
     leased.update_reset_count(0, reply=False)
     leased.send_request(Telegram(Opcode.DIRECT_KEEP_ALIVE))
@@ -152,7 +152,7 @@ def test_read_timeout_on_a_devfile_tty_and_stale_bytes_flushed():
         brick = nxt.backend.devfile.DevFileSock(os.ttyname(slave)).connect()
         try:
             leased = LeasedBrick(brick)
-            leased.wrap_socket(_CountingSock)  # the wrapper forwards to the device
+            leased.wrap_socket(CountingSock)  # the wrapper forwards to the device
             os.write(master, b"stale")
             time.sleep(0.05)
             fd = leased.set_read_timeout(0.3)

@@ -18,15 +18,16 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from support import wait_for
+from support import start_test_world, wait_for
 
 from hw_mock.brick import MockBrickFarm, make_world
 from hw_mock.bt_timing import BtTiming
-from hw_mock.process import load_world_fleet, spawn_world, stop_world, world_request
 from hw_mock.world_events import apply_world_event
 from nxtform.config import CircleObstacle, mock_fleet
-from nxtform.runtime.mission import MissionEvent
-from nxtform.runtime.world_events import WorldEventForwarder, event_request
+from nxtform.scenario.mission import MissionEvent
+from nxtform.scenario.wire import read_scenario
+from nxtform.simlink.events import WorldEventForwarder, event_request
+from nxtform.simlink.world import stop_world, world_request
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.frame_bus import FrameBusReader
 from nxtform.vision.tracker import Tracker
@@ -141,16 +142,11 @@ def seen_in_new_frames(reader: FrameBusReader, tracker: Tracker, after: float,
 
 @pytest.mark.slow
 def test_world_process_acts_out_events_seen_only_through_pixels_and_the_link(tmp_path):
-    fleet_file = ROOT / "configs/fleet.yaml"
     camera = ROOT / "calibration/camera.yaml"
-    proc, info = spawn_world(
-        ["--fleet", str(fleet_file), "--robots", "2", "--seed", "1", "--camera", str(camera),
-         "--arena", str(ROOT / "configs/arena.yaml"),
-         "--formations", str(ROOT / "configs/formations.yaml")],
-        tmp_path / "world", linger_s=2.0)
+    proc, info = start_test_world(tmp_path / "world", robots=2, seed=1, linger_s=2.0)
     reader = None
     try:
-        fleet = load_world_fleet(fleet_file, 2)
+        fleet = read_scenario(tmp_path / "world" / "scenario.json").fleet
         r2 = fleet.robots[1]
         pty = info.bricks[r2.brick.address]
         reader = FrameBusReader(info.shm)

@@ -39,6 +39,7 @@ from nxtform.drive.diffdrive import DriveBase, MotorCalibration
 from nxtform.drive.lease import LeaseModel
 from nxtform.drive.nxt_link import Connector, LinkSet, NxtLink, default_connector
 from nxtform.geometry import Array, wrap
+from nxtform.nominal import NOMINAL_MOTOR
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.camera import Frame, FrameSource
 from nxtform.vision.tracker import Tracker, TrackResult
@@ -46,7 +47,7 @@ from nxtform.vision.tracker import Tracker, TrackResult
 STRAIGHT, TURN = "straight", "turn"
 # An upper bound of wheel speed per power unit (deg/s; nominal 11 above a deadband of 8, plus
 # spread), used only to size the room each robot needs: it overestimates on purpose.
-ROOM_DPS_PER_POWER = 13.0
+ROOM_DPS_PER_POWER = NOMINAL_MOTOR.room_dps_per_power
 MARGIN_M = 0.05  # free space kept between footprints and to the arena's edge
 LOST_S = 1.0  # a robot unseen this long stops the sweep: nobody is watching it
 # Turning back to the start headings between levels: gentle timed turns, then a look.

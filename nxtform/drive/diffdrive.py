@@ -19,6 +19,7 @@ import yaml
 
 from nxtform.config import ConfigError, FleetConfig, Section, read_yaml
 from nxtform.geometry import Array
+from nxtform.nominal import NOMINAL_MOTOR
 
 LEFT, RIGHT = 0, 1
 
@@ -98,7 +99,8 @@ class MotorCalibration:
     min_speed_dps: float = 2.0
 
     @staticmethod
-    def nominal(n: int, gain: float = 11.0, deadband: float = 8.0) -> MotorCalibration:
+    def nominal(n: int, gain: float = NOMINAL_MOTOR.gain_dps_per_power,
+                deadband: float = NOMINAL_MOTOR.deadband_power) -> MotorCalibration:
         return MotorCalibration(np.full((n, 2), gain), np.full((n, 2), deadband))
 
     def max_wheel_speed_rad_s(self) -> Array:

@@ -22,6 +22,7 @@ import nxt.error
 from nxt.telegram import CODES
 
 from nxtform.drive.nxt_adapter import LeasedBrick
+from nxtform.nominal import NOMINAL_MOTOR
 
 UNKNOWN_OPCODE = CODES[0xBE]  # the exception instance nxt-python raises for status 0xBE
 
@@ -30,8 +31,8 @@ UNKNOWN_OPCODE = CODES[0xBE]  # the exception instance nxt-python raises for sta
 class LeaseModel:
     """Expected shaft speed from power (nominal NXT motor, ~170 rpm at 100) and lease bounds."""
 
-    dps_per_power: float = 10.0
-    deadband_power: float = 8.0
+    dps_per_power: float = NOMINAL_MOTOR.lease_dps_per_power
+    deadband_power: float = NOMINAL_MOTOR.deadband_power
     min_deg: int = 10
     max_deg: int = 3600
 

@@ -95,7 +95,7 @@ def configure_timeouts(brick: nxt.brick.Brick, read_timeout_s: float) -> int | N
     return LeasedBrick(brick).set_read_timeout(read_timeout_s)
 
 
-class _CountingSock:
+class CountingSock:
     """nxt-python's socket with a count of the telegrams written through it: what a lockstep
     world waits to have read before it moves time on (`NxtLink.telegrams`, `LinkSet.flush`)."""
 
@@ -137,7 +137,7 @@ class _Session:
 
     brick: nxt.brick.Brick
     leased: LeasedBrick  # the same brick, for what nxt-python has no public method for
-    counter: _CountingSock  # the brick's socket, counting telegrams
+    counter: CountingSock  # the brick's socket, counting telegrams
     left: nxt.motor.Motor
     right: nxt.motor.Motor
     fd: int | None
@@ -432,7 +432,7 @@ class NxtLink:
         """On a fresh brick: read timeouts, both motors, the 0x21 probe, the battery."""
         leased = LeasedBrick(brick)
         fd = leased.set_read_timeout(self.reply_timeout_s)
-        counter = leased.wrap_socket(_CountingSock)
+        counter = leased.wrap_socket(CountingSock)
         left = nxt.motor.Motor(brick, self._ports[0])  # sends GETOUTPUTSTATE
         right = nxt.motor.Motor(brick, self._ports[1])
         lease = self.lease_s > 0 and probe_reset_count(leased, self._ports[0].value)

@@ -21,10 +21,10 @@ from nxtform.control.tracking import Controller
 from nxtform.drive.diffdrive import DriveBases, MotorCalibration
 from nxtform.geometry import Array
 from nxtform.runtime.avoidance_stage import AvoidanceStage
-from nxtform.runtime.mission import MissionEvent
 from nxtform.runtime.report import RunRecorder, closest_approach_after
 from nxtform.runtime.supervisor import Supervisor, transition_summary
 from nxtform.runtime.telemetry import TelemetryWriter
+from nxtform.scenario.mission import MissionEvent
 
 
 class PoseReadingLike(Protocol):

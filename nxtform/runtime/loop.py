@@ -3,7 +3,7 @@
 Clocks keep integer nanoseconds (`nxtform.timebase`) and give seconds as a view of them:
 `RealClock` runs on `time.monotonic_ns()` for hardware and real-time dry runs; `SimClock` jumps
 straight to each deadline (and lets a simulated world catch up), for tests and fast dry runs;
-the held world clock of `nxtform.runtime.lockstep` is one too. The loop's grid is integer ns, so
+the held world clock of `nxtform.simlink.lockstep` is one too. The loop's grid is integer ns, so
 on held time its deadlines can be the camera's publications exactly (`period_ns`). The loop
 never bursts to catch up: a tick that overruns its period is counted as a deadline miss and the
 next tick starts on the next free slot of the grid.

@@ -13,7 +13,7 @@ ticking (a tick stuck in something that ought to have had a timeout).
 from __future__ import annotations
 
 import math
-import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -23,6 +23,8 @@ import numpy as np
 
 from nxtform.drive.nxt_link import LinkSet
 from nxtform.geometry import Array
+from nxtform.runtime.lifecycle import RunEndedError
+from nxtform.timebase import ns_to_s, s_to_ns
 from nxtform.vision.camera import FrameSource
 from nxtform.vision.tracker import Tracker, TrackResult
 
@@ -101,6 +103,53 @@ class TrackerPoseSource:
         self.unseen_robot_ticks += int(n - np.count_nonzero(valid))
         return PoseReading(self.last.poses.copy(), self.t_capture, valid)
 
+    def warm(self, now: Callable[[], float]) -> tuple[list[float], list[float]]:
+        """Track a first frame and 8 more (the tracker's first search is of the whole frame);
+        returns each frame's arrival lag after its capture, and its capture time."""
+        if self.prime(5.0) is None:
+            raise RunEndedError("failed: the camera gave no frame within 5 s", device=True)
+        lags, caps = [], []
+        for _ in range(8):
+            frame = self.frames.read(1.0)
+            if frame is None:
+                raise RunEndedError("failed: the camera stopped giving frames while starting",
+                                    device=True)
+            lags.append(now() - frame.t_capture)  # type: ignore[attr-defined]
+            caps.append(frame.t_capture)  # type: ignore[attr-defined]
+            self._use(frame)
+        seen = self.last.seen if self.last is not None else np.zeros(0, bool)
+        if not np.all(seen):
+            missing = [r.name for r, s in zip(self.tracker.fleet.robots, seen, strict=True)
+                       if not s]
+            print(f"nxtform fly: not in view of the camera: {', '.join(missing)} (they stay "
+                  "stopped until seen)", file=sys.stderr)
+        return lags, caps
+
+    def phase_to_camera(self, period_s: float, now: Callable[[], float]) -> tuple[int, float]:
+        """Warm the tracker, measure when frames arrive after their capture time, and pick the
+        loop's start just before the next arrival. Returns (start ns, track ms)."""
+        lags, caps = self.warm(now)
+        cam_period = float(np.median(np.diff(caps))) if len(caps) > 1 else period_s
+        self.camera_period_s = cam_period
+        self.arrival_lag_s = float(np.percentile(lags, 25))
+        # A little before the usual arrival: the tick's read then takes the frame the moment
+        # it is there (its wait is bounded), rather than the frame waiting for the tick.
+        start = caps[-1] + self.arrival_lag_s - 0.001
+        while start < now() + 0.05:
+            start += cam_period
+        return s_to_ns(start), float(np.median(self.track_ms[-8:]))
+
+    def phase_to_publication(self, now: Callable[[], float],
+                             next_publication_ns: Callable[[], int], frame_period_ns: int,
+                             publish_lag_ns: int) -> tuple[int, float]:
+        """On held time: warm the tracker, and start the loop exactly at the next frame's
+        publication, the integer time the world itself publishes it at, so that the loop's
+        own wait (one advance) brings each frame. Returns (start ns, track ms)."""
+        self.warm(now)
+        self.camera_period_s = ns_to_s(frame_period_ns)
+        self.arrival_lag_s = ns_to_s(publish_lag_ns)
+        return next_publication_ns(), float(np.median(self.track_ms[-8:]))
+
     def catch_up(self) -> bool:
         """Take a frame already waiting, if any (after a stall of this process): True if one."""
         frame = self.frames.read(0.0)
@@ -175,45 +224,3 @@ class LoopWatchdog:
                 self.fired = True
                 self.stop_loop()
                 self.links.stop_all()
-
-
-# Priorities of the controller and of the simulated world, on a machine shared with other work:
-# - every thread of both processes at nice -20 (`raise_priority`, called before any thread is
-#   started: Linux applies nice per thread and new threads inherit it). Under CFS/EEVDF such a
-#   thread weighs 87 times a nice 0 one; the links' and the bricks' threads (tty I/O) stay there.
-# - the threads that keep time, and only they, at SCHED_RR 10 (`realtime_thread`, called on the
-#   thread itself): the control loop, the world's camera and physics. They sleep most of each
-#   period (the loop uses under 30 % of a core); the kernel's RT throttling is the backstop.
-# Measured on this 2-core machine, 20-60 s runs: at normal priority or nice -10 (load average
-# 3.5-4.5) 5-18 deadline misses in 20 s and tracker p99 40 ms; loop at SCHED_RR: none. Not
-# SCHED_RR for tty threads: at load average 6 an RT thread's pty round trip took up to 3.4 s
-# (6.7 ms at normal priority), and with every world thread RT all links timed out at once 4-7
-# times a minute. A RT thread also waits for the GIL held by a lower-priority thread of its
-# process (priority inversion): hence nice -20 for those.
-RT_PRIORITY = 10
-NICE = -20
-ENV_NO_PRIORITY = "NXTFORM_NO_PRIORITY"
-
-
-def raise_priority(nice: int = NICE) -> str:
-    """Run the calling thread, and the threads it starts afterwards, at `nice`; returns what
-    was obtained ("nice -20" or "normal"), for the summary."""
-    if os.environ.get(ENV_NO_PRIORITY):
-        return "normal"
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, nice)
-        return f"nice {nice}"
-    except (OSError, AttributeError):
-        return "normal"
-
-
-def realtime_thread(priority: int = RT_PRIORITY) -> str:
-    """SCHED_RR for the calling thread only, when permitted (root or CAP_SYS_NICE); returns
-    "SCHED_RR <priority>", or "" when refused or disabled."""
-    if os.environ.get(ENV_NO_PRIORITY):
-        return ""
-    try:
-        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
-        return f"SCHED_RR {priority}"
-    except (OSError, AttributeError):
-        return ""

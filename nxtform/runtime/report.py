@@ -155,3 +155,36 @@ def plot_trajectories(rec: RunRecorder, path: str | Path, title: str = "") -> No
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def percentile_ms(values: list[float], q: float) -> float | None:
+    """The q-th percentile of durations in seconds, in ms (None when none is finite)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(np.percentile(v, q) * 1e3) if v.size else None
+
+
+# What a run leaves in its folder, in the order a reader wants them named.
+RUN_FILES = ("telemetry.csv", "summary.json", "trajectories.png", "truth.csv",
+             "world_summary.json", "scenario.json", "world.log")
+
+
+def written_files(out: Path) -> list[str]:
+    """The run's files that are there (a run that failed at start has only some of them)."""
+    return [name for name in RUN_FILES if (out / name).exists()]
+
+
+def print_summary(s: dict[str, Any], out: Path) -> None:
+    """The run's two closing lines: its figures, and the files it wrote (those that exist)."""
+    def f(key: str, scale: float = 1.0, unit: str = "") -> str:
+        v = s.get(key)
+        return "n/a" if v is None else f"{v * scale:.2f}{unit}"
+
+    print(
+        f"{s['status']}: formation RMS {f('formation_rms_m', 100, ' cm')}, "
+        f"max {f('formation_max_m', 100, ' cm')}, settled after {f('settle_time_s', 1, ' s')}, "
+        f"collisions {s['collisions']}, min pair distance {f('min_pair_distance_m', 1, ' m')}, "
+        f"loop {f('loop_rate_hz', 1, ' Hz')}, deadline misses {s['deadline_misses']}, "
+        f"tick p99 {f('tick_p99_ms', 1, ' ms')}\n"
+        f"wrote {out}/{', '.join(written_files(out))}"
+    )

@@ -14,7 +14,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from nxtform.cli import UsageError
+from nxtform.errors import UsageError
 from nxtform.geometry import Array
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm")

@@ -13,20 +13,20 @@ instant two ways (`nxtform.timebase`).
 Before the loop and after it the world runs free (connecting the links needs replies in wall
 time); `take()` holds its clock, `release()` hands it back, and the world takes it back by
 itself when this process dies (`hw_mock.lockstep`), so a killed controller's robots are stopped
-by their leases as on a real floor. Protocol in `hw_mock.lockstep`.
+by their leases as on a real floor. Protocol in `hw_mock.lockstep` (the world's side).
 """
 
 from __future__ import annotations
 
-import json
-import socket
 import time
 from typing import Any
 
 import numpy as np
 
 from nxtform.drive.nxt_link import LinkSet
-from nxtform.runtime.mission import MissionEvent
+from nxtform.scenario.mission import MissionEvent
+from nxtform.simlink.client import JsonLinesClient, WorldLinkError
+from nxtform.simlink.events import event_request
 from nxtform.timebase import NS_PER_S, ns_to_s, s_to_ns
 from nxtform.vision.camera import Frame, FrameSource
 
@@ -39,35 +39,19 @@ HANDOVER_S = 2.0
 RELEASE_SETTLE_NS = 50_000_000
 
 
-class LockstepError(RuntimeError):
-    """The world refused a request or did not answer in time."""
-
-
 def world_clock_offset_ns(control_path: str, tries: int = 5) -> int:
     """The world's time minus `time.monotonic_ns()`, in ns (0 for a world that never was in
     lockstep and started on this machine's clock; after lockstep its time runs on from where
     the controller left it): the midpoint of the quickest of a few round trips, good to a
     fraction of a millisecond."""
     best: tuple[int, int] | None = None
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
-        s.settimeout(REPLY_TIMEOUT_S)
-        s.connect(control_path)
-        buf = b""
+    with JsonLinesClient(control_path, REPLY_TIMEOUT_S) as client:
         for _ in range(tries):
             t0 = time.monotonic_ns()
-            s.sendall(b'{"cmd": "clock"}\n')
-            while b"\n" not in buf:
-                chunk = s.recv(4096)
-                if not chunk:
-                    raise LockstepError("the world closed its control connection")
-                buf += chunk
+            reply = client.ask({"cmd": "clock"})
             t1 = time.monotonic_ns()
-            line, buf = buf.split(b"\n", 1)
-            reply = json.loads(line)
-            if "error" in reply:
-                raise LockstepError(f"world: {reply['error']}")
             if reply.get("held"):
-                raise LockstepError("another controller holds the world's clock")
+                raise WorldLinkError("another controller holds the world's clock")
             if best is None or t1 - t0 < best[0]:
                 best = (t1 - t0, int(reply["t_ns"]) - (t0 + t1) // 2)
     assert best is not None
@@ -83,8 +67,7 @@ class LockstepClock:
         self.control_path = control_path
         self.links = links
         self.host_delay_s = host_delay_s
-        self._sock: socket.socket | None = None
-        self._buf = b""
+        self._client: JsonLinesClient | None = None
         self._t_ns = 0
         self._offset_ns = int(offset_ns)  # world time - monotonic while the world runs free
         self._events: list[dict[str, Any]] = []
@@ -102,14 +85,11 @@ class LockstepClock:
 
     @property
     def held(self) -> bool:
-        return self._sock is not None
+        return self._client is not None
 
     def take(self) -> int:
         """Hold the world's clock; returns the world time it stands at (ns)."""
-        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        s.settimeout(REPLY_TIMEOUT_S)
-        s.connect(self.control_path)
-        self._sock, self._buf = s, b""
+        self._client = JsonLinesClient(self.control_path, REPLY_TIMEOUT_S)
         req: dict[str, Any] = {"cmd": "lockstep", "handover_s": HANDOVER_S}
         if self.host_delay_s is not None:
             req["host_delay_ns"] = s_to_ns(self.host_delay_s)
@@ -121,7 +101,7 @@ class LockstepClock:
 
     def release(self) -> None:
         """Let the world's bricks take what the links wrote last, and run the world free."""
-        if self._sock is None:
+        if self._client is None:
             return
         try:
             if self.links is not None:  # the last commands (the brakes) land on held time
@@ -132,23 +112,21 @@ class LockstepClock:
             self._close()
 
     def _close(self) -> None:
-        if self._sock is not None:
-            try:
-                self._sock.close()
-            finally:
-                self._sock = None
+        client, self._client = self._client, None
+        if client is not None:
+            client.close()
 
     # ------------------------------------------------------------------------ the clock
 
     def now_ns(self) -> int:
-        return self._t_ns if self._sock is not None else time.monotonic_ns() + self._offset_ns
+        return self._t_ns if self._client is not None else time.monotonic_ns() + self._offset_ns
 
     def now(self) -> float:
         return ns_to_s(self.now_ns())
 
     def sleep_until_ns(self, t_ns: int) -> None:
         """Flush the links, then step the world to t_ns (no-op for a time already past)."""
-        if self._sock is None:
+        if self._client is None:
             delay = t_ns - self.now_ns()
             if delay > 0:
                 time.sleep(delay / NS_PER_S)
@@ -159,8 +137,6 @@ class LockstepClock:
 
     def post_event(self, ev: MissionEvent) -> None:
         """A mission event for the world, acted out at the start of the next advance."""
-        from nxtform.runtime.world_events import event_request
-
         self._events.append(event_request(ev))
 
     def _advance(self, t_ns: int, expect: dict[str, int]) -> None:
@@ -176,24 +152,15 @@ class LockstepClock:
         self.advances += 1
 
     def _ask(self, req: dict[str, Any]) -> dict[str, Any]:
-        s = self._sock
-        if s is None:
-            raise LockstepError("the world's clock is not held")
+        client = self._client
+        if client is None:
+            raise WorldLinkError("the world's clock is not held")
         try:
-            s.sendall(json.dumps(req).encode() + b"\n")
-            while b"\n" not in self._buf:
-                chunk = s.recv(1 << 16)
-                if not chunk:
-                    raise LockstepError("the world closed the lockstep connection")
-                self._buf += chunk
-        except OSError as exc:
-            self._close()
-            raise LockstepError(f"lockstep {req.get('cmd')}: {exc}") from exc
-        line, self._buf = self._buf.split(b"\n", 1)
-        reply = json.loads(line)
-        if "error" in reply:
-            raise LockstepError(f"world: {reply['error']}")
-        return reply
+            return client.ask(req)
+        except WorldLinkError:
+            if not client.open:
+                self._client = None
+            raise
 
     def stats(self) -> dict[str, Any]:
         a = np.asarray(self.advance_ms) if self.advance_ms else np.zeros(1)

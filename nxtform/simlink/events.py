@@ -16,7 +16,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from nxtform.runtime.mission import MissionEvent
+from nxtform.scenario.mission import MissionEvent
 
 Send = Callable[[dict[str, Any]], dict[str, Any]]
 LogEntry = tuple[float, str, str, Any]  # (mission time, kind, target, reply dict or error text)

@@ -1,0 +1,1 @@
+"""What is flown, resolved once: fleet, arena, path, formations, events, seed, start poses."""
