@@ -30,7 +30,7 @@ from nxtform.drive.diffdrive import DriveBase, MotorCalibration
 from nxtform.geometry import integrate_unicycle
 from nxtform.vision.calibration import CameraCalibration
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FLEET = ROOT / "configs/fleet.yaml"
 ARENA = ROOT / "configs/arena.yaml"
 CAMERA = ROOT / "calibration/camera.yaml"

@@ -32,7 +32,7 @@ from nxtform.simlink.world import stop_world, world_request
 from nxtform.timebase import NS_PER_S, ns_to_s
 from nxtform.vision.frame_bus import FrameBusReader
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

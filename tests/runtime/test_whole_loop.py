@@ -27,7 +27,7 @@ from nxtform.vision.calibration import default_camera
 from nxtform.vision.frame_bus import FrameBusReader, FrameBusWriter
 from nxtform.vision.tracker import Tracker
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.slow

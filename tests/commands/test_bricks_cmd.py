@@ -9,7 +9,7 @@ import pytest
 from nxtform.cli import main
 from nxtform.config import load_fleet
 
-FLEET = Path(__file__).resolve().parents[1] / "configs" / "fleet.yaml"
+FLEET = Path(__file__).resolve().parents[2] / "configs" / "fleet.yaml"
 
 
 def test_dry_run_lists_every_brick_up_with_battery_and_round_trip(capsys):

@@ -27,7 +27,7 @@ from hw_mock.firmware import BRAKE
 from nxtform.simlink.world import WorldInfo, stop_world, world_request
 
 pytestmark = pytest.mark.slow
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

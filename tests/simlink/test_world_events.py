@@ -32,7 +32,7 @@ from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.frame_bus import FrameBusReader
 from nxtform.vision.tracker import Tracker
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PORT_B = 1
 
 
