@@ -5,7 +5,7 @@ time: world process, pixels, tracker, nxt-python, mock bricks on ptys with Bluet
 a user runs it, and prints its timing figures beside their budgets in the same run: the loop's
 period (a tick must end within it) and the latency the control law is tuned for (frame capture
 to command handed to the link, 15 ms). How well the team flies is not measured here but on held
-time (tests/test_lockstep.py), where a busy machine changes nothing.
+time (tests/simlink/test_lockstep.py), where a busy machine changes nothing.
 Last line: JSON `{"bench": "realtime", ...}`.
 """
 

@@ -17,7 +17,7 @@ nxt-python's own style, under the brick's own lock like every public method. Non
 it uses (`Brick._cmd`, `_cmd_noreply`, `_lock`, `_sock`, `DevFileSock._device`,
 `BluetoothSock._sock`) is public API, which is why `pyproject.toml` pins `nxt-python==3.5.1`:
 upgrading means re-reading this module against the new source (and its tests,
-tests/test_nxt_adapter.py, which check the bytes on the socket). All other driver code goes
+tests/drive/test_nxt_adapter.py, which check the bytes on the socket). All other driver code goes
 through this class or nxt-python's public API (`Brick` methods, `nxt.motor.Motor`).
 """
 
