@@ -191,6 +191,10 @@ class NxtLink:
         self._lock = threading.Lock()
         self._slot: _Command | None = None
         self._sending = False
+        # On held time (lockstep) the link writes only in a turn that carries a command, its
+        # heartbeats included, and stays busy until that turn has written all it will: what it
+        # writes is then always counted by the loop's flush before time moves.
+        self.paced_by_commands = False
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_w, False)
         self._closing = threading.Event()
@@ -473,14 +477,15 @@ class NxtLink:
         try:
             if cmd is not None:
                 self._send(s, cmd)
+            now = self.clock_ns()
+            if self._pending is not None and now > self._pending.deadline_ns:
+                raise LinkTimeoutError(
+                    f"no reply to {self._pending.opcode.name} within {self.reply_timeout_s:g} s")
+            beat_here = cmd is not None or not self.paced_by_commands
+            if beat_here and self._pending is None and now >= self._beat_due_at(s, now):
+                self._heartbeat(s, now)
         finally:
             self._sending = False
-        now = self.clock_ns()
-        if self._pending is not None and now > self._pending.deadline_ns:
-            raise LinkTimeoutError(
-                f"no reply to {self._pending.opcode.name} within {self.reply_timeout_s:g} s")
-        if self._pending is None and now >= self._beat_due_at(s, now):
-            self._heartbeat(s, now)
 
     def _beat_due_at(self, s: _Session, now: int) -> int:
         """When to send a heartbeat of its own: later while lease commands can carry it."""
@@ -650,6 +655,12 @@ class LinkSet:
 
     def up_mask(self) -> np.ndarray:
         return np.array([link.up for link in self.links], dtype=bool)
+
+    def pace_by_commands(self, on: bool) -> None:
+        """On held time: every link writes only in turns that carry a command (see
+        `NxtLink.paced_by_commands`), so `flush` counts all it wrote."""
+        for link in self.links:
+            link.paced_by_commands = on
 
     def flush(self, timeout_s: float = 0.5) -> dict[str, int]:
         """Wait (bounded, wall time) until every up link has written what it was handed;

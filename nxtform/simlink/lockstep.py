@@ -94,6 +94,8 @@ class LockstepClock:
         if self.host_delay_s is not None:
             req["host_delay_ns"] = s_to_ns(self.host_delay_s)
         self.grid = self._ask(req)
+        if self.links is not None:  # from now on a link writes only what a tick hands it
+            self.links.pace_by_commands(True)
         self._t_ns = int(self.grid["t_ns"])
         self.next_publication_ns = int(self.grid["next_publication_ns"])
         self.modelled_delay_s = ns_to_s(int(self.grid["host_delay_ns"]))
@@ -109,6 +111,8 @@ class LockstepClock:
             reply = self._ask({"cmd": "release"})
             self._offset_ns = int(reply["t_ns"]) - time.monotonic_ns()
         finally:
+            if self.links is not None:
+                self.links.pace_by_commands(False)
             self._close()
 
     def _close(self) -> None:

@@ -411,3 +411,32 @@ def test_lease_is_extended_between_anchors_and_the_motor_never_coasts(farm, flee
         assert idle_seen == 0
     finally:
         link.close()
+
+
+def test_on_held_time_a_link_writes_only_with_a_command_so_flush_counts_it_all(fleet):
+    """Held time moves while a link thread sleeps; paced by commands, a heartbeat that fell due
+    waits for the next command's turn, and the link is busy until that turn wrote it: the
+    count `flush` returns is all it will write before the world moves on."""
+    held = [10**12]
+    with MockBrickFarm(make_world(fleet), BtTiming.instant()) as farm:
+        links = LinkSet([NxtLink(fleet.robots[0], connect=devfile_connector(farm.path("r1")),
+                                 heartbeat_s=0.1, clock_ns=lambda: held[0])]).start()
+        link = links.links[0]
+        try:
+            assert wait_for(lambda: link.up), link.stats()
+            links.pace_by_commands(True)
+            n0 = links.flush()["r1"]
+            held[0] += 10**9  # a second of held time: heartbeats and a battery read fell due
+            time.sleep(0.3)  # the link thread wakes on its timeouts meanwhile
+            assert link.telegrams == n0, "wrote without a command while paced"
+            links.command(np.array([[20.0, 20.0]]))
+            counted = links.flush()["r1"]
+            assert counted > n0
+            time.sleep(0.3)
+            assert link.telegrams == counted, "wrote after flush had counted"
+            # not paced (real time), the same link writes a heartbeat of its own
+            links.pace_by_commands(False)
+            held[0] += 10**9
+            assert wait_for(lambda: link.telegrams > counted, timeout=2.0)
+        finally:
+            links.close_all()
