@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -43,15 +44,45 @@ class CameraEffects:
 
 @dataclass
 class FrameTruth:
-    """What the camera saw: true marker poses (x, y, theta at mid-exposure) per robot."""
+    """What the camera saw: true marker poses (x, y, theta at mid-exposure) per robot.
+
+    The corners (and `visible`, which needs them) are projected when first read: the world
+    process throws the truth away, so it should not pay for it every frame.
+    """
 
     t: float
     names: list[str]
     marker_ids: Array
     poses: Array  # (N, 3) marker centre x, y and heading theta (top edge direction)
-    visible: Array  # (N,) bool: not occluded and fully inside the image
-    corners_px: Array  # (N, 4, 2) true corners (ArUco order) at mid-exposure
-    occluded: Array = field(default_factory=lambda: np.zeros(0, bool))
+    occluded: Array
+    _corners_of: Callable[[], Array] = field(repr=False, compare=False)
+    _image_size: tuple[int, int] = field(repr=False, compare=False)
+
+    @cached_property
+    def corners_px(self) -> Array:
+        """(N, 4, 2) true corners (ArUco order) at mid-exposure."""
+        return self._corners_of()
+
+    @cached_property
+    def visible(self) -> Array:
+        """(N,) bool: not occluded and fully inside the image."""
+        corners, (w, h) = self.corners_px, self._image_size
+        inside = np.all((corners[..., 0] >= 2) & (corners[..., 0] <= w - 3)
+                        & (corners[..., 1] >= 2) & (corners[..., 1] <= h - 3), axis=1)
+        return inside & ~self.occluded
+
+
+def _marker_corners(calib: CameraCalibration, robots: tuple | list, poses: Array) -> Array:
+    """True pixel corners (N, 4, 2) in ArUco order of each robot's marker at `poses`."""
+    out = np.zeros((len(robots), 4, 2))
+    for i, (rob, pose) in enumerate(zip(robots, poses, strict=True)):
+        s = rob.marker_size_m / 2
+        local = np.array([[-s, s], [s, s], [s, -s], [-s, -s]])
+        c, si = np.cos(pose[2] - np.pi / 2), np.sin(pose[2] - np.pi / 2)
+        world = local @ np.array([[c, si], [-si, c]]) + pose[:2]
+        pts = np.column_stack([world, np.full(4, rob.marker_height_m)])
+        out[i] = calib.project(pts)
+    return out
 
 
 def _normalized_map(calib: CameraCalibration, ss: int) -> Array:
@@ -77,6 +108,22 @@ def _normalized_map(calib: CameraCalibration, ss: int) -> Array:
     top = rows0[:, iu] * (1 - au) + rows0[:, iu + 1] * au
     bottom = rows1[:, iu] * (1 - au) + rows1[:, iu + 1] * au
     return (top * (1 - av) + bottom * av).astype(np.float32)
+
+
+def _sample_sprite(sp: _RobotSprite, tc: Array) -> Array:
+    """cv2.remap of the 2-channel sprite at float texel coords `tc`, bit for bit, but faster.
+
+    OpenCV remaps a 2-channel float image through fixed-point maps (coords in 1/32 texel) on a
+    slow generic path. Converting the maps to that same fixed point once (CV_16SC2) and
+    remapping each channel alone does the same arithmetic on the fast 1-channel path
+    (tests/world/test_render_exact.py checks it against the plain 2-channel remap).
+    """
+    m1, m2 = cv2.convertMaps(tc, None, cv2.CV_16SC2)
+    value = cv2.remap(sp.channels[0], m1, m2, cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    alpha = cv2.remap(sp.channels[1], m1, m2, cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return cv2.merge([value, alpha])
 
 
 def plane_homography(r_plane: Array, t_plane: Array) -> Array:
@@ -129,6 +176,11 @@ class _RobotSprite:
     px_per_m: float  # image scale at the sprite's height, for motion-blur sampling
     hinv: Array  # normalized image coords -> world (X, Y) on the plane z = height
     tex_from_local: Array  # robot-local (mx, my) -> texel (col, row)
+    channels: tuple[Array, Array] = ()  # type: ignore[assignment]  # texture's two planes
+
+    def __post_init__(self) -> None:
+        self.channels = (np.ascontiguousarray(self.texture[..., 0]),
+                         np.ascontiguousarray(self.texture[..., 1]))
 
 
 class SyntheticCamera:
@@ -334,15 +386,7 @@ class SyntheticCamera:
     # ------------------------------------------------------------------ per frame
     def marker_corners(self, poses: Array) -> Array:
         """True pixel corners (N, 4, 2) in ArUco order of each robot's marker at `poses`."""
-        out = np.zeros((len(self.fleet.robots), 4, 2))
-        for i, (rob, pose) in enumerate(zip(self.fleet.robots, poses, strict=True)):
-            s = rob.marker_size_m / 2
-            local = np.array([[-s, s], [s, s], [s, -s], [-s, -s]])
-            c, si = np.cos(pose[2] - np.pi / 2), np.sin(pose[2] - np.pi / 2)
-            world = local @ np.array([[c, si], [-si, c]]) + pose[:2]
-            pts = np.column_stack([world, np.full(4, rob.marker_height_m)])
-            out[i] = self.calib.project(pts)
-        return out
+        return _marker_corners(self.calib, self.fleet.robots, poses)
 
     def render(
         self,
@@ -382,17 +426,15 @@ class SyntheticCamera:
             sl = (slice(oy, oy + self.height), slice(ox, ox + self.width))
             cv2.add(img, pos[sl], dst=img)
             cv2.subtract(img, neg[sl], dst=img)
-        corners = self.marker_corners(poses)
-        inside = np.all((corners[..., 0] >= 2) & (corners[..., 0] <= self.width - 3)
-                        & (corners[..., 1] >= 2) & (corners[..., 1] <= self.height - 3), axis=1)
+        calib, robots, at = self.calib, self.fleet.robots, poses.copy()
         truth = FrameTruth(
             t=t,
             names=self.fleet.names(),
             marker_ids=np.array([r.marker_id for r in self.fleet.robots]),
             poses=np.column_stack([poses[:, :2], wrap(poses[:, 2])]),
-            visible=inside & ~occluded,
-            corners_px=corners,
             occluded=occluded,
+            _corners_of=lambda: _marker_corners(calib, robots, at),
+            _image_size=(self.width, self.height),
         )
         return img, truth
 
@@ -435,8 +477,7 @@ class SyntheticCamera:
                               [-sa, ca, sa * p[0] - ca * p[1]],
                               [0.0, 0.0, 1.0]])
             tc = cv2.perspectiveTransform(nm, sp.tex_from_local @ local @ sp.hinv)
-            smp = cv2.remap(sp.texture, tc, None, cv2.INTER_LINEAR,
-                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            smp = _sample_sprite(sp, tc)
             acc = smp if acc is None else cv2.add(acc, smp)
         if len(sub) > 1:
             acc *= 1.0 / len(sub)

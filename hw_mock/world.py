@@ -14,6 +14,7 @@ the camera reads poses. Shaft angles are in degrees as the NXT encoder counts th
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass, field
 
@@ -24,6 +25,10 @@ from nxtform.nominal import NOMINAL_MOTOR
 
 LEFT, RIGHT = 0, 1
 PORTS = ("A", "B", "C")
+# Up to this many robots the physics runs as a scalar Python loop, above it in numpy: the
+# crossover measured by tools/bench_world.py (CPU ms per 33-substep tick, scalar vs numpy:
+# 4 robots 0.31 vs 1.92, 16: 1.26 vs 2.07, 24: 2.06 vs 2.23, 32: 2.87 vs 2.36).
+SCALAR_MAX_ROBOTS = 24
 
 
 @dataclass(frozen=True)
@@ -88,8 +93,13 @@ class World:
         params: WorldParams | None = None,
         seed: int = 0,
         t0: float = 0.0,
+        physics: str = "auto",
     ) -> None:
         self.params = params or WorldParams()
+        # "auto": scalar for up to SCALAR_MAX_ROBOTS robots, else numpy; "scalar" / "numpy"
+        # force one path (the two are bit-identical; tests compare them). Speed noise always
+        # takes the numpy path (it draws from the generator every substep).
+        self.physics = physics
         self.bodies = list(bodies)
         n = len(self.bodies)
         start = np.asarray(start_poses, dtype=float).reshape(n, 3)
@@ -225,32 +235,55 @@ class World:
         with self.lock:
             dt = self.params.substep_s
             steps = int(np.floor((t - self.t) / dt + 1e-9))
-            for _ in range(max(0, steps)):
-                self._substep(dt)
+            if steps <= 0:
+                return
+            if self._use_scalar():
+                self._advance_scalar(steps, dt)
+            else:
+                for _ in range(steps):
+                    self._substep(dt)
+
+    def _use_scalar(self) -> bool:
+        """The scalar path for a handful of robots (numpy's fixed cost dominates there); numpy
+        for many robots and whenever speed noise draws from the generator every substep."""
+        if self.params.speed_noise > 0.0:  # the scalar path has no noise: always numpy
+            return False
+        if self.physics != "auto":
+            return self.physics == "scalar"
+        return self.n <= SCALAR_MAX_ROBOTS and _SCALAR_MATH_MATCHES_NUMPY
+
+    # ---------------------------------------------------------------- physics, two paths
+    #
+    # The same substep written twice: `_substep` (numpy, all robots at once) and
+    # `_advance_scalar` (plain Python floats, robot by robot). They MUST stay bit-identical:
+    # the same float64 operations in the same order, numbered (1)-(8) in both. Change one, change
+    # the other; tests/world/test_physics_paths.py flies both and compares every bit.
+    # (math.sin/cos equal numpy's here, checked at import; np.exp does not equal math.exp, so
+    # the lag decay is computed with np.exp in both.)
 
     def _substep(self, dt: float) -> None:
         h = self.hidden
-        p = self.power * self.enabled[:, None]
-        excess = np.maximum(np.abs(p) - h.deadband_power, 0.0)
+        p = self.power * self.enabled[:, None]  # (1) power of a switched-off brick is 0
+        excess = np.maximum(np.abs(p) - h.deadband_power, 0.0)  # (2) deadband
         target = np.sign(p) * excess * h.gain_dps_per_power
         decay = np.exp(-dt / h.lag_s)
         old = self.shaft_dps
-        new = target + (old - target) * decay
+        new = target + (old - target) * decay  # (3) first-order lag
         # Exact integral of the first-order response over the substep.
         moved = target * dt + (old - target) * h.lag_s * (1.0 - decay)
         self.shaft_dps = new
         self.shaft_deg = self.shaft_deg + moved
-        self._apply_tacho_limits()
+        self._apply_tacho_limits()  # (4)
         noise = None
         if self.params.speed_noise > 0.0:
             noise = 1.0 + self.params.speed_noise * self.rng.standard_normal(self.power.shape)
-        v, w = self._body_velocity(noise)
-        self.pose = integrate_unicycle(self.pose, v, w, dt)
+        v, w = self._body_velocity(noise)  # (5)
+        self.pose = integrate_unicycle(self.pose, v, w, dt)  # (6)
         self._substeps += 1
         self.t = self._t0 + self._substeps * dt
-        self._record()
+        self._record()  # (7)
         if self.t >= self._next_contact_check - 1e-12:
-            self._check_contacts()
+            self._check_contacts()  # (8)
             self._next_contact_check = self.t + self.params.contact_check_s
 
     def _apply_tacho_limits(self) -> None:
@@ -286,6 +319,85 @@ class World:
             self.obstacle_collisions += int((touching & ~self._in_obstacle).sum())
             self._in_obstacle = touching
 
+    def _advance_scalar(self, steps: int, dt: float) -> None:
+        """`steps` substeps of `_substep`, robot by robot in Python floats (bit-identical)."""
+        h = self.hidden
+        n = self.n
+        db, gain = h.deadband_power.tolist(), h.gain_dps_per_power.tolist()
+        lag = h.lag_s.tolist()
+        decay = np.exp(-dt / h.lag_s).tolist()  # the same np.exp as (3)
+        slip1 = (1.0 - h.slip_fraction).tolist()
+        direction, wr = self.direction.tolist(), self.wheel_radius.tolist()
+        track, en = self.track.tolist(), self.enabled.tolist()
+        power, dps, deg = self.power.tolist(), self.shaft_dps.tolist(), self.shaft_deg.tolist()
+        stop, stopped = self.stop_at_deg.tolist(), self.stopped_by_limit.tolist()
+        pose = self.pose.tolist()
+        hist_t, hist_pose, nh = self._hist_t, self._hist_pose, len(self._hist_t)
+        contact_s, substeps, t0 = self.params.contact_check_s, self._substeps, self._t0
+        tt = self.t
+        for _ in range(steps):
+            for i in range(n):
+                pw, di, si, sti = power[i], dps[i], deg[i], stop[i]
+                for m in (0, 1):
+                    p = pw[m] * en[i]  # (1)
+                    ex = abs(p) - db[i][m]  # (2)
+                    if not ex > 0.0:
+                        ex = 0.0
+                    target = ((p > 0.0) - (p < 0.0)) * ex * gain[i][m]
+                    old, dcy = di[m], decay[i][m]
+                    di[m] = target + (old - target) * dcy  # (3)
+                    si[m] = si[m] + (target * dt + (old - target) * lag[i][m] * (1.0 - dcy))
+                    s = sti[m]  # (4) a tacho target (NaN: none) reached coasts the motor
+                    if s == s and ((si[m] >= s) if pw[m] >= 0 else (si[m] <= s)):
+                        pw[m], sti[m], stopped[i][m] = 0.0, math.nan, True
+                # (5) as _body_velocity, (6) as integrate_unicycle
+                gl = di[LEFT] * _DEG2RAD * direction[i] * wr[i] * slip1[i][LEFT]
+                gr = di[RIGHT] * _DEG2RAD * direction[i] * wr[i] * slip1[i][RIGHT]
+                pose[i] = _unicycle(pose[i], 0.5 * (gl + gr), (gr - gl) / track[i], dt)
+            substeps += 1
+            tt = t0 + substeps * dt
+            hi = self._hist_i  # (7)
+            hist_t[hi] = tt
+            hist_pose[hi] = pose
+            self._hist_i = (hi + 1) % nh
+            if tt >= self._next_contact_check - 1e-12:
+                self._check_contacts_scalar(pose)  # (8)
+                self._next_contact_check = tt + contact_s
+        self._substeps, self.t = substeps, tt
+        self.pose = np.array(pose, dtype=float)
+        self.power[:], self.shaft_dps[:], self.shaft_deg[:] = power, dps, deg
+        self.stop_at_deg[:], self.stopped_by_limit[:] = stop, stopped
+
+    def _check_contacts_scalar(self, pose: list[list[float]]) -> None:
+        """`_check_contacts` on Python floats: pairs by sqrt(dx*dx + dy*dy) as linalg.norm."""
+        n = len(pose)
+        rad = self.radius.tolist()
+        if n > 1:
+            best = math.inf
+            inc = self._in_contact
+            for i in range(n):
+                xi, yi, ri = pose[i][0], pose[i][1], rad[i]
+                for j in range(i + 1, n):
+                    dx, dy = xi - pose[j][0], yi - pose[j][1]
+                    d = math.sqrt(dx * dx + dy * dy)
+                    if d < best:
+                        best = d
+                    c = d < ri + rad[j]
+                    if c and not inc[i, j]:
+                        self.collisions += 1
+                    inc[i, j] = inc[j, i] = c
+            self.min_pair_distance = min(self.min_pair_distance, best)
+        if len(self.obstacles) or len(self.walls):
+            circles, walls = self.obstacles.tolist(), self.walls.tolist()
+            inob = self._in_obstacle
+            for i in range(n):
+                c = _clearance(pose[i][0], pose[i][1], circles, walls) - rad[i]
+                self.min_obstacle_clearance = min(self.min_obstacle_clearance, c)
+                touching = c < 0.0
+                if touching and not inob[i]:
+                    self.obstacle_collisions += 1
+                inob[i] = touching
+
     def obstacle_clearance(self, xy: Array) -> Array:
         """Distance from each point to the nearest obstacle or wall surface (negative inside)."""
         return surface_clearance(xy, self.obstacles, self.walls)
@@ -295,3 +407,47 @@ class World:
         self._hist_pose[self._hist_i] = self.pose
         self._hist_i = (self._hist_i + 1) % len(self._hist_t)
 
+
+
+_DEG2RAD = math.pi / 180.0  # np.deg2rad multiplies by this constant
+_PI, _TWO_PI = math.pi, 2.0 * math.pi
+
+
+def _unicycle(pose: list[float], v: float, w: float, dt: float) -> list[float]:
+    """integrate_unicycle (nxtform.geometry) for one pose in Python floats, bit-identical."""
+    x, y, th = pose
+    dth = w * dt
+    if abs(dth) < 1e-9:
+        sinc, cosc = 1.0 - dth * dth / 6.0, dth / 2.0  # numpy's dth**2 is dth*dth
+    else:
+        sinc, cosc = math.sin(dth) / dth, (1.0 - math.cos(dth)) / dth
+    ds = v * dt
+    c, s = math.cos(th), math.sin(th)
+    return [x + ds * (c * sinc - s * cosc), y + ds * (s * sinc + c * cosc),
+            (th + dth + _PI) % _TWO_PI - _PI]
+
+
+def _clearance(x: float, y: float, circles: list[list[float]], walls: list[list[float]]
+               ) -> float:
+    """surface_clearance (nxtform.geometry) for one point in Python floats, bit-identical."""
+    best = math.inf
+    for cx, cy, r in circles:
+        dx, dy = x - cx, y - cy
+        best = min(best, math.sqrt(dx * dx + dy * dy) - r)
+    for x0, y0, x1, y1 in walls:
+        ox, oy = max(x0 - x, x - x1, 0.0), max(y0 - y, y - y1, 0.0)
+        outside = math.sqrt(ox * ox + oy * oy)
+        best = min(best, outside if outside > 0 else -min(x - x0, x1 - x, y - y0, y1 - y))
+    return best
+
+
+def _scalar_math_matches_numpy() -> bool:
+    """math.sin/cos give numpy's bits on this machine (numpy may use other SIMD kernels)."""
+    x = np.random.default_rng(0).uniform(-4.0, 4.0, 4096)
+    x = np.concatenate([x, x * 1e-3, x * 1e-8])
+    xs = x.tolist()
+    return (np.sin(x).tolist() == [math.sin(a) for a in xs]
+            and np.cos(x).tolist() == [math.cos(a) for a in xs])
+
+
+_SCALAR_MATH_MATCHES_NUMPY = _scalar_math_matches_numpy()

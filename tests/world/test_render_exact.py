@@ -1,0 +1,88 @@
+"""The synthetic camera's fast paths draw exactly what the straightforward code draws.
+
+The reference is computed here, not stored: the sprite sampled by one plain 2-channel
+cv2.remap on the float texel coordinates, and the ground truth's corners projected eagerly.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from hw_mock import camera as camera_mod
+from hw_mock.camera import CameraEffects, SyntheticCamera, accuracy_camera, mixed_fleet
+from nxtform.config import load_arena
+
+ARENA = load_arena("configs/arena.yaml")
+
+
+def _plain_remap(sp: camera_mod._RobotSprite, tc: np.ndarray) -> np.ndarray:
+    """The computation _sample_sprite replaces."""
+    return cv2.remap(sp.texture, tc, None, cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def _cases(n: int, count: int) -> list[tuple]:
+    """Poses over the view (some half out of it), speeds from still to blurred, exposures."""
+    rng = np.random.default_rng(11)
+    out = []
+    for k in range(count):
+        poses = np.column_stack([rng.uniform(0.5, 3.5, n), rng.uniform(0.6, 2.4, n),
+                                 rng.uniform(-4, 4, n)])
+        if k % 7 == 0:
+            poses[0, :2] = [0.62, 0.75]  # at the image edge: a clipped patch
+        speed = [0.0, 0.05, 0.3, 1.5][k % 4]
+        vel = np.column_stack([rng.uniform(-speed, speed, n), rng.uniform(-3, 3, n) * speed])
+        exposure = [0.002, 0.004, 0.016][k % 3]
+        visible = rng.random(n) > 0.15
+        out.append((poses, 0.1 * k, vel, exposure, visible))
+    return out
+
+
+@pytest.fixture(scope="module")
+def cam() -> SyntheticCamera:
+    return SyntheticCamera(accuracy_camera(), mixed_fleet(5), ARENA,
+                           CameraEffects(occlusion_prob=0.1), seed=3)
+
+
+def _render_all(cam: SyntheticCamera, cases: list[tuple]) -> list[tuple]:
+    cam.rng = np.random.default_rng(5)
+    return [cam.render(p, t, v, exposure_s=e, visible=vis) for p, t, v, e, vis in cases]
+
+
+def test_frames_are_byte_identical_to_the_plain_remap(cam: SyntheticCamera,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    cases = _cases(5, 60)
+    fast = _render_all(cam, cases)
+    monkeypatch.setattr(camera_mod, "_sample_sprite", _plain_remap)
+    plain = _render_all(cam, cases)
+    drawn = 0
+    for (a, _), (b, _) in zip(fast, plain, strict=True):
+        assert a.dtype == b.dtype == np.uint8 and a.tobytes() == b.tobytes()
+        drawn += int((a != cam._background_u8).any())
+    assert drawn == len(cases)
+
+
+def test_sampling_alone_is_bit_identical(cam: SyntheticCamera) -> None:
+    rng = np.random.default_rng(2)
+    for sp in cam._sprites:
+        side = sp.texture.shape[0]
+        # Coordinates over and around the sprite, with fractions of every 1/32 texel step.
+        tc = rng.uniform(-3, side + 3, (97, 131, 2)).astype(np.float32)
+        tc[:4] = np.round(tc[:4] * 32) / 32 + 1 / 64
+        a, b = camera_mod._sample_sprite(sp, tc), _plain_remap(sp, tc)
+        assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def test_lazy_truth_equals_the_eager_truth(cam: SyntheticCamera) -> None:
+    cases = _cases(5, 20)
+    for (poses, t, _, _, vis), (_, truth) in zip(cases, _render_all(cam, cases), strict=True):
+        corners = cam.marker_corners(poses)
+        w, h = cam.width, cam.height
+        inside = np.all((corners[..., 0] >= 2) & (corners[..., 0] <= w - 3)
+                        & (corners[..., 1] >= 2) & (corners[..., 1] <= h - 3), axis=1)
+        poses[:] = 0.0  # the truth keeps its own copy of the poses
+        assert truth.t == t and truth.corners_px.tobytes() == corners.tobytes()
+        assert np.array_equal(truth.visible, inside & ~truth.occluded)
+        assert truth.occluded[~vis].all()
