@@ -7,21 +7,11 @@ world at once: a stand-in for the links. Both are replaced in the whole-loop dry
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from hw_mock.world import World
 from nxtform.geometry import Array, wrap
-
-
-@dataclass
-class PoseReading:
-    """Poses `(N, 3)` captured at `t_capture`; `valid` marks robots that were seen."""
-
-    poses: Array
-    t_capture: float
-    valid: Array
+from nxtform.reading import PoseReading
 
 
 class TruthSensor:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -12,6 +14,12 @@ def wrap(angle: ArrayLike) -> Array:
     """Wrap angles to [-pi, pi)."""
     a = np.asarray(angle, dtype=float)
     return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def wrap_angle(angle: float) -> float:
+    """One angle wrapped to (-pi, pi], without numpy's per-call cost (the path's state is
+    computed one target at a time); `wrap` is the array form."""
+    return math.atan2(math.sin(angle), math.cos(angle))
 
 
 def rotation(theta: float) -> Array:

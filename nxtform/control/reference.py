@@ -16,6 +16,7 @@ from typing import Protocol
 import numpy as np
 
 from nxtform.config import ConfigError, Section, read_yaml
+from nxtform.geometry import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,7 @@ class CirclePath:
         return TargetState(
             self.centre[0] + self.radius * math.cos(a),
             self.centre[1] + self.radius * math.sin(a),
-            math.atan2(math.sin(theta), math.cos(theta)),
+            wrap_angle(theta),
             self.speed,
             w,
         )
@@ -180,7 +181,7 @@ class WaypointPath:
             if l1 < 1e-9 or l2 < 1e-9:
                 raise ValueError(f"waypoints {i - 1}..{i + 1} repeat a point")
             h1, h2 = math.atan2(d1[1], d1[0]), math.atan2(d2[1], d2[0])
-            turn = math.atan2(math.sin(h2 - h1), math.cos(h2 - h1))
+            turn = wrap_angle(h2 - h1)
             cut = r * math.tan(abs(turn) / 2)
             if cut > min(l1, l2) / 2 + 1e-9:
                 raise ValueError(
@@ -226,7 +227,7 @@ class WaypointPath:
             x = seg.x + (math.sin(th) - math.sin(seg.theta)) / k
             y = seg.y - (math.cos(th) - math.cos(seg.theta)) / k
         v = self.speed if moving else 0.0
-        return TargetState(float(x), float(y), math.atan2(math.sin(th), math.cos(th)), v, k * v)
+        return TargetState(float(x), float(y), wrap_angle(th), v, k * v)
 
 
 PATH_KINDS = ("circle", "line", "figure8")

@@ -17,25 +17,16 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
 from nxtform.drive.nxt_link import LinkSet
 from nxtform.geometry import Array
+from nxtform.reading import PoseReading
 from nxtform.runtime.lifecycle import RunEndedError
 from nxtform.timebase import ns_to_s, s_to_ns
 from nxtform.vision.camera import FrameSource
 from nxtform.vision.tracker import Tracker, TrackResult
-
-
-@dataclass
-class PoseReading:
-    """Poses `(N, 3)` as measured at `t_capture`; `valid` marks robots seen recently enough."""
-
-    poses: Array
-    t_capture: float
-    valid: Array
 
 
 class TrackerPoseSource:
