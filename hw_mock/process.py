@@ -9,11 +9,12 @@ scenario and starts it) runs, until SIGINT/SIGTERM:
   (`nxtform.vision.frame_bus`), frame k stamped with the world's clock (`hw_mock.clock`, integer
   ns) at mid-exposure on the grid t0 + k / fps (`hw_mock.schedule`) and published once its
   exposure has ended and it is drawn (about 1 + 3 to 6 ms after that time);
-- a control socket for what a lab has but the robots' controller does not: ground truth, motor
-  states as the bricks applied them, faults (camera off), mission events acted out (a robot lost
-  or back, an obstacle put down: `hw_mock.world_events`), and lockstep: a controller on simulated
-  time (`nxtform fly --dry-run --fast`) holds the world's clock and moves it tick by tick
-  (`hw_mock.lockstep`; the world runs free again when that controller goes).
+- a control socket (`hw_mock.control_server`) for what a lab has but the robots' controller
+  does not: ground truth, motor states as the bricks applied them, faults (camera off), mission
+  events acted out (a robot lost or back, an obstacle put down: `hw_mock.world_events`), and
+  lockstep: a controller on simulated time (`nxtform fly --dry-run --fast`) holds the world's
+  clock and moves it tick by tick (`hw_mock.lockstep`; the world runs free again when that
+  controller goes).
 
 nxtform reaches the world only as it would reach hardware: the bricks through nxt-python on the
 pty paths, the camera through the frame ring. Everything it needs to find them is written to
@@ -25,16 +26,12 @@ hand it runs until told to stop.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import socket
-import tempfile
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -45,9 +42,11 @@ from hw_mock.brick import MockBrickFarm, MockBrickServer
 from hw_mock.bt_timing import BtTiming
 from hw_mock.camera import SyntheticCamera
 from hw_mock.clock import WorldClock
+from hw_mock.control_server import ControlServer
 from hw_mock.firmware import SETOUTPUTSTATE
-from hw_mock.lockstep import RENDER_MODEL_NS, Stepper
+from hw_mock.lockstep import RENDER_MODEL_NS
 from hw_mock.schedule import Grid
+from hw_mock.truth import contact_summary
 from hw_mock.world import PORTS, MotorModel, RobotBody, World, WorldParams
 from hw_mock.world_events import apply_world_event
 from nxtform.rt import raise_priority, realtime_thread
@@ -108,7 +107,6 @@ class WorldProcess:
         self.truth_grid = Grid(t0_ns, period_ns(TRUTH_HZ))
         self.next_truth = 0
         self.host_delay_s = o.host_delay_s
-        self._lockstep_busy = threading.Lock()
         w, h = calib.image_size
         self.bus = FrameBusWriter(w, h, 1, slots=4)
         self.camera_on = threading.Event()
@@ -120,22 +118,18 @@ class WorldProcess:
         self.publish_ms: deque[float] = deque(maxlen=300)  # capture time -> frame on the bus
         self._truth: deque[tuple[int, np.ndarray]] = deque(maxlen=int(TRUTH_HZ * TRUTH_KEEP_S))
         self._stop = threading.Event()
-        self._ctl_dir = tempfile.mkdtemp(prefix="nxw-")
-        self.control_path = os.path.join(self._ctl_dir, "ctl.sock")
-        self._server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self._server.bind(self.control_path)
-        self._server.listen(16)
-        self._server.settimeout(0.2)
+        self.control = ControlServer(self, self._stop)
+        self.control_path = self.control.path
         self._threads: list[threading.Thread] = []
         self.scheduling = raise_priority()  # before the threads start: they inherit it
 
     def start(self) -> WorldProcess:
         self.farm.start()
-        for name, fn in (("physics", self._physics), ("camera", self._camera),
-                         ("control", self._control)):
+        for name, fn in (("physics", self._physics), ("camera", self._camera)):
             th = threading.Thread(target=fn, name=name, daemon=True)
             th.start()
             self._threads.append(th)
+        self.control.start()
         return self
 
     def info(self) -> WorldInfo:
@@ -158,14 +152,9 @@ class WorldProcess:
         self._stop.set()
         for th in self._threads:
             th.join(2.0)
+        self.control.close()
         self.farm.close()
         self.bus.close()
-        with contextlib.suppress(OSError):
-            self._server.close()
-        with contextlib.suppress(OSError):
-            os.unlink(self.control_path)
-        with contextlib.suppress(OSError):
-            os.rmdir(self._ctl_dir)
 
     # -------------------------------------------------------------------- threads
 
@@ -253,113 +242,6 @@ class WorldProcess:
         self.render_ms.append((time.perf_counter() - w0) * 1e3)
         self.publish_ms.append((self.clock.now_ns() - t_k_ns) / 1e6)
 
-    def _control(self) -> None:
-        """Accept connections; each is served on a thread of its own (a lockstep session
-        stays open for a whole run while one-off requests come and go)."""
-        while not self._stop.is_set():
-            try:
-                conn, _ = self._server.accept()
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            threading.Thread(target=self._serve_connection, args=(conn,), name="control-conn",
-                             daemon=True).start()
-
-    def _serve_connection(self, conn: socket.socket) -> None:
-        """JSON requests, one a line, each answered with one JSON line; errors are replied,
-        never raised (a bad request must not end the world)."""
-        lines = _Lines(conn)
-        with conn:
-            conn.settimeout(2.0)
-            while not self._stop.is_set():
-                try:
-                    line = lines.next()
-                except OSError:
-                    return
-                if line is None:
-                    return
-                try:
-                    req = json.loads(line or b"{}")
-                    if req.get("cmd") == "lockstep":
-                        self._lockstep_session(conn, lines, req)
-                        return
-                    reply = self.handle(req)
-                except Exception as exc:
-                    reply = {"error": f"{type(exc).__name__}: {exc}"}
-                try:
-                    conn.sendall(json.dumps(reply).encode() + b"\n")
-                except OSError:
-                    return
-
-    def _lockstep_session(self, conn: socket.socket, lines: _Lines, req: dict[str, Any]
-                          ) -> None:
-        """Serve one controller holding the clock until it releases it, goes, or falls silent
-        for `handover_s` (then the world runs free and the bricks' leases take over)."""
-        if not self._lockstep_busy.acquire(blocking=False):
-            conn.sendall(b'{"error": "another controller holds the clock"}\n')
-            return
-        handover_s = float(req.get("handover_s", 2.0))
-        stepper = Stepper(self, int(req.get("host_delay_ns", s_to_ns(self.host_delay_s))))
-        why = "released"
-        try:
-            conn.sendall(json.dumps(stepper.begin()).encode() + b"\n")
-            conn.settimeout(handover_s)
-            while not self._stop.is_set():
-                try:
-                    line = lines.next()
-                except TimeoutError:
-                    why = f"controller silent for {handover_s:g} s"
-                    break
-                except OSError as exc:
-                    why = f"connection lost ({exc})"
-                    break
-                if line is None:
-                    why = "controller gone"
-                    break
-                try:
-                    r = json.loads(line)
-                    cmd = r.get("cmd")
-                    if cmd == "advance":
-                        reply = stepper.advance(int(r["to_ns"]), dict(r.get("expect", {})),
-                                                list(r.get("events", [])))
-                    elif cmd == "release":
-                        conn.sendall(json.dumps({"t_ns": stepper.end()}).encode() + b"\n")
-                        return
-                    else:
-                        reply = self.handle(r)
-                except Exception as exc:
-                    reply = {"error": f"{type(exc).__name__}: {exc}"}
-                conn.sendall(json.dumps(reply).encode() + b"\n")
-        except OSError as exc:
-            why = f"connection lost ({exc})"
-        finally:
-            if self.clock.held:
-                t = ns_to_s(stepper.end())
-                print(f"lockstep ended at world time {t:.3f}: {why}; the world runs free",
-                      flush=True)
-            self._lockstep_busy.release()
-
-    # -------------------------------------------------------------------- requests
-
-    def handle(self, req: dict[str, Any]) -> dict[str, Any]:
-        cmd = req.get("cmd")
-        if cmd == "status":
-            return self.status()
-        if cmd == "clock":
-            return {"t_ns": self.clock.now_ns(), "held": self.clock.held}
-        if cmd == "camera":
-            if req.get("on", True):
-                self.camera_on.set()
-            else:
-                self.camera_on.clear()
-            return {"camera_on": self.camera_on.is_set()}
-        if cmd == "event":
-            return self.act(req)
-        if cmd == "truth":
-            return self.truth(int(req["t_from_ns"]), int(req["t_to_ns"]), req.get("out"))
-        return {"error": f"unknown request {cmd!r}"}
-
     def status(self) -> dict[str, Any]:
         """Motor states now (after bringing the world to now) and the bricks' last commands."""
         now_ns = self.clock.now_ns()
@@ -420,24 +302,6 @@ class WorldProcess:
         return summary
 
 
-class _Lines:
-    """Newline-delimited messages from a socket (bytes kept between calls)."""
-
-    def __init__(self, conn: socket.socket) -> None:
-        self.conn = conn
-        self.buf = b""
-
-    def next(self) -> bytes | None:
-        """The next line without its newline, None at end of stream; socket timeouts raise."""
-        while b"\n" not in self.buf:
-            chunk = self.conn.recv(1 << 16)
-            if not chunk:
-                return None
-            self.buf += chunk
-        line, self.buf = self.buf.split(b"\n", 1)
-        return line
-
-
 def _last_settings(server: MockBrickServer) -> dict[str, Any]:
     """The last SETOUTPUTSTATE applied on each port (newest first, without copying the log)."""
     ports: dict[str, Any] = {}
@@ -453,17 +317,3 @@ def _last_settings(server: MockBrickServer) -> dict[str, Any]:
     return ports
 
 
-def contact_summary(poses: Sequence[np.ndarray], radius: np.ndarray) -> dict[str, Any]:
-    """Robot-robot contacts begun (pairs closer than the sum of their radii) and the smallest
-    centre distance over a sequence of pose samples."""
-    n = len(radius)
-    if n < 2 or not poses:
-        return {"collisions": 0, "min_pair_distance_m": None}
-    iu = np.triu_indices(n, 1)
-    reach = (radius[:, None] + radius[None, :])[iu]
-    xy = np.stack(poses)[:, :, :2]
-    d = np.linalg.norm(xy[:, :, None, :] - xy[:, None, :, :], axis=-1)[:, iu[0], iu[1]]
-    contact = d < reach
-    began = contact[1:] & ~contact[:-1]
-    return {"collisions": int(began.sum() + contact[0].sum()),
-            "min_pair_distance_m": float(d.min())}

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from hw_mock.camera import SyntheticCamera
-from hw_mock.process import contact_summary
+from hw_mock.truth import contact_summary
 from nxtform.config import load_arena, mock_fleet
 from nxtform.runtime.pipeline import TrackerPoseSource
 from nxtform.runtime.truth import interpolate_poses, read_truth
