@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -51,11 +52,16 @@ def run(a: argparse.Namespace) -> int:
     cmd = [sys.executable, "-m", "hw_mock", *world_args(scenario_file, a.camera),
            "--run-dir", str(run_dir)]
     proc = subprocess.Popen(cmd, env=os.environ.copy())
+    # SIGTERM to this process ends the world the same way; Ctrl-C on a terminal reaches both
+    previous = signal.signal(signal.SIGTERM, lambda *_: proc.send_signal(signal.SIGTERM))
     try:
         return proc.wait()
-    except KeyboardInterrupt:  # the terminal's Ctrl-C reached the world too: let it end
+    except KeyboardInterrupt:  # a SIGINT sent to this process alone is passed on
+        proc.send_signal(signal.SIGINT)
         try:
             return proc.wait(10.0)
         except subprocess.TimeoutExpired:
             proc.kill()
             return proc.wait(5.0)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
