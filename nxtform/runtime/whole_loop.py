@@ -81,7 +81,8 @@ LOOP_STALL_LOCKSTEP_S = 5.0
 LINKS_UP_TIMEOUT_S = 10.0
 # Command hand-over -> motors, on hardware with the lease: 4 telegrams x 4 ms + 15 ms (bench_link).
 DEFAULT_COMMAND_LATENCY_S = 0.032
-# A tick waits at most this fraction of a period for a frame that is due (see _phase_to_camera).
+# A tick waits at most this fraction of a period for a frame that is due
+# (see TrackerPoseSource.phase_to_camera).
 FRAME_WAIT = 0.4
 # OpenCV's thread pool on a 2-core machine shared with the camera costs more than it gives:
 # measured here, a full-frame detection takes 5.8 ms on one thread and 8.0 ms on two (and
