@@ -142,8 +142,7 @@ class WorldProcess:
         return WorldInfo(
             pid=os.getpid(), shm=self.bus.name, bricks=bricks, control=self.control_path,
             names=self.fleet.names(), fps=self.o.fps,
-            image_size=(self.bus.width, self.bus.height), t_start=self.world.t,
-            t_start_ns=self.frame_grid.t0_ns,
+            image_size=(self.bus.width, self.bus.height), t_start_ns=self.frame_grid.t0_ns,
             command_latency_s=4 * tm.msg_cost_s + tm.latency_s,
         )
 

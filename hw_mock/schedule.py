@@ -9,8 +9,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from nxtform.timebase import ceil_div
-
 
 @dataclass(frozen=True)
 class Grid:
@@ -30,7 +28,3 @@ class Grid:
     def first_after(self, t_ns: int) -> int:
         """The index of the first instant strictly after t_ns."""
         return (t_ns - self.t0_ns) // self.period_ns + 1
-
-    def first_at_or_after(self, t_ns: int) -> int:
-        """The index of the first instant at t_ns or later."""
-        return ceil_div(t_ns - self.t0_ns, self.period_ns)

@@ -42,8 +42,3 @@ def period_ns(rate_hz: float) -> int:
     if not rate_hz > 0:
         raise ValueError(f"expected a rate > 0 Hz, got {rate_hz!r}")
     return round(NS_PER_S / rate_hz)
-
-
-def ceil_div(a: int, b: int) -> int:
-    """ceil(a / b) for integers, b > 0, without floats."""
-    return -(-a // b)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,18 +18,19 @@ import numpy as np
 
 from hw_mock.direct import DirectMotors, TruthSensor
 from hw_mock.world import MotorModel, RobotBody, World, WorldParams
+from nxtform.clocks import RealClock, SimClock
 from nxtform.control.tracking import make_controller
 from nxtform.drive.diffdrive import DriveBases, MotorCalibration
 from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.flight import Flight, FlightParts
 from nxtform.runtime.lifecycle import run
-from nxtform.runtime.loop import FixedRateLoop, RealClock, SimClock
+from nxtform.runtime.loop import FixedRateLoop
 from nxtform.runtime.progress import Progress
 from nxtform.runtime.report import (
     RunRecorder,
+    draw_trajectories,
     formation_summary,
     percentile_ms,
-    plot_trajectories,
 )
 from nxtform.runtime.supervisor import Supervisor, finite_or_none
 from nxtform.runtime.telemetry import TelemetryWriter
@@ -120,12 +120,8 @@ class DirectFlight:
     def summary(self, status: str) -> dict[str, Any]:
         s = _summary(self.a, self.sc, status, self.d.world, self.flight, self.loop,
                      self.recorder, self.telemetry)
-        try:
-            plot_trajectories(self.recorder, self.out / "trajectories.png",
-                              f"{self.sc.name}: {self.sc.formation}, {self.sc.n} robots, "
-                              f"{self.a.controller}")
-        except Exception as exc:  # the plot is a convenience; never lose the summary for it
-            print(f"nxtform fly: could not draw trajectories.png: {exc}", file=sys.stderr)
+        draw_trajectories(self.recorder, self.out, f"{self.sc.name}: {self.sc.formation}, "
+                          f"{self.sc.n} robots, {self.a.controller}")
         return s
 
     def end(self) -> None:

@@ -1,12 +1,8 @@
-"""A fixed-rate loop on an injectable clock, with tick timing statistics.
+"""A fixed-rate loop on an injectable clock (`nxtform.clocks`), with tick timing statistics.
 
-Clocks keep integer nanoseconds (`nxtform.timebase`) and give seconds as a view of them:
-`RealClock` runs on `time.monotonic_ns()` for hardware and real-time dry runs; `SimClock` jumps
-straight to each deadline (and lets a simulated world catch up), for tests and fast dry runs;
-the held world clock of `nxtform.simlink.lockstep` is one too. The loop's grid is integer ns, so
-on held time its deadlines can be the camera's publications exactly (`period_ns`). The loop
-never bursts to catch up: a tick that overruns its period is counted as a deadline miss and the
-next tick starts on the next free slot of the grid.
+The loop's grid is integer ns, so on held time its deadlines can be the camera's publications
+exactly (`timebase.period_ns`). The loop never bursts to catch up: a tick that overruns its
+period is counted as a deadline miss and the next tick starts on the next free slot of the grid.
 """
 
 from __future__ import annotations
@@ -15,66 +11,12 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 
+from nxtform.clocks import Clock
 from nxtform.timebase import NS_PER_S, ns_to_s, s_to_ns
 from nxtform.timebase import period_ns as grid_period_ns
-
-
-class Clock(Protocol):
-    """Where the loop gets the time and how it waits: integer ns, and seconds as a view."""
-
-    def now_ns(self) -> int: ...
-
-    def now(self) -> float: ...
-
-    def sleep_until_ns(self, t_ns: int) -> None: ...
-
-
-class RealClock:
-    """Wall time: `time.monotonic_ns()` plus an offset (0 on hardware; a free-running
-    simulated world's time minus this machine's monotonic clock in a real-time dry run)."""
-
-    def __init__(self, offset_ns: int = 0) -> None:
-        self.offset_ns = int(offset_ns)
-
-    def now_ns(self) -> int:
-        return time.monotonic_ns() + self.offset_ns
-
-    def now(self) -> float:
-        return ns_to_s(self.now_ns())
-
-    def sleep_until_ns(self, t_ns: int) -> None:
-        delay = t_ns - self.now_ns()
-        if delay > 0:
-            time.sleep(delay / NS_PER_S)
-
-
-class SimClock:
-    """Simulated time that moves only when the loop waits; `on_advance(t)` steps the world
-    (t in seconds)."""
-
-    def __init__(self, t0: float = 0.0, on_advance: Callable[[float], None] | None = None):
-        self.t_ns = s_to_ns(t0)
-        self.on_advance = on_advance
-
-    def now_ns(self) -> int:
-        return self.t_ns
-
-    def now(self) -> float:
-        return ns_to_s(self.t_ns)
-
-    def sleep_until_ns(self, t_ns: int) -> None:
-        if t_ns > self.t_ns:
-            if self.on_advance is not None:
-                self.on_advance(ns_to_s(t_ns))
-            self.t_ns = t_ns
-
-    def sleep_until(self, t: float) -> None:
-        """`sleep_until_ns` for a time in seconds (tests stepping by hand)."""
-        self.sleep_until_ns(s_to_ns(t))
 
 
 @dataclass
@@ -106,14 +48,13 @@ class LoopStats:
 
 
 class FixedRateLoop:
-    """Calls `tick(t)` at `rate_hz` (or every `period_ns`) on `clock` until `tick` returns False
-    or time is up; the grid is t0 + k * period in integer ns."""
+    """Calls `tick(t)` at `rate_hz` on `clock` until `tick` returns False or time is up; the
+    grid is t0 + k * period in integer ns (`timebase.period_ns`, as the world's camera)."""
 
-    def __init__(self, rate_hz: float, clock: Clock, wall: Callable[[], float] = time.perf_counter,
-                 period_ns: int | None = None):
+    def __init__(self, rate_hz: float, clock: Clock, wall: Callable[[], float] = time.perf_counter):
         if not rate_hz > 0:
             raise ValueError(f"rate must be positive, got {rate_hz}")
-        self.period_ns = period_ns if period_ns is not None else grid_period_ns(rate_hz)
+        self.period_ns = grid_period_ns(rate_hz)
         self.period = ns_to_s(self.period_ns)
         self.clock = clock
         self.wall = wall

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -188,3 +189,12 @@ def print_summary(s: dict[str, Any], out: Path) -> None:
         f"tick p99 {f('tick_p99_ms', 1, ' ms')}\n"
         f"wrote {out}/{', '.join(written_files(out))}"
     )
+
+
+def draw_trajectories(rec: RunRecorder, out: Path, title: str) -> None:
+    """out/trajectories.png; a failure is said in one line and never costs the summary."""
+    try:
+        plot_trajectories(rec, out / "trajectories.png", title)
+    except Exception as exc:  # the plot is a convenience
+        print(f"nxtform fly: could not draw trajectories.png: {exc}", file=sys.stderr)
+

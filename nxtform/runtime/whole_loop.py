@@ -34,6 +34,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from nxtform.clocks import Clock, RealClock
 from nxtform.control.tracking import make_controller
 from nxtform.drive.diffdrive import DriveBases
 from nxtform.drive.lease import LeaseModel
@@ -43,14 +44,14 @@ from nxtform.runtime import devices
 from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.flight import Flight, FlightParts
 from nxtform.runtime.lifecycle import run
-from nxtform.runtime.loop import Clock, FixedRateLoop, RealClock
+from nxtform.runtime.loop import FixedRateLoop
 from nxtform.runtime.pipeline import LinkSink, LoopWatchdog, TrackerPoseSource
 from nxtform.runtime.progress import Progress
 from nxtform.runtime.report import (
     RunRecorder,
+    draw_trajectories,
     formation_summary,
     percentile_ms,
-    plot_trajectories,
 )
 from nxtform.runtime.supervisor import Supervisor
 from nxtform.runtime.telemetry import TelemetryWriter
@@ -133,6 +134,7 @@ class WholeLoop:
         self.view: ViewFeeder | None = None
         self.forwarder: WorldEventForwarder | None = None
         self.t_start_ns, self.t_start = 0, float("nan")
+        self.fps = 30.0  # the camera's, once it is open (a world says; hardware: the device's)
         self.silent = False
 
     # ------------------------------------------------------------------------ start
@@ -208,10 +210,9 @@ class WholeLoop:
             controller.compute(self.source.last.poses.copy(), parts.supervisor.references(0.0))
         held = self.lockstep is not None
         self.view = open_view(a, self.calib, sc.fleet, held_time=held)
-        # at the camera's rate on held time, the loop's grid is the camera's, exactly
-        period_ns = (int(self.lockstep.grid["frame_period_ns"])
-                     if self.lockstep is not None and a.rate == self.fps else None)
-        self.loop = FixedRateLoop(a.rate, self.clock, period_ns=period_ns)
+        # At the camera's rate the loop's period is the world's frame period, the same integer
+        # (`timebase.period_ns` of the same rate): from a publication, every deadline is one.
+        self.loop = FixedRateLoop(a.rate, self.clock)
         # On held time a stalled loop stalls the world with it: only a wedged process matters.
         self.watchdog = LoopWatchdog(self.links, self.loop.stop,
                                      LOOP_STALL_LOCKSTEP_S if held else LOOP_STALL_S)
@@ -357,12 +358,8 @@ def run_summary(r: WholeLoop, status: str) -> dict[str, Any]:
     _timing_figures(r, s)
     _device_figures(r, s)
     if metric_rec is not None and metric_rec.t:
-        try:
-            plot_trajectories(metric_rec, r.out / "trajectories.png",
-                              f"{sc.formation}, {sc.n} robots, {a.path}, {a.controller}, "
-                              "whole loop")
-        except Exception as exc:
-            print(f"nxtform fly: could not draw trajectories.png: {exc}", file=sys.stderr)
+        draw_trajectories(metric_rec, r.out,
+                          f"{sc.formation}, {sc.n} robots, {a.path}, {a.controller}, whole loop")
     return s
 
 

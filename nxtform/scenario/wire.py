@@ -113,8 +113,7 @@ class WorldInfo:
     names: list[str]
     fps: float
     image_size: tuple[int, int]
-    t_start: float
-    t_start_ns: int
+    t_start_ns: int  # the world clock's start (its frame grid's t0)
     # Host hands a command to its link -> the brick applies it, with the lease (4 telegrams).
     command_latency_s: float
 

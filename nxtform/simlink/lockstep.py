@@ -23,11 +23,12 @@ from typing import Any
 
 import numpy as np
 
+from nxtform.clocks import RealClock
 from nxtform.drive.nxt_link import LinkSet
 from nxtform.scenario.mission import MissionEvent
 from nxtform.simlink.client import JsonLinesClient, WorldLinkError
 from nxtform.simlink.events import event_request
-from nxtform.timebase import NS_PER_S, ns_to_s, s_to_ns
+from nxtform.timebase import ns_to_s, s_to_ns
 from nxtform.vision.camera import Frame, FrameSource
 
 # Each request gets this long (wall time) for its reply; an advance draws a frame or two.
@@ -69,7 +70,7 @@ class LockstepClock:
         self.host_delay_s = host_delay_s
         self._client: JsonLinesClient | None = None
         self._t_ns = 0
-        self._offset_ns = int(offset_ns)  # world time - monotonic while the world runs free
+        self._free = RealClock(offset_ns)  # the world's time while it runs free
         self._events: list[dict[str, Any]] = []
         self.grid: dict[str, Any] = {}
         # The tick's computing time as the world models it (seconds), known once taken.
@@ -109,7 +110,7 @@ class LockstepClock:
             if self.links is not None:  # the last commands (the brakes) land on held time
                 self._advance(self._t_ns + RELEASE_SETTLE_NS, self.links.flush())
             reply = self._ask({"cmd": "release"})
-            self._offset_ns = int(reply["t_ns"]) - time.monotonic_ns()
+            self._free = RealClock(int(reply["t_ns"]) - time.monotonic_ns())
         finally:
             if self.links is not None:
                 self.links.pace_by_commands(False)
@@ -123,7 +124,7 @@ class LockstepClock:
     # ------------------------------------------------------------------------ the clock
 
     def now_ns(self) -> int:
-        return self._t_ns if self._client is not None else time.monotonic_ns() + self._offset_ns
+        return self._t_ns if self._client is not None else self._free.now_ns()
 
     def now(self) -> float:
         return ns_to_s(self.now_ns())
@@ -131,9 +132,7 @@ class LockstepClock:
     def sleep_until_ns(self, t_ns: int) -> None:
         """Flush the links, then step the world to t_ns (no-op for a time already past)."""
         if self._client is None:
-            delay = t_ns - self.now_ns()
-            if delay > 0:
-                time.sleep(delay / NS_PER_S)
+            self._free.sleep_until_ns(t_ns)
             return
         if t_ns > self._t_ns or self._events:
             expect = self.links.flush() if self.links is not None else {}

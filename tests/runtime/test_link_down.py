@@ -4,12 +4,13 @@ import numpy as np
 
 from hw_mock.direct import DirectMotors, TruthSensor
 from hw_mock.world import RobotBody, World
+from nxtform.clocks import SimClock
 from nxtform.control.formation import load_formations, slot_states
 from nxtform.control.reference import CirclePath
 from nxtform.control.tracking import VectorFieldController
 from nxtform.drive.diffdrive import DriveBases, MotorCalibration
 from nxtform.runtime.flight import Flight, FlightParts
-from nxtform.runtime.loop import FixedRateLoop, SimClock
+from nxtform.runtime.loop import FixedRateLoop
 from nxtform.runtime.supervisor import Supervisor
 
 

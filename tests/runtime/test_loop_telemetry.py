@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
+from nxtform.clocks import SimClock
 from nxtform.control.predict import CommandPredictor
 from nxtform.geometry import integrate_unicycle
-from nxtform.runtime.loop import FixedRateLoop, SimClock
+from nxtform.runtime.loop import FixedRateLoop
 from nxtform.runtime.telemetry import TelemetryWriter
 
 
