@@ -98,9 +98,11 @@ def run(session: Session) -> int:
             try:
                 session.release()
             finally:
-                summary = session.summary(status)
-                write_summary(session.out / "summary.json", summary)
-                session.end()
+                try:
+                    summary = session.summary(status)
+                    write_summary(session.out / "summary.json", summary)
+                finally:
+                    session.end()  # a world process goes even if its figures could not
     print_summary(summary, session.out)
     if code:
         detail = session.cause() if device else ""
