@@ -86,3 +86,30 @@ def test_lazy_truth_equals_the_eager_truth(cam: SyntheticCamera) -> None:
         assert truth.t == t and truth.corners_px.tobytes() == corners.tobytes()
         assert np.array_equal(truth.visible, inside & ~truth.occluded)
         assert truth.occluded[~vis].all()
+
+
+def _map_2d(calib, ss: int) -> np.ndarray:
+    """The undistortion map as the plain 2-D bilinear interpolation of the 2 px grid."""
+    w, h = calib.image_size
+    gu = np.arange(-4.0, w + 5.0, 2.0)
+    gv = np.arange(-4.0, h + 5.0, 2.0)
+    pts = np.stack(np.meshgrid(gu, gv), axis=-1).reshape(-1, 1, 2)
+    grid = cv2.undistortPoints(pts, calib.camera_matrix, calib.dist_coeffs,
+                               criteria=camera_mod.UNDISTORT_CRITERIA).reshape(len(gv), len(gu), 2)
+    fu = ((np.arange(w * ss) + 0.5) / ss - 0.5 - gu[0]) / 2.0
+    fv = ((np.arange(h * ss) + 0.5) / ss - 0.5 - gv[0]) / 2.0
+    iu, iv = np.floor(fu).astype(int), np.floor(fv).astype(int)
+    au, av = (fu - iu)[None, :, None], (fv - iv)[:, None, None]
+    top = grid[iv][:, iu] * (1 - au) + grid[iv][:, iu + 1] * au
+    bottom = grid[iv + 1][:, iu] * (1 - au) + grid[iv + 1][:, iu + 1] * au
+    return (top * (1 - av) + bottom * av).astype(np.float32)
+
+
+@pytest.mark.parametrize("ss", [1, 2, 3])
+def test_the_separable_undistortion_map_equals_the_2d_one(ss: int) -> None:
+    from nxtform.vision.calibration import default_camera
+
+    calib = default_camera(image_size=(203, 117), f_px=180.0, tilt_deg=8.0)
+    fast, plain = camera_mod._normalized_map(calib, ss), _map_2d(calib, ss)
+    assert fast.shape == plain.shape == (117 * ss, 203 * ss, 2)
+    assert fast.tobytes() == plain.tobytes()
