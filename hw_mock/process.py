@@ -266,6 +266,11 @@ class WorldProcess:
             "camera_on": self.camera_on.is_set(), "frames": self.bus.frames,
             "scheduling": self.scheduling, "lockstep": self.clock.held,
             "hidden": self.hidden.tolist(),
+            # what motor calibration should find: the motors' drawn parameters, per robot
+            # (left, right), the ground truth a lab never has
+            "motor_params": {"gain_dps_per_power": w.hidden.gain_dps_per_power.tolist(),
+                             "deadband_power": w.hidden.deadband_power.tolist(),
+                             "lag_s": w.hidden.lag_s.tolist()},
             "frames_skipped": self.frames_skipped,
             "render_ms_p50": float(np.median(rm)) if rm else None,
             "publish_lag_ms_p50": float(np.median(pm)) if pm else None,
@@ -275,8 +280,8 @@ class WorldProcess:
 
     def truth(self, t_from_ns: int, t_to_ns: int, out: str | None) -> dict[str, Any]:
         """True poses sampled in [t_from_ns, t_to_ns], collisions and closest approach in that
-        window; written to `out`/truth.csv (t in seconds) and `out`/world_summary.json when
-        `out` is given."""
+        window, each robot's last pose in it; written to `out`/truth.csv (t in seconds) and
+        `out`/world_summary.json when `out` is given."""
         samples = [(t, p) for t, p in list(self._truth) if t_from_ns <= t <= t_to_ns]
         radius = self.world.radius
         summary: dict[str, Any] = {"samples": len(samples), "truth_hz": TRUTH_HZ,
@@ -288,10 +293,12 @@ class WorldProcess:
         summary["min_obstacle_clearance_m"] = (
             None if not math.isfinite(self.world.min_obstacle_clearance)
             else self.world.min_obstacle_clearance)
+        names = [b.name for b in self.world.bodies]
+        if samples:  # where each robot is at the window's end (a robot the camera misses)
+            summary["last_poses"] = dict(zip(names, samples[-1][1].tolist(), strict=True))
         if out is not None:
             d = Path(out)
             d.mkdir(parents=True, exist_ok=True)
-            names = [b.name for b in self.world.bodies]
             lines = ["t,robot,x,y,theta\n"]
             for t, p in samples:
                 lines.extend(f"{ns_to_s(t):.6f},{n},{x:.6f},{y:.6f},{th:.6f}\n"

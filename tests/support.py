@@ -42,5 +42,5 @@ def start_test_world(run_dir, robots: int, seed: int, *, linger_s: float = 5.0,
     sc = resolve(ScenarioOptions(robots=robots, seed=seed, fleet=root / "configs/fleet.yaml",
                                  arena=root / "configs/arena.yaml",
                                  formations=root / "configs/formations.yaml", mission=mission))
-    return start_world(sc, run_dir, root / "calibration/camera.yaml", linger_s=linger_s,
+    return start_world(sc.for_world(), run_dir, root / "calibration/camera.yaml", linger_s=linger_s,
                        extra_args=extra_args)

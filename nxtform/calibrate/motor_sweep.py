@@ -30,6 +30,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -61,7 +62,7 @@ LEASE_MARGIN_S = 0.3  # a segment's lease outlasts its hold by this (latency, a 
 # the end of its lease before `lease_s` (a faster one would coast during the hold).
 SWEEP_LEASE = LeaseModel(dps_per_power=ROOM_DPS_PER_POWER, deadband_power=0.0)
 # A heartbeat reply later than this marks a link down. NxtLink's 0.4 s was exceeded by the dry
-# run's in-process mock bricks on an overloaded 2-core machine; a robot is safe meanwhile (its
+# run's mock bricks on an overloaded 2-core machine; a robot is safe meanwhile (its
 # lease), and a segment whose link had trouble is not used.
 REPLY_TIMEOUT_S = 1.0
 
@@ -126,10 +127,12 @@ class SweepPlan:
         should the host fall silent while it drives back."""
         return self.travel_m(power, wheel_radius_m) * LEASE_MARGIN_S / self.lease_s
 
-    def link(self, robot: RobotConfig, connect: Connector) -> NxtLink:
-        """A link for the sweep: its lease outlasts one segment (see the module's docstring)."""
+    def link(self, robot: RobotConfig, connect: Connector,
+             clock_ns: Callable[[], int] = time.monotonic_ns) -> NxtLink:
+        """A link for the sweep: its lease outlasts one segment (see the module's docstring);
+        `clock_ns` is the rig's clock, the one its camera stamps frames with."""
         return NxtLink(robot, connect=connect, lease_s=self.lease_s, lease_model=SWEEP_LEASE,
-                       reply_timeout_s=REPLY_TIMEOUT_S, keep_log=64)
+                       reply_timeout_s=REPLY_TIMEOUT_S, keep_log=64, clock_ns=clock_ns)
 
 
 # ---------------------------------------------------------------------------------------- room
@@ -238,8 +241,11 @@ def _track(tracker: Tracker, frame: Frame) -> TrackResult:
 
 def wait_ready(links: LinkSet, source: FrameSource, tracker: Tracker, *,
                timeout_s: float = 15.0, frame_timeout_s: float = 1.0,
-               clock: Callable[[], float] = time.monotonic) -> Array:
-    """Wait until every link is up and the camera sees every robot; returns their poses."""
+               clock: Callable[[], float] = time.monotonic,
+               locate: Callable[[str], str] | None = None) -> Array:
+    """Wait until every link is up and the camera sees every robot (five frames in a row);
+    returns their poses. Otherwise a CalibrationError names each robot not seen, its marker,
+    where the camera last saw it, and (`locate`: a dry run's world knows) where it stands."""
     t_end = clock() + timeout_s
     streak = 0
     res = None
@@ -249,22 +255,37 @@ def wait_ready(links: LinkSet, source: FrameSource, tracker: Tracker, *,
         streak = streak + 1 if bool(np.all(res.seen)) else 0
         if streak >= 5 and bool(np.all(links.up_mask())):
             return res.poses.copy()
-    down = [link.name for link in links if not link.up]
-    unseen = [] if res is None else [n for n, s in zip(tracker.fleet.names(), res.seen,
-                                                         strict=True) if not s]
     why = []
-    if down:
+    if not all(link.up for link in links):
         why.append("no link to " + ", ".join(
             f"{link.name} ({link.last_error or link.state})" for link in links if not link.up))
-    if unseen:
-        why.append("camera does not see " + ", ".join(unseen))
+    if res is not None and not bool(np.all(res.seen)):
+        why.append("camera does not see " + "; ".join(
+            _unseen(robot, res, i, locate) for i, robot in enumerate(tracker.fleet.robots)
+            if not res.seen[i]))
     raise CalibrationError(f"not ready after {timeout_s:g} s: " + "; ".join(why or ["?"]))
+
+
+def _unseen(robot: RobotConfig, res: TrackResult, i: int,
+            locate: Callable[[str], str] | None) -> str:
+    """One robot the camera does not see: its marker, where it was last seen, where it is."""
+    parts = [f"marker {robot.marker_id}, {100 * robot.marker_size_m:g} cm"]
+    if math.isfinite(float(res.age_s[i])):
+        x, y, th = res.poses[i]
+        parts.append(f"last seen {res.age_s[i]:.1f} s ago at ({x:.2f}, {y:.2f}) m, heading "
+                     f"{math.degrees(th):.0f} deg")
+    else:
+        parts.append("never seen")
+    if locate is not None:
+        parts.append(locate(robot.name))
+    return f"{robot.name} ({', '.join(parts)})"
 
 
 def run_sweep(links: LinkSet, source: FrameSource, tracker: Tracker, plan: SweepPlan,
               arena: ArenaConfig, *, ready_timeout_s: float = 15.0, frame_timeout_s: float = 1.0,
               progress: Callable[[str], None] | None = None,
-              clock: Callable[[], float] = time.monotonic) -> SweepData:
+              clock: Callable[[], float] = time.monotonic,
+              locate: Callable[[str], str] | None = None) -> SweepData:
     """Drive the plan on every robot at once, one command per segment, the camera read every
     frame; motors stopped on every way out (the caller still closes the links). The links must
     come from `plan.link` (a lease that outlasts a segment).
@@ -278,7 +299,7 @@ def run_sweep(links: LinkSet, source: FrameSource, tracker: Tracker, plan: Sweep
     specs = plan.segments()
     try:
         poses = wait_ready(links, source, tracker, timeout_s=ready_timeout_s,
-                           frame_timeout_s=frame_timeout_s, clock=clock)
+                           frame_timeout_s=frame_timeout_s, clock=clock, locate=locate)
         headings = poses[:, 2].copy()
         errors_start = [link.errors for link in links]
         for k, spec in enumerate(specs):
@@ -411,12 +432,15 @@ def measure(data: SweepData, fleet: FleetConfig, *, min_seen_fraction: float = 0
 
 @dataclass
 class Rig:
-    """What a sweep runs on: the links, the frame source, the tracker; `world` in a dry run."""
+    """What a sweep runs on: the links, the frame source, the tracker, and the clock its frames
+    are stamped on; in a dry run, `ask` sends a request to the world's control socket (where a
+    robot stands, which motor parameters the world drew)."""
 
     links: LinkSet
     source: FrameSource
     tracker: Tracker
-    world: object | None = None  # hw_mock.world.World of the dry run (its hidden parameters)
+    clock: Callable[[], float] = time.monotonic
+    ask: Callable[[dict[str, Any]], dict[str, Any]] | None = None
 
 
 @contextlib.contextmanager

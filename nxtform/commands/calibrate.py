@@ -5,7 +5,8 @@ Each calibration target is one sub-subcommand registered from TARGETS; to add on
 `register_<name>(sub)` that adds a parser with `func` and append it (as `motors` is).
 
 The motor sweep and fit live in `nxtform.calibrate` (they see both camera and bricks); the
-dry run's rig, hw_mock in process, is built here (`dry_run_rig`), hw_mock imported lazily.
+dry run's rig (`dry_run_rig`) starts a world process as `fly --dry-run` does and reaches it
+through its devices and control socket, as hardware.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import argparse
 import contextlib
 import math
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -27,7 +29,7 @@ from nxtform.drive.diffdrive import MotorCalibration
 from nxtform.drive.nxt_link import LinkSet, devfile_connector
 from nxtform.geometry import Array
 from nxtform.vision.calibration import CameraCalibration, default_camera
-from nxtform.vision.camera import SyntheticSource, frames_of, open_source
+from nxtform.vision.camera import frames_of, open_source
 from nxtform.vision.tracker import Tracker
 
 
@@ -76,7 +78,8 @@ def register_motors(sub: argparse._SubParsersAction) -> None:
         "ahead of each (at the default top power 70). Writes --out (entries of other robots in "
         "it are kept) and a PNG beside it.")
     p.add_argument("--dry-run", action="store_true",
-                   help="hw_mock in process: seeded world, mock bricks, synthetic camera")
+                   help="against a simulated world process: seeded world, mock bricks, "
+                   "synthetic camera")
     p.add_argument("--fleet", default="configs/fleet.yaml")
     p.add_argument("--arena", default="configs/arena.yaml")
     p.add_argument("--camera", default="calibration/camera.yaml", help="camera calibration")
@@ -260,10 +263,10 @@ def write_motors(out: Path, names: list[str], cal: MotorCalibration) -> list[str
     return kept
 
 
-def _hidden_report(names: list[str], cal: MotorCalibration, world: object) -> str:
+def _hidden_report(names: list[str], cal: MotorCalibration, hidden: tuple[Array, Array]
+                   ) -> str:
     """Fitted against the dry run's hidden parameters, per motor, with the worst errors."""
-    hidden = world.hidden  # type: ignore[attr-defined]
-    g_true, d_true = hidden.gain_dps_per_power, hidden.deadband_power
+    g_true, d_true = hidden
     g_err = cal.gain_dps_per_power / g_true - 1
     d_err = cal.deadband_power - d_true
     lines = ["dry run: fitted vs hidden (hw_mock world)"]
@@ -305,42 +308,63 @@ def dry_run_starts(fleet: FleetConfig, arena: ArenaConfig, plan: SweepPlan) -> A
 
 
 @contextlib.contextmanager
-def dry_run_rig(fleet: FleetConfig, arena: ArenaConfig, calib: CameraCalibration, plan: SweepPlan,
-                seed: int, fps: float = 30.0) -> Iterator[Rig]:
-    """hw_mock in process: a seeded World, mock bricks on ptys reached by nxt-python, and the
-    synthetic camera drawing the world in real time for the tracker."""
-    from hw_mock.brick import BtTiming, MockBrickFarm
-    from hw_mock.camera import SyntheticCamera
-    from hw_mock.world import RobotBody, World, WorldParams
+def dry_run_rig(fleet: FleetConfig, arena: ArenaConfig, camera: Path, plan: SweepPlan,
+                seed: int) -> Iterator[Rig]:
+    """A world process, started as `fly --dry-run` starts one (`python -m hw_mock --scenario`):
+    a seeded world with the robots in rows, mock bricks on ptys reached by nxt-python, the
+    synthetic camera's frames in shared memory. The sweep reaches it only through those devices
+    and the world's control socket, on the world's clock; the world's files go to a temporary
+    folder, its log's last lines into the error when it does not start."""
+    from nxtform.scenario.wire import WorldScenario
+    from nxtform.simlink.lockstep import world_clock_offset_ns
+    from nxtform.simlink.world import start_world, stop_world, world_request
+    from nxtform.vision.frame_bus import FrameBusReader
 
     starts = dry_run_starts(fleet, arena, plan)
-    camera = SyntheticCamera(calib, fleet, arena, seed=seed)  # ~1 s: before the world's clock
-    bodies = [RobotBody(r.name, r.wheel_radius_m, r.track_m, r.radius_m, r.left_port,
-                        r.right_port, r.motor_direction) for r in fleet.robots]
-    world = World(bodies, starts, WorldParams(), seed=seed, t0=time.monotonic())
-
-    def seen_at(t: float) -> tuple[Array, Array]:
-        world.advance_to(t)
-        v, w = world.velocities()
-        return world.pose_at(t), np.column_stack([v, w])
-
-    with MockBrickFarm(world, BtTiming()) as farm:
-        source = SyntheticSource(camera, seen_at, fps=fps)
-        links = LinkSet(plan.link(r, devfile_connector(farm.path(r.name)))
-                        for r in fleet.robots)
+    calib = CameraCalibration.load(camera)
+    with tempfile.TemporaryDirectory(prefix="nxtform-calibrate-") as tmp:
         try:
-            yield Rig(links.start(), source, Tracker(fleet, calib), world)
+            proc, info = start_world(WorldScenario("calibrate motors", fleet, arena, starts, seed),
+                                     Path(tmp), camera)
+        except RuntimeError as exc:  # its message ends with the world's last log lines
+            raise CalibrationError(str(exc)) from None
+        try:
+            offset = world_clock_offset_ns(info.control)
+
+            def clock_ns() -> int:
+                return time.monotonic_ns() + offset
+
+            def ask(req: dict) -> dict:
+                return world_request(info, req, timeout_s=2.0)
+
+            links = LinkSet(plan.link(r, devfile_connector(info.bricks[r.brick.address]),
+                                      clock_ns) for r in fleet.robots)
+            frames = FrameBusReader(info.shm)
+            try:
+                yield Rig(links.start(), frames, Tracker(fleet, calib),
+                          clock=lambda: clock_ns() / 1e9, ask=ask)
+            finally:
+                links.close_all()
+                frames.close()
         finally:
-            links.close_all()
-            source.close()
-            # The brakes are on their way (Bluetooth latency): let the mock bricks apply them
-            # before they shut down, as real bricks would (bounded wait).
-            t_end = time.monotonic() + 0.5
-            while time.monotonic() < t_end:
-                world.advance_to(time.monotonic())
-                if not np.any(world.power):
-                    break
-                time.sleep(0.01)
+            stop_world(proc)
+
+
+def _true_pose(ask: Callable[[dict], dict], name: str) -> str:
+    """Where a dry run's world has robot `name` now (true pose), as a phrase."""
+    now = int(ask({"cmd": "clock"})["t_ns"])
+    truth = ask({"cmd": "truth", "t_from_ns": now - 200_000_000, "t_to_ns": now, "out": None})
+    pose = truth.get("last_poses", {}).get(name)
+    if pose is None:
+        return "the world has no pose for it"
+    x, y, th = pose
+    return f"stands at ({x:.2f}, {y:.2f}) m, heading {math.degrees(th):.0f} deg"
+
+
+def _hidden_motors(ask: Callable[[dict], dict]) -> tuple[Array, Array]:
+    """The motor parameters the dry run's world drew: gain and deadband, (N, 2) each."""
+    m = ask({"cmd": "status"})["motor_params"]
+    return np.array(m["gain_dps_per_power"]), np.array(m["deadband_power"])
 
 
 def run_motors(args: argparse.Namespace) -> int:
@@ -365,23 +389,26 @@ def run_motors(args: argparse.Namespace) -> int:
 
     try:
         if args.dry_run:
-            rig_cm = dry_run_rig(fleet, arena, calib, plan, args.seed)
+            rig_cm = dry_run_rig(fleet, arena, Path(args.camera), plan, args.seed)
         else:
             rig_cm = hardware_rig(fleet, calib, plan, args.camera_index)
         with rig_cm as rig:
             say(f"calibrating motors of {', '.join(names)}: powers {list(plan.powers)}, "
                 f"{plan.duration_s:.0f} s" + (f" (dry run, seed {args.seed})" if args.dry_run
                                               else ""))
-            data = run_sweep(rig.links, rig.source, rig.tracker, plan, arena, progress=say)
-            world = rig.world
+            ask = rig.ask
+            data = run_sweep(rig.links, rig.source, rig.tracker, plan, arena, progress=say,
+                             clock=rig.clock,
+                             locate=None if ask is None else lambda name: _true_pose(ask, name))
+            hidden = None if ask is None else _hidden_motors(ask)
         result = fit_fleet(measure(data, fleet))
     except (CalibrationError, FitError) as exc:
         print(f"nxtform calibrate motors: failed: {exc}", file=sys.stderr)
         return 1
     cal = result.calibration()
     print(result.report())
-    if world is not None:
-        print(_hidden_report(names, cal, world))
+    if hidden is not None:
+        print(_hidden_report(names, cal, hidden))
     kept = write_motors(out, names, cal)
     plot = out.with_suffix(".png")
     try:

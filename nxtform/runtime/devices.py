@@ -70,7 +70,7 @@ def connect_world(a: argparse.Namespace, sc: Scenario, out: Path) -> tuple[Any, 
             raise ConfigError(f"{ENV_WORLD}={from_env}: expected the world.json of a running "
                               f"world (nxtform world prints it): {exc}") from None
     try:
-        proc, info = start_world(sc, out, a.camera)
+        proc, info = start_world(sc.for_world(), out, a.camera)
     except RuntimeError as exc:  # its message ends with the world's last log lines
         raise RunEndedError(f"failed: {exc}", device=True) from None
     try:

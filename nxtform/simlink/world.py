@@ -17,8 +17,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from nxtform.scenario.scenario import Scenario
-from nxtform.scenario.wire import SCENARIO_FILE, WORLD_FILE, WorldInfo, write_scenario
+from nxtform.scenario.wire import (
+    SCENARIO_FILE,
+    WORLD_FILE,
+    WorldInfo,
+    WorldScenario,
+    write_scenario,
+)
 from nxtform.simlink.client import JsonLinesClient, WorldLinkError
 
 __all__ = ["WorldInfo", "WorldLinkError", "spawn_world", "start_world", "stop_world",
@@ -38,11 +43,12 @@ def world_args(scenario_file: Path, camera: Path) -> list[str]:
     return ["--scenario", str(scenario_file.resolve()), "--camera", str(camera.resolve())]
 
 
-def start_world(sc: Scenario, run_dir: Path, camera: Path, *, linger_s: float = 10.0,
+def start_world(ws: WorldScenario, run_dir: Path, camera: Path, *, linger_s: float = 10.0,
                 extra_args: Sequence[str] = ()) -> tuple[subprocess.Popen[bytes], WorldInfo]:
-    """Write `sc`'s part for the world to run_dir/scenario.json and start a world on it."""
+    """Write what the world needs of a scenario (`Scenario.for_world()`, or a calibration's
+    own set-up) to run_dir/scenario.json and start a world on it."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    scenario_file = write_scenario(run_dir / SCENARIO_FILE, sc.for_world())
+    scenario_file = write_scenario(run_dir / SCENARIO_FILE, ws)
     return spawn_world([*world_args(scenario_file, camera), *extra_args], run_dir,
                        linger_s=linger_s)
 
