@@ -28,3 +28,8 @@ class NominalMotor:
 
 
 NOMINAL_MOTOR = NominalMotor()
+
+
+# The top speed the flight commands a robot (m/s): the nominal motor at about 70 % of full power
+# on the fleet's 2.8 cm wheels, leaving power in hand for turning and for a weak battery.
+V_MAX_M_S = 0.35

@@ -8,15 +8,18 @@ the law alone in process). Only this package imports hw_mock, and only for `--si
 from __future__ import annotations
 
 import argparse
+import os
+import time
 from pathlib import Path
 from typing import Any
 
 from nxtform.control.reference import PATH_KINDS
 from nxtform.control.tracking import CONTROLLERS
 from nxtform.errors import ConfigError, UsageError
-from nxtform.runtime.flight import FlightParts
-from nxtform.runtime.whole_loop import run_whole_loop
+from nxtform.nominal import V_MAX_M_S
 from nxtform.scenario.resolve import ScenarioOptions, resolve, warn_if_infeasible
+from nxtform.scenario.scenario import Scenario
+from nxtform.simlink.world import ENV_WORLD, WorldLaunch, launch_world
 
 
 def register(sub: Any) -> None:
@@ -91,10 +94,28 @@ def run(a: argparse.Namespace) -> int:
     if a.fast and not a.dry_run:
         raise ConfigError("--fast: simulated time needs --dry-run (hardware runs in real time)")
     sc = resolve(scenario_options(a))
-    warn_if_infeasible(sc, FlightParts.v_max)
+    warn_if_infeasible(sc, V_MAX_M_S)
     if not a.dry_run or a.sim == "full":
-        return run_whole_loop(a, sc)
+        launch = _launch_world(a, sc)
+        try:
+            # The whole loop's modules (OpenCV, SciPy, nxt-python, ...) load while the world
+            # process starts up on the other core.
+            from nxtform.runtime.whole_loop import run_whole_loop
+        except BaseException:
+            if launch is not None:
+                launch.stop()
+            raise
+        return run_whole_loop(a, sc, launch)
     from nxtform.commands._sim_direct import run_direct  # the only place that builds hw_mock
 
     return run_direct(a, sc)
+
+
+def _launch_world(a: argparse.Namespace, sc: Scenario) -> WorldLaunch | None:
+    """Start the dry run's world process now (its run folder chosen here), or None: hardware,
+    or a running world named by NXTFORM_WORLD."""
+    if not a.dry_run or os.environ.get(ENV_WORLD):
+        return None
+    a.out = a.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    return launch_world(sc.for_world(), a.out, a.camera)
 

@@ -10,10 +10,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
 from nxtform.config import load_arena, load_fleet
@@ -47,6 +43,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _page(path: Path, image: np.ndarray, size_m: tuple[float, float], lines: list[str],
           dpi: int) -> None:
     """One PDF and one PNG: `image` at exactly `size_m` (w, h) with text below it."""
+    import matplotlib  # here, not at the top: every command's start-up would load it
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     w_in, h_in = size_m[0] / INCH, size_m[1] / INCH
     margin, text_h = 0.4, 0.25 * (len(lines) + 1)
     fig_w, fig_h = w_in + 2 * margin, h_in + 2 * margin + text_h

@@ -26,11 +26,10 @@ from nxtform.scenario.scenario import Scenario
 from nxtform.scenario.wire import WorldInfo
 from nxtform.simlink.client import WorldLinkError
 from nxtform.simlink.lockstep import world_clock_offset_ns
-from nxtform.simlink.world import start_world, stop_world
+from nxtform.simlink.world import ENV_WORLD, WorldLaunch, launch_world, stop_world
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.camera import DeviceSettings, FrameSource, load_device_settings
 
-ENV_WORLD = "NXTFORM_WORLD"
 ENV_CAMERA_INDEX = "NXTFORM_CAMERA_INDEX"
 LINKS_UP_TIMEOUT_S = 10.0
 
@@ -54,11 +53,13 @@ def motor_calibration(path: Path, names: list[str]) -> tuple[MotorCalibration, s
     return MotorCalibration.nominal(len(names)), "nominal"
 
 
-def connect_world(a: argparse.Namespace, sc: Scenario, out: Path) -> tuple[Any, Any, int]:
+def connect_world(a: argparse.Namespace, sc: Scenario, out: Path,
+                  launch: WorldLaunch | None = None) -> tuple[Any, Any, int]:
     """(world process or None, WorldInfo or None, the world's clock minus this machine's
-    monotonic clock in ns): the running world `NXTFORM_WORLD` names, a world process started
-    for this dry run with the scenario written to out/scenario.json (its log in out/world.log),
-    or none on hardware (offset 0)."""
+    monotonic clock in ns): the running world `NXTFORM_WORLD` names, the world `launch`ed for
+    this dry run (`launch_world`, started before this process's own start-up), a world process
+    started now with the scenario written to out/scenario.json (its log in out/world.log), or
+    none on hardware (offset 0)."""
     from_env = os.environ.get(ENV_WORLD)
     if not from_env and not a.dry_run:
         return None, None, 0
@@ -70,7 +71,9 @@ def connect_world(a: argparse.Namespace, sc: Scenario, out: Path) -> tuple[Any, 
             raise ConfigError(f"{ENV_WORLD}={from_env}: expected the world.json of a running "
                               f"world (nxtform world prints it): {exc}") from None
     try:
-        proc, info = start_world(sc.for_world(), out, a.camera)
+        if launch is None:
+            launch = launch_world(sc.for_world(), out, a.camera)
+        proc, info = launch.proc, launch.ready()
     except RuntimeError as exc:  # its message ends with the world's last log lines
         raise RunEndedError(f"failed: {exc}", device=True) from None
     try:

@@ -20,6 +20,7 @@ from nxtform.control.predict import CommandPredictor
 from nxtform.control.tracking import Controller
 from nxtform.drive.diffdrive import DriveBases, MotorCalibration
 from nxtform.geometry import Array
+from nxtform.nominal import V_MAX_M_S
 from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.report import RunRecorder, closest_approach_after
 from nxtform.runtime.supervisor import Supervisor, transition_summary
@@ -57,7 +58,7 @@ class FlightParts:
     link_latency_s: float = 0.0
     # Ground truth for the metrics, when there is one (dry runs): t -> poses (N, 3).
     truth: Callable[[float], Array] | None = None
-    v_max: float | None = 0.35
+    v_max: float | None = V_MAX_M_S
     # Obstacles and the safety filter; None flies the bare law.
     avoidance: AvoidanceStage | None = None
     # The mission's timeline; `on_world_event` acts out lose/restore/add_obstacle in a dry run.

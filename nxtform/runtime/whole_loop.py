@@ -61,7 +61,7 @@ from nxtform.scenario.scenario import Scenario
 from nxtform.simlink.client import WorldLinkError
 from nxtform.simlink.events import WorldEventForwarder
 from nxtform.simlink.lockstep import LockstepClock, LockstepFrames
-from nxtform.simlink.world import stop_world, world_request
+from nxtform.simlink.world import WorldLaunch, stop_world, world_request
 from nxtform.timebase import ns_to_s
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.camera import FrameSource
@@ -93,10 +93,18 @@ CV_THREADS = 1
 VIEW_FPS = 15.0
 
 
-def run_whole_loop(a: argparse.Namespace, sc: Scenario) -> int:
-    """Fly `sc` on the whole loop (hardware, or a dry run against a world process); returns the
-    exit code. `a` holds the run's options (rate, fast, out, view, ...), not what is flown."""
-    return run(WholeLoop(a, sc))
+def run_whole_loop(a: argparse.Namespace, sc: Scenario, launch: WorldLaunch | None = None
+                   ) -> int:
+    """Fly `sc` on the whole loop (hardware, or a dry run against a world process: `launch`ed
+    already, or started here); returns the exit code. `a` holds the run's options (rate, fast,
+    out, view, ...), not what is flown. A launched world is stopped on every way out."""
+    try:
+        session = WholeLoop(a, sc, launch)
+    except BaseException:
+        if launch is not None:
+            launch.stop()
+        raise
+    return run(session)
 
 
 class WholeLoop:
@@ -104,8 +112,10 @@ class WholeLoop:
 
     device_errors = (WorldLinkError,)  # the world process did not answer or refused
 
-    def __init__(self, a: argparse.Namespace, sc: Scenario) -> None:
+    def __init__(self, a: argparse.Namespace, sc: Scenario, launch: WorldLaunch | None = None
+                 ) -> None:
         self.a, self.sc = a, sc
+        self.launch = launch  # a world process already starting (`simlink.world.launch_world`)
         if sc.world_events() and not a.dry_run:
             print(f"nxtform fly: {len(sc.world_events())} mission events that act on the world "
                   "(lose, restore, add_obstacle) are for dry runs: on hardware the operator acts "
@@ -149,7 +159,8 @@ class WholeLoop:
         a, sc = self.a, self.sc
         # The one clock of frames, commands and the lease: wall time on hardware, the world's
         # own time in a dry run (the same as wall time for a world that never was in lockstep).
-        self.world_proc, self.info, offset = devices.connect_world(a, sc, self.out)
+        self.world_proc, self.info, offset = devices.connect_world(a, sc, self.out,
+                                                                   self.launch)
         info = self.info
         if a.fast and info is not None:
             self.lockstep = LockstepClock(info.control, offset_ns=offset)
@@ -302,6 +313,8 @@ class WholeLoop:
     def end(self) -> None:
         if self.world_proc is not None:
             stop_world(self.world_proc)
+        elif self.launch is not None:  # launched, but the run ended before it was connected
+            self.launch.stop()
 
     def cause(self) -> str:
         """A world this run started tells in its log why it failed (one that did not start at

@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +27,8 @@ from nxtform.scenario.wire import (
 )
 from nxtform.simlink.client import JsonLinesClient, WorldLinkError
 
-__all__ = ["WorldInfo", "WorldLinkError", "spawn_world", "start_world", "stop_world",
-           "world_args", "world_request"]
+__all__ = ["ENV_WORLD", "WorldInfo", "WorldLaunch", "WorldLinkError", "launch_world",
+           "spawn_world", "start_world", "stop_world", "world_args", "world_request"]
 
 
 def world_request(info: WorldInfo, req: dict[str, Any], timeout_s: float = 5.0
@@ -43,47 +44,81 @@ def world_args(scenario_file: Path, camera: Path) -> list[str]:
     return ["--scenario", str(scenario_file.resolve()), "--camera", str(camera.resolve())]
 
 
+# A running world for nxtform to use instead of starting one: the path of its world.json.
+ENV_WORLD = "NXTFORM_WORLD"
+
+
 def start_world(ws: WorldScenario, run_dir: Path, camera: Path, *, linger_s: float = 10.0,
                 extra_args: Sequence[str] = ()) -> tuple[subprocess.Popen[bytes], WorldInfo]:
     """Write what the world needs of a scenario (`Scenario.for_world()`, or a calibration's
     own set-up) to run_dir/scenario.json and start a world on it."""
+    launch = launch_world(ws, run_dir, camera, linger_s=linger_s, extra_args=extra_args)
+    return launch.proc, launch.ready()
+
+
+def launch_world(ws: WorldScenario, run_dir: Path, camera: Path, *, linger_s: float = 10.0,
+                 extra_args: Sequence[str] = ()) -> WorldLaunch:
+    """`start_world` without the wait: the world starts up while the caller gets on with its
+    own start-up, then `ready()` waits for it."""
     run_dir.mkdir(parents=True, exist_ok=True)
     scenario_file = write_scenario(run_dir / SCENARIO_FILE, ws)
-    return spawn_world([*world_args(scenario_file, camera), *extra_args], run_dir,
-                       linger_s=linger_s)
+    return WorldLaunch.start([*world_args(scenario_file, camera), *extra_args], run_dir,
+                             linger_s=linger_s)
 
 
 def spawn_world(args: Sequence[str], run_dir: Path, timeout_s: float = 60.0,
                 linger_s: float = 10.0) -> tuple[subprocess.Popen[bytes], WorldInfo]:
-    """Start `python -m hw_mock ARGS` (ARGS has `--scenario FILE`) in its own session (Ctrl-C on
-    the terminal does not reach it; its parent stops it), wait for its world.json; the log goes
-    to run_dir/world.log. RuntimeError, with the log's last lines, if it does not start."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    wfile = run_dir / WORLD_FILE
-    with contextlib.suppress(FileNotFoundError):
-        wfile.unlink()
-    with (run_dir / "world.log").open("wb") as log:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "hw_mock", *args, "--run-dir", str(run_dir),
-             "--parent-pid", str(os.getpid()), "--linger-s", str(linger_s)],
-            stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-    t_end = time.monotonic() + timeout_s
-    try:
-        while time.monotonic() < t_end:
-            if wfile.exists():
-                with contextlib.suppress(ValueError):  # written atomically; read once whole
-                    return proc, WorldInfo.load(wfile)
-            if proc.poll() is not None:
-                break
-            time.sleep(0.05)
-    except BaseException:  # Ctrl-C while waiting: the world goes too
-        stop_world(proc)
-        raise
-    stop_world(proc)
-    tail = (run_dir / "world.log").read_text(errors="replace").strip().splitlines()[-5:]
-    raise RuntimeError("the simulated world did not start: " + " | ".join(tail))
+    """Start `python -m hw_mock ARGS` (ARGS has `--scenario FILE`) and wait for its world.json
+    (`WorldLaunch`)."""
+    launch = WorldLaunch.start(args, run_dir, linger_s=linger_s)
+    return launch.proc, launch.ready(timeout_s)
+
+
+@dataclass
+class WorldLaunch:
+    """A world process started in its own session (Ctrl-C on the terminal does not reach it;
+    its parent stops it), its log in run_dir/world.log, not yet known to be ready."""
+
+    proc: subprocess.Popen[bytes]
+    run_dir: Path
+
+    @staticmethod
+    def start(args: Sequence[str], run_dir: Path, linger_s: float = 10.0) -> WorldLaunch:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with contextlib.suppress(FileNotFoundError):
+            (run_dir / WORLD_FILE).unlink()
+        with (run_dir / "world.log").open("wb") as log:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "hw_mock", *args, "--run-dir", str(run_dir),
+                 "--parent-pid", str(os.getpid()), "--linger-s", str(linger_s)],
+                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        return WorldLaunch(proc, run_dir)
+
+    def ready(self, timeout_s: float = 60.0) -> WorldInfo:
+        """Wait for the world.json the world writes once it is up; RuntimeError, with the log's
+        last lines, if it ends or does not write it in time (the process is stopped then)."""
+        wfile = self.run_dir / WORLD_FILE
+        t_end = time.monotonic() + timeout_s
+        try:
+            while time.monotonic() < t_end:
+                if wfile.exists():
+                    with contextlib.suppress(ValueError):  # written atomically; read once whole
+                        return WorldInfo.load(wfile)
+                if self.proc.poll() is not None:
+                    break
+                time.sleep(0.02)
+        except BaseException:  # Ctrl-C while waiting: the world goes too
+            self.stop()
+            raise
+        self.stop()
+        log = self.run_dir / "world.log"
+        tail = log.read_text(errors="replace").strip().splitlines()[-5:]
+        raise RuntimeError("the simulated world did not start: " + " | ".join(tail))
+
+    def stop(self) -> None:
+        stop_world(self.proc)
 
 
 def stop_world(proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> None:

@@ -231,3 +231,22 @@ def test_world_outlives_a_killed_controller(world, tmp_path):
     time.sleep(0.2)
     assert world_request(info, {"cmd": "status"})["frames"] > f0
 
+
+
+def test_bad_input_after_the_world_was_launched_stops_it(tmp_path):
+    """fly starts a dry run's world before its own start-up; a motors file that does not load
+    is then one line and exit 2, and that world process is gone at once (an orphaned one
+    would linger for 10 s after its parent)."""
+    bad = tmp_path / "motors.yaml"
+    bad.write_text("motors: [not, closed\n")
+    out = tmp_path / "run"
+    r = subprocess.run(
+        [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--fast", "--duration", "2",
+         "--quiet", "--out", str(out), "--motors", str(bad)],
+        cwd=ROOT, capture_output=True, text=True, timeout=60)
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1 and str(bad) in err[0], r.stderr
+    world_pids = [int(line.split()[0]) for line in subprocess.run(
+        ["pgrep", "-af", f"hw_mock.*{out}"], capture_output=True, text=True).stdout.splitlines()]
+    assert world_pids == []
+    assert (out / "world.log").exists()
