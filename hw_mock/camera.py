@@ -10,6 +10,7 @@ sub-exposure poses along each robot's (v, w) arc. Ground truth comes with every 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -17,6 +18,7 @@ from functools import cached_property
 import cv2
 import numpy as np
 
+from hw_mock.camera_cache import cached
 from nxtform.config import ArenaConfig, FleetConfig
 from nxtform.geometry import Array, integrate_unicycle, wrap
 from nxtform.vision.calibration import UNDISTORT_CRITERIA, CameraCalibration
@@ -210,11 +212,14 @@ class SyntheticCamera:
         self._seed = seed
         self.width, self.height = calib.image_size
         self._R = calib.rotation
-        self._nmap = _normalized_map(calib, self.ss)
+        lens = {"camera": calib.to_dict(), "supersample": self.ss}
+        self._nmap = cached("lens-map", lens, lambda: _normalized_map(calib, self.ss))
         self._sprites = [self._make_sprite(r.marker_id, r.marker_size_m, r.marker_height_m)
                          for r in fleet.robots]
-        self.floor_texture, self._floor_tex_from_world = self._make_floor()
-        self.background = self._render_background()
+        self._vignette = self._make_vignette()
+        floor = {**lens, "arena": dataclasses.asdict(arena), "seed": seed,
+                 "effects": dataclasses.asdict(self.effects)}
+        self.background = cached("floor-view", floor, self._render_background)
         self._background_u8 = np.clip(self.background + 0.5, 0, 255).astype(np.uint8)
         self._noise = self._make_noise()
 
@@ -362,25 +367,30 @@ class SyntheticCamera:
         roi = floor[y0:y1, x0:x1]
         roi[...] = roi * (1 - wmask) + warped * wmask
 
-    def _render_background(self) -> Array:
-        """The static floor as the camera sees it, with vignetting and lens blur (float32)."""
-        r_floor, t_floor = self._R, self.calib.tvec
-        img = render_plane(self.calib, self._floor_tex_prefiltered(), self._floor_tex_from_world,
-                           r_floor, t_floor, 40.0, self._nmap)
+    def _vignette_factors(self) -> Array:
+        """1 - vignetting * r^2 at every pixel (float32), r the distance to the image centre
+        over the half diagonal."""
         w, h = self.width, self.height
         yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
         r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
-        img *= 1.0 - self.effects.vignetting * r2
-        self._vignette = (1.0 - self.effects.vignetting * r2).astype(np.float32)
+        return 1.0 - self.effects.vignetting * r2
+
+    def _make_vignette(self) -> Array:
+        return self._vignette_factors().astype(np.float32)
+
+    def _render_background(self) -> Array:
+        """The static floor as the camera sees it, with vignetting and lens blur (float32)."""
+        floor, tex_from_world = self._make_floor()
+        depth = float(self.calib.centre[2])
+        f = float(self.calib.camera_matrix[0, 0])
+        texture = _prefilter(floor, depth / f / 0.002 / self.ss)  # to the camera's sampling
+        del floor
+        img = render_plane(self.calib, texture, tex_from_world, self._R, self.calib.tvec, 40.0,
+                           self._nmap)
+        img *= self._vignette_factors()
         if self.effects.optics_blur_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.effects.optics_blur_px)
         return img.astype(np.float32)
-
-    def _floor_tex_prefiltered(self) -> Array:
-        """The floor texture blurred to the camera's sampling rate on the floor."""
-        depth = float(self.calib.centre[2])
-        f = float(self.calib.camera_matrix[0, 0])
-        return _prefilter(self.floor_texture, depth / f / 0.002 / self.ss)
 
     def _make_noise(self) -> list[tuple[Array, Array]]:
         """A few large noise images split in positive/negative parts, cropped per frame."""

@@ -25,6 +25,11 @@ if TYPE_CHECKING:
     from hw_mock.process import WorldProcess
 
 
+# How often the accepting thread looks at the world's stop event (a Unix socket's accept
+# cannot be woken otherwise): what closing the world waits for at most.
+ACCEPT_POLL_S = 0.02
+
+
 class ControlServer:
     """The socket, its accepting thread and one thread per connection (bounded waits)."""
 
@@ -37,7 +42,7 @@ class ControlServer:
         self._server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._server.bind(self.path)
         self._server.listen(16)
-        self._server.settimeout(0.2)
+        self._server.settimeout(ACCEPT_POLL_S)
         self._thread: threading.Thread | None = None
 
     def start(self) -> ControlServer:
@@ -46,7 +51,7 @@ class ControlServer:
         return self
 
     def close(self) -> None:
-        """After the world's stop event: the thread ends within its accept timeout."""
+        """After the world's stop event: the thread ends within `ACCEPT_POLL_S`."""
         if self._thread is not None:
             self._thread.join(2.0)
         with contextlib.suppress(OSError):

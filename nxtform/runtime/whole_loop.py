@@ -52,6 +52,7 @@ from nxtform.runtime.report import (
     draw_trajectories,
     formation_summary,
     percentile_ms,
+    preload_plotting,
 )
 from nxtform.runtime.supervisor import Supervisor
 from nxtform.runtime.telemetry import TelemetryWriter
@@ -157,6 +158,7 @@ class WholeLoop:
     def _open_devices(self) -> float:
         """Camera, links and clock, phased to the camera; returns the tracker's ms a frame."""
         a, sc = self.a, self.sc
+        preload_plotting()  # while the world starts and the links connect
         # The one clock of frames, commands and the lease: wall time on hardware, the world's
         # own time in a dry run (the same as wall time for a world that never was in lockstep).
         self.world_proc, self.info, offset = devices.connect_world(a, sc, self.out,
