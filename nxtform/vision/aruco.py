@@ -12,14 +12,18 @@ import numpy as np
 
 from nxtform.geometry import Array
 from nxtform.vision.calibration import CameraCalibration, intersect_plane
+from nxtform.vision.decode import read_quads, sides
 from nxtform.vision.markers import dictionary, marker_corners_local
 
 
 def tuned_parameters(window: bool = False, subpix: bool = True) -> cv2.aruco.DetectorParameters:
     """Detector parameters for markers of 15-60 px (measured: faster and 3x finer corners).
 
-    `window` is for search windows about 2-3 markers wide: one threshold pass, perimeter
-    limits set per call. `subpix` False leaves corner refinement to `refine.py`.
+    `window` is for search windows about 2-3 markers wide: perimeter limits set per call.
+    `subpix` False leaves corner refinement to `refine.py`. Threshold windows of 7 px (about
+    two modules of a 19 px marker) are what keeps a one-module quiet zone apart from the
+    border under blur; candidates are kept when 5 % of a side from another one (OpenCV's
+    12.5 % hides a marker inside its robot's plate), so that `decode.py` can read them.
     """
     p = cv2.aruco.DetectorParameters()
     p.adaptiveThreshWinSizeMin = 7
@@ -27,8 +31,7 @@ def tuned_parameters(window: bool = False, subpix: bool = True) -> cv2.aruco.Det
     p.adaptiveThreshWinSizeStep = 10
     p.minMarkerPerimeterRate = 0.5 if window else 0.03
     p.maxMarkerPerimeterRate = 4.0 if window else 0.3
-    if window:
-        p.adaptiveThreshWinSizeMin = p.adaptiveThreshWinSizeMax = 11
+    p.minMarkerDistanceRate = 0.05
     p.polygonalApproxAccuracyRate = 0.05
     p.minDistanceToBorder = 1
     p.errorCorrectionRate = 0.4  # fewer corrected bits: distractor squares must not decode
@@ -73,35 +76,40 @@ class MarkerDetector:
         d = dictionary()
         self._params = params or tuned_parameters()
         self.full = cv2.aruco.ArucoDetector(d, self._params)
-        self._strip_detectors: dict[tuple[int, int], cv2.aruco.ArucoDetector] = {}
+        self._strip_detectors: dict[tuple[int, int, bool], cv2.aruco.ArucoDetector] = {}
         self._window_params = window_params or tuned_parameters(True, subpix_windows)
         self.window = cv2.aruco.ArucoDetector(d, self._window_params)
 
     def detect(self, gray: Array) -> Detections:
         """All markers in the frame."""
-        corners, ids, _ = self.full.detectMarkers(gray)
-        return _pack(corners, ids, 0, 0)
+        return _detect(self.full, gray)
 
-    def detect_strip(self, gray: Array, x0: int, x1: int) -> Detections:
+    def detect_strip(self, gray: Array, x0: int, x1: int, quick: bool = False) -> Detections:
         """All markers lying whole in the columns x0..x1 of the frame, with the whole-frame
-        parameters (the perimeter limits scaled so they mean the same pixels as there)."""
+        parameters (the perimeter limits scaled so they mean the same pixels as there).
+
+        `quick`: one threshold pass (the smallest window) and no second reading of the
+        squares ArUco could not read: a third of the cost, but blind to some markers of 3 px a
+        module (docs/vision.md); for scans that can only count unknown ids.
+        """
         h, w = gray.shape[:2]
         x0, x1 = max(int(x0), 0), min(int(x1), w)
         if x1 - x0 < 8:
             return Detections.empty()
-        if x0 == 0 and x1 == w:
+        if x0 == 0 and x1 == w and not quick:
             return self.detect(gray)
-        key = (max(x1 - x0, h), max(w, h))
+        key = (max(x1 - x0, h), max(w, h), quick)
         det = self._strip_detectors.get(key)
         if det is None:
             p = _copy_parameters(self._params)
             scale = key[1] / key[0]
             p.minMarkerPerimeterRate = self._params.minMarkerPerimeterRate * scale
             p.maxMarkerPerimeterRate = self._params.maxMarkerPerimeterRate * scale
+            if quick:
+                p.adaptiveThreshWinSizeMax = p.adaptiveThreshWinSizeMin
             det = cv2.aruco.ArucoDetector(dictionary(), p)
             self._strip_detectors[key] = det
-        corners, ids, _ = det.detectMarkers(gray[:, x0:x1])
-        return _pack(corners, ids, x0, 0)
+        return _detect(det, gray[:, x0:x1], x0, second=not quick)
 
     def detect_windows(self, gray: Array, windows: list[tuple[int, int, int, int]]) -> Detections:
         """Markers inside the given windows (x0, y0, x1, y1), found in one detector call.
@@ -130,18 +138,29 @@ class MarkerDetector:
         p.minMarkerPerimeterRate = 0.6 * side_min / big
         p.maxMarkerPerimeterRate = 3.0 * side_max / big
         self.window.setDetectorParameters(p)
-        corners, ids, _ = self.window.detectMarkers(mosaic)
-        det = _pack(corners, ids, 0, 0)
-        found: dict[int, Array] = {}
+        det = _detect(self.window, mosaic)
         starts = np.array([o[0] for o in offsets])
+        ids: list[int] = []
+        quads: list[Array] = []
         for mid, c in zip(det.ids, det.corners, strict=True):
             k = int(np.searchsorted(starts, c[:, 0].mean(), side="right") - 1)
             _, dx, dy = offsets[max(k, 0)]
-            found.setdefault(int(mid), c + np.array([dx, dy]))
-        if not found:
+            c = c + np.array([dx, dy])
+            twice = any(i == mid and np.abs(q - c).max() < 2.0
+                        for i, q in zip(ids, quads, strict=True))
+            if not twice:  # the same marker seen in two overlapping windows is kept once
+                ids.append(int(mid))
+                quads.append(c)
+        if not ids:
             return Detections.empty()
-        keys = sorted(found)
-        return Detections(np.array(keys), np.stack([found[k] for k in keys]))
+        order = np.argsort(ids, kind="stable")
+        return Detections(np.array(ids)[order], np.stack(quads)[order])
+
+
+def default_detector() -> MarkerDetector:
+    """A MarkerDetector with OpenCV's default parameters: the tracker's second opinion in the
+    window of a robot its tuned parameters did not find (`Tracker`, the safety net)."""
+    return MarkerDetector(cv2.aruco.DetectorParameters(), cv2.aruco.DetectorParameters())
 
 
 def _copy_parameters(p: cv2.aruco.DetectorParameters) -> cv2.aruco.DetectorParameters:
@@ -156,6 +175,65 @@ def _copy_parameters(p: cv2.aruco.DetectorParameters) -> cv2.aruco.DetectorParam
         with contextlib.suppress(AttributeError, TypeError):  # read-only members
             setattr(q, name, value)
     return q
+
+
+def _detect(det: cv2.aruco.ArucoDetector, gray: Array, dx: int = 0,
+            second: bool = True) -> Detections:
+    """ArUco's markers in `gray`, and (`second`) those of its rejected squares that
+    `decode.read_quads` reads (ArUco's own reading fails on markers of about 3 px a module),
+    shifted by dx.
+
+    A square read as a marker around a smaller one is dropped: a robot's dark plate with the
+    white-framed marker on it can read as a marker (id 32 looks like that), to ArUco as well.
+    """
+    gray = np.ascontiguousarray(gray)  # a strip: copied once, not by each remap
+    corners, ids, rejected = det.detectMarkers(gray)
+    found = _pack(corners, ids, 0, 0)
+    if second and len(rejected):
+        quads = np.concatenate([np.asarray(r, float).reshape(1, 4, 2) for r in rejected])
+        found = _merge(found, _second_reading(gray, quads, found))
+    if len(found.ids) > 1:
+        side = sides(found.corners)
+        holds = _inside(found.corners, found.corners) & (side[:, None] > 1.25 * side[None, :])
+        keep = ~holds.any(axis=1)
+        found = Detections(found.ids[keep], found.corners[keep])
+    found.corners[..., 0] += dx
+    return found
+
+
+def _second_reading(gray: Array, quads: Array, found: Detections) -> Detections:
+    """Markers read in rejected squares (M, 4, 2), but not in those about a found marker or
+    inside one; of two readings of one marker, the first."""
+    keep = ~(_inside(quads, found.corners).any(axis=1)
+             | _inside(found.corners, quads).any(axis=0))
+    ids, corners = read_quads(gray, quads[keep])
+    ok = ids >= 0
+    ids, corners = ids[ok], corners[ok]
+    side = sides(corners)
+    holds = _inside(corners, corners)  # [i, j]: quad j's centre inside quad i
+    similar = (side[:, None] < 1.25 * side[None, :]) & (side[None, :] < 1.25 * side[:, None])
+    twin = holds & holds.T & similar & np.tri(len(ids), k=-1, dtype=bool)
+    drop = twin.any(axis=1)
+    return Detections(ids[~drop], corners[~drop])
+
+
+def _inside(quads: Array, others: Array) -> Array:
+    """(M, K) whether the centre of each of `others` (K, 4, 2) lies inside each convex
+    quadrilateral of `quads` (M, 4, 2) (either corner order)."""
+    if len(quads) == 0 or len(others) == 0:
+        return np.zeros((len(quads), len(others)), bool)
+    p = others.mean(axis=1)[None, :, None, :]  # (1, K, 1, 2)
+    a = quads[:, None, :, :]
+    e = quads[:, None, [1, 2, 3, 0], :] - a  # edges (M, 1, 4, 2)
+    cross = e[..., 0] * (p[..., 1] - a[..., 1]) - e[..., 1] * (p[..., 0] - a[..., 0])
+    return np.all(cross > 0, axis=2) | np.all(cross < 0, axis=2)
+
+
+def _merge(a: Detections, b: Detections) -> Detections:
+    """Both sets of detections in one."""
+    if len(b.ids) == 0:
+        return a
+    return Detections(np.concatenate([a.ids, b.ids]), np.concatenate([a.corners, b.corners]))
 
 
 def _pack(corners: tuple[Array, ...], ids: Array | None, dx: int, dy: int) -> Detections:
@@ -189,5 +267,4 @@ def plane_poses(
     phi = np.arctan2(np.sum(model[:, 0] * p[..., 1] - model[:, 1] * p[..., 0], axis=1),
                      np.sum(model[:, 0] * p[..., 0] + model[:, 1] * p[..., 1], axis=1))
     theta = np.arctan2(np.cos(phi), -np.sin(phi))  # phi + pi/2, wrapped
-    sides = np.linalg.norm(world - np.roll(world, -1, axis=1), axis=2).mean(axis=1)
-    return np.column_stack([centre, theta]), sides
+    return np.column_stack([centre, theta]), sides(world)

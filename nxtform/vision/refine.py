@@ -51,7 +51,8 @@ def edge_points(gray: Array, corners: Array) -> Array:
     # profile sample positions (M, 4, S, P), x and y apart (cheaper than one (..., 2) array)
     px = (base[..., 0, None] + _S * step[:, :, None, 0, None]).astype(np.float32)
     py = (base[..., 1, None] + _S * step[:, :, None, 1, None]).astype(np.float32)
-    vals = cv2.remap(gray, px.reshape(1, -1), py.reshape(1, -1), cv2.INTER_LINEAR,
+    # one row per square: a map's sides must stay under 32767 (OpenCV's remap)
+    vals = cv2.remap(gray, px.reshape(m, -1), py.reshape(m, -1), cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE)
     v = vals.reshape(m, -1, PROFILE_POINTS).astype(np.float64)
     lo = v[..., :2].mean(axis=(1, 2))
