@@ -1,6 +1,7 @@
-"""Robot poses from camera frames: detect markers (in windows around predictions, one strip of
-the frame per tick for the robots not found there, the whole frame only when no robot is
-tracked), place them on their planes, filter, reject jumps, coast.
+"""Robot poses from camera frames: detect markers (in windows around predictions, again with
+OpenCV's default parameters where that found nothing, one strip of the frame per tick for the
+robots not found there, the whole frame only when no robot is tracked), place them on their
+planes, filter, reject jumps, coast.
 """
 
 from __future__ import annotations
@@ -12,7 +13,13 @@ import numpy as np
 
 from nxtform.config import FleetConfig
 from nxtform.geometry import Array, wrap
-from nxtform.vision.aruco import Detections, MarkerDetector, plane_poses, to_gray
+from nxtform.vision.aruco import (
+    Detections,
+    MarkerDetector,
+    default_detector,
+    plane_poses,
+    to_gray,
+)
 from nxtform.vision.calibration import CameraCalibration, intersect_plane
 from nxtform.vision.filter import ConstantVelocityFilter
 from nxtform.vision.refine import refine_poses
@@ -25,7 +32,8 @@ class TrackerParams:
 
     coast_s: float = 0.5  # keep predicting a lost robot this long
     full_frame_every: int = 60  # with every robot seen, the frame is still scanned once this often
-    scan_strips: int = 6  # the frame is scanned in this many overlapping vertical strips
+    scan_strips: int = 6  # a robot is missing: one of this many overlapping strips a frame
+    idle_strips: int = 12  # none is: one of this many thinner ones (quick) now and then
     window_sides: float = 2.4  # search window width in marker sides
     window_margin_m: float = 0.01  # plus this, plus a quarter of max speed x time since seen
     max_speed_mps: float = 1.0  # widens windows and the jump gate with time since last seen
@@ -34,6 +42,7 @@ class TrackerParams:
     size_tolerance: float = 0.15  # fitted side vs configured side, relative
     refine: bool = True  # edge-based sub-pixel fit on the plane (else ArUco corners only)
     follow: bool = True  # measure robots seen last frame from their prediction (verify.py)
+    net: bool = True  # search a window that found nothing again with OpenCV's defaults
 
 
 @dataclass
@@ -52,6 +61,11 @@ class TrackResult:
     full_frame: bool = False  # this frame was searched whole
     unknown_by_id: dict[int, int] = field(default_factory=dict)
     strip: int = -1  # the strip of the frame scanned in this frame (-1: none)
+    idle_scan: bool = False  # that strip was one of the thin ones of an idle scan
+    # The safety net (cumulative): robots not found in their windows that OpenCV's default
+    # parameters found there (a blind spot of the tuned ones), and that they did not either.
+    net_rescues: int = 0
+    net_misses: int = 0
 
 
 class Tracker:
@@ -59,11 +73,13 @@ class Tracker:
 
     def __init__(self, fleet: FleetConfig, calib: CameraCalibration,
                  params: TrackerParams | None = None,
-                 detector: MarkerDetector | None = None) -> None:
+                 detector: MarkerDetector | None = None,
+                 net_detector: MarkerDetector | None = None) -> None:
         self.fleet = fleet
         self.calib = calib
         self.params = params or TrackerParams()
         self.detector = detector or MarkerDetector(subpix_windows=not self.params.refine)
+        self.net_detector = net_detector or default_detector()
         self.ids = np.array([r.marker_id for r in fleet.robots])
         self.sizes = np.array([r.marker_size_m for r in fleet.robots])
         self.heights = np.array([r.marker_height_m for r in fleet.robots])
@@ -77,11 +93,15 @@ class Tracker:
         self._since_scan = 10**9
         self._strip = 0
         self._strips = strips(calib, self.sizes, self.heights, self.params.scan_strips)
+        self._idle = 0
+        self._idle_strips = strips(calib, self.sizes, self.heights, self.params.idle_strips)
         self._seen_last = np.zeros(n, bool)
         self.unknown_ids = 0
         self.unknown_by_id: dict[int, int] = {}
         self.rejected_jumps = 0
         self.rejected_size = 0
+        self.net_rescues = 0
+        self.net_misses = 0
 
     # ------------------------------------------------------------------ public
     def predict(self, t: float) -> TrackResult:
@@ -112,32 +132,49 @@ class Tracker:
             search &= ~seen
         wins = self._windows(t_capture, search)
         if wins:
-            seen |= self._ingest(gray, self.detector.detect_windows(gray, wins), t_capture,
-                                 exclude=seen)
-        # One strip of the frame: every tick while a robot is unseen (a lost one is found
-        # again within `scan_strips` frames), else often enough to cover the frame every
-        # `full_frame_every` frames. A whole-frame search would cost one slow tick.
-        strip = -1
-        period = max(1, -(-p.full_frame_every // len(self._strips)))
-        if not bool(np.all(seen)) or self._since_scan >= period:
-            strip = self._strip
-            self._strip = (self._strip + 1) % len(self._strips)
-            self._since_scan = 0
-            x0, x1 = self._strips[strip]
-            det = self.detector.detect_strip(gray, x0, x1)
+            det = self.detector.detect_windows(gray, [w for _, w in wins])
             seen |= self._ingest(gray, det, t_capture, exclude=seen)
+            if p.net:
+                seen |= self._net(gray, t_capture, wins, seen)
+        strip, idle = self._scan(gray, t_capture, seen)
         self._seen_last = seen
-        return self._result(t_capture, seen, False, strip)
+        return self._result(t_capture, seen, False, strip, idle)
 
     # ------------------------------------------------------------------ internals
+    def _scan(self, gray: Array, t: float, seen: Array) -> tuple[int, bool]:
+        """One strip of the frame, searched for robots not measured (`seen` is updated):
+        (its index or -1, whether it was an idle scan).
+
+        Every tick while a robot is not measured one of `scan_strips` strips (a lost robot is
+        found again within that many frames). With every robot measured, a scan can only
+        count unknown ids: one of `idle_strips` thinner strips, quick (one threshold pass),
+        often enough to cover the frame every `full_frame_every` frames. A whole-frame search
+        would cost one slow tick.
+        """
+        idle = bool(np.all(seen))
+        if idle:
+            period = max(1, -(-self.params.full_frame_every // len(self._idle_strips)))
+            if self._since_scan < period:
+                return -1, False
+            k, self._idle = self._idle, (self._idle + 1) % len(self._idle_strips)
+            x0, x1 = self._idle_strips[k]
+        else:
+            k, self._strip = self._strip, (self._strip + 1) % len(self._strips)
+            x0, x1 = self._strips[k]
+        self._since_scan = 0
+        det = self.detector.detect_strip(gray, x0, x1, quick=idle)
+        seen |= self._ingest(gray, det, t, exclude=seen)
+        return k, idle
+
     def _valid(self, t: float) -> Array:
         """Robots seen within the coasting time before t."""
         return (t - self.last_seen) <= self.params.coast_s
 
-    def _windows(self, t: float, valid: Array) -> list[tuple[int, int, int, int]]:
-        """Search windows (x0, y0, x1, y1) around the predicted marker of each valid robot, and
-        around the last refused measurement of a robot whose jump is not confirmed yet (so a
-        carried robot is measured there on the next frames, without a frame-wide search)."""
+    def _windows(self, t: float, valid: Array) -> list[tuple[int, tuple[int, int, int, int]]]:
+        """Search windows (robot, (x0, y0, x1, y1)) around the predicted marker of each valid
+        robot, and around the last refused measurement of a robot whose jump is not confirmed
+        yet (so a carried robot is measured there on the next frames, without a frame-wide
+        search)."""
         idx = np.flatnonzero(valid)
         pred = self.filter.predicted(t)[idx]
         dt = np.clip(t - self.last_seen[idx], 0.0, self.params.coast_s)
@@ -146,30 +183,54 @@ class Tracker:
             pred = np.concatenate([pred, np.array([self._pending_pose[i] for i in jumped])])
             dt = np.concatenate([dt, np.full(len(jumped), 1 / 30)])
             idx = np.concatenate([idx, np.array(jumped, int)])
-        if len(idx) == 0:
+        return self.windows_at(pred, idx, dt)
+
+    def windows_at(self, poses: Array, robots: Array, dt: Array
+                   ) -> list[tuple[int, tuple[int, int, int, int]]]:
+        """The search windows (robot, (x0, y0, x1, y1)) for `robots` (K,) predicted at `poses`
+        (K, 3), last seen `dt` (K,) seconds before: `window_sides` marker sides, plus a margin
+        and a quarter of the distance at top speed (the windows lie inside the image)."""
+        if len(robots) == 0:
             return []
-        h = self.heights[idx]
-        s = self.sizes[idx]
+        robots = np.asarray(robots, int)
+        h = self.heights[robots]
+        s = self.sizes[robots]
         reach = (s * self.params.window_sides / 2 + self.params.window_margin_m
-                 + 0.25 * self.params.max_speed_mps * dt)
+                 + 0.25 * self.params.max_speed_mps * np.asarray(dt, float))
         pts = np.concatenate([
-            np.column_stack([pred[:, 0], pred[:, 1], h]),
-            np.column_stack([pred[:, 0] + reach, pred[:, 1], h]),
-            np.column_stack([pred[:, 0], pred[:, 1] + reach, h]),
+            np.column_stack([poses[:, 0], poses[:, 1], h]),
+            np.column_stack([poses[:, 0] + reach, poses[:, 1], h]),
+            np.column_stack([poses[:, 0], poses[:, 1] + reach, h]),
         ])
-        uv = self.calib.project(pts).reshape(3, len(idx), 2)
+        uv = self.calib.project(pts).reshape(3, len(robots), 2)
         rad = np.maximum(np.linalg.norm(uv[1] - uv[0], axis=1),
                          np.linalg.norm(uv[2] - uv[0], axis=1))
         w, hgt = self.calib.image_size
         out = []
-        for (u, v), r in zip(uv[0], rad, strict=True):
+        for i, (u, v), r in zip(robots, uv[0], rad, strict=True):
             if not (np.isfinite(u) and np.isfinite(v) and np.isfinite(r)):
                 continue
             x0, y0 = max(int(u - r), 0), max(int(v - r), 0)
             x1, y1 = min(int(u + r) + 1, w), min(int(v + r) + 1, hgt)
             if x1 - x0 >= 8 and y1 - y0 >= 8:
-                out.append((x0, y0, x1, y1))
+                out.append((int(i), (x0, y0, x1, y1)))
         return out
+
+    def _net(self, gray: Array, t: float, wins: list[tuple[int, tuple[int, int, int, int]]],
+             seen: Array) -> Array:
+        """The windows of robots they did not find, searched again with OpenCV's default
+        parameters: what they find is counted as a rescue, what they do not as a miss."""
+        lost = [(i, w) for i, w in wins if not seen[i]]
+        found = np.zeros(len(self.ids), bool)
+        if not lost:
+            return found
+        det = self.net_detector.detect_windows(gray, [w for _, w in lost])
+        found = self._ingest(gray, det, t, exclude=seen)
+        robots = np.zeros(len(self.ids), bool)
+        robots[[i for i, _ in lost]] = True
+        self.net_rescues += int(np.count_nonzero(found & robots))
+        self.net_misses += int(np.count_nonzero(robots & ~found))
+        return found
 
     def _follow(self, gray: Array, t: float, which: Array) -> Array:
         """Measure robots `which` from their predicted poses, verified by their pattern."""
@@ -224,8 +285,13 @@ class Tracker:
             np.abs(side / self.sizes[ri] - 1) <= self.params.size_tolerance)
         self.rejected_size += int(np.count_nonzero(~ok))
         upd_i, upd_p = [], []
-        for j in np.flatnonzero(ok):
+        gated: set[int] = set()
+        fit = np.abs(side / self.sizes[ri] - 1)
+        for j in sorted(np.flatnonzero(ok), key=lambda j: fit[j]):
             i = int(ri[j])
+            if i in gated:  # one measurement a robot: the one of the best fitting size
+                continue
+            gated.add(i)
             verdict = self._gate(i, poses[j], t)
             if verdict == "update":
                 upd_i.append(i)
@@ -266,7 +332,8 @@ class Tracker:
         self._pending_pose[i] = None
         return "update"
 
-    def _result(self, t: float, seen: Array, full: bool, strip: int = -1) -> TrackResult:
+    def _result(self, t: float, seen: Array, full: bool, strip: int = -1,
+                idle: bool = False) -> TrackResult:
         """The filter's state at time t as a TrackResult."""
         valid = self._valid(t) & self.filter.initialised
         poses = self.filter.predicted(t)
@@ -286,6 +353,9 @@ class Tracker:
             full_frame=full,
             unknown_by_id=dict(self.unknown_by_id),
             strip=strip,
+            idle_scan=idle,
+            net_rescues=self.net_rescues,
+            net_misses=self.net_misses,
         )
 
 

@@ -286,8 +286,10 @@ def test_no_robot_lost_on_frames_where_it_is_visible() -> None:
         err = np.hypot(*(res.poses[:, :2] - truth.poses[:, :2]).T)
         assert err.max() < 0.002, f
         strips += res.strip >= 0
-    # every robot followed: the frame is still scanned, one strip now and then
-    k = tracker.params.scan_strips
+        assert res.idle_scan == (res.strip >= 0)
+    # every robot followed: the frame is still scanned, one thin strip now and then, all of
+    # them in `full_frame_every` frames
+    k = tracker.params.idle_strips
     assert 1 <= strips <= k + 1
 
 
