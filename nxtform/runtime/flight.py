@@ -21,6 +21,7 @@ from nxtform.control.tracking import Controller
 from nxtform.drive.diffdrive import DriveBases, MotorCalibration
 from nxtform.geometry import Array
 from nxtform.nominal import V_MAX_M_S
+from nxtform.reading import PoseReading
 from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.report import RunRecorder, closest_approach_after
 from nxtform.runtime.supervisor import Supervisor, transition_summary
@@ -28,14 +29,10 @@ from nxtform.runtime.telemetry import TelemetryWriter
 from nxtform.scenario.mission import MissionEvent
 
 
-class PoseReadingLike(Protocol):
-    poses: Array
-    t_capture: float
-    valid: Array
-
-
 class PoseSource(Protocol):
-    def read(self, t: float) -> PoseReadingLike: ...
+    """The tracker's poses, or (`--sim direct`) the world's true poses with noise and delay."""
+
+    def read(self, t: float) -> PoseReading: ...
 
 
 class CommandSink(Protocol):
