@@ -88,9 +88,9 @@ class MarkerDetector:
         """All markers lying whole in the columns x0..x1 of the frame, with the whole-frame
         parameters (the perimeter limits scaled so they mean the same pixels as there).
 
-        `quick`: one threshold pass (the smallest window) and no second reading of the
-        squares ArUco could not read: a third of the cost, but blind to some markers of 3 px a
-        module (docs/vision.md); for scans that can only count unknown ids.
+        `quick`: one threshold pass (the smallest window), no corner refinement and no second
+        reading of the squares ArUco could not read: a third of the cost, but blind to some
+        markers of 3 px a module (docs/vision.md); for scans that can only count unknown ids.
         """
         h, w = gray.shape[:2]
         x0, x1 = max(int(x0), 0), min(int(x1), w)
@@ -107,6 +107,7 @@ class MarkerDetector:
             p.maxMarkerPerimeterRate = self._params.maxMarkerPerimeterRate * scale
             if quick:
                 p.adaptiveThreshWinSizeMax = p.adaptiveThreshWinSizeMin
+                p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
             det = cv2.aruco.ArucoDetector(dictionary(), p)
             self._strip_detectors[key] = det
         return _detect(det, gray[:, x0:x1], x0, second=not quick)
