@@ -78,8 +78,8 @@ class Condition:
 VIEWS = {
     v.name: v for v in (
         SweepView("loop-8cm", "loop", 0.08, 13, 3, (0.45, 0.96)),
-        SweepView("accuracy-8cm", "accuracy", 0.08, 11, 3, (0.75, 1.14)),
-        SweepView("accuracy-5cm", "accuracy", 0.05, 11, 3, (0.75, 1.14)),
+        SweepView("accuracy-8cm", "accuracy", 0.08, 10, 3, (0.8, 1.14)),
+        SweepView("accuracy-5cm", "accuracy", 0.05, 10, 3, (0.8, 1.14)),
     )
 }
 # The synthetic camera's range: its lens blur of 0.5 px, sharper and softer; its brightness
@@ -95,35 +95,41 @@ CONDITIONS = {
 }
 
 
-# A U-turn from the end of a row to the start of the next, in steps (out, over): four points
-# between, the velocity changing by at most 0.43 of a step a frame.
-_U_TURN = ((0.6, 0.1), (0.8, 0.35), (0.8, 0.65), (0.6, 0.9))
+# The path changes a marker's velocity by at most a quarter of a step a frame (0.5 cm at 2 cm
+# steps), as a robot could: the tracker follows a robot from its prediction, which a sudden
+# reversal (28 mm off) defeats for every marker at once; it would then measure them all again.
+# A U-turn from a row's end to the next row's start: x velocity from +1 to -1 step a frame.
+_U_VX = np.array([0.875, 0.625, 0.375, 0.125, -0.125, -0.375, -0.625, -0.875])
+_U_VY = np.sin(np.pi * (np.arange(8) + 0.5) / 8)
+_U_VY = _U_VY / _U_VY.sum()
+# Slowing down past a walk's end and coming back to it (in steps along the last step).
+_STOP = (0.75, 1.25, 1.5)
+_BACK = (1.25, 0.75)
 
 
 def cell_walk(pitch_m: float = 0.24, step_m: float = 0.02) -> Array:
     """Offsets (K, 2) covering a `pitch_m` cell every `step_m`, row by row to and fro, with a
-    rounded U-turn at each row's end: a robot's smooth path, not an instant reversal (the
-    tracker follows a robot predicted up to about 14 mm off, not the 28 mm of a reversal)."""
+    U-turn of 7 more points beyond each row's end (up to 2 steps out)."""
     n = max(1, round(pitch_m / step_m))
-    out: list[tuple[float, float]] = []
+    out: list[Array] = []
     for j in range(n):
         xs = np.arange(n) * step_m
         if j % 2:
             xs = xs[::-1]
-        y = j * step_m
-        if j:  # the turn from the last row: out by most of a step, and over
+        if j:  # the U-turn from the last row's end
             sign = 1.0 if j % 2 else -1.0
-            out += [(xs[0] + sign * a * step_m, y + (b - 1.0) * step_m) for a, b in _U_TURN]
-        out += [(x, y) for x in xs]
-    return np.array(out)
+            turn = np.cumsum(np.column_stack([sign * _U_VX, _U_VY]) * step_m, axis=0)
+            out.append(out[-1][-1] + turn[:-1])  # its last point is this row's first
+        out.append(np.column_stack([xs, np.full(n, j * step_m)]))
+    return np.concatenate(out)
 
 
 def sweep_path(pitch_m: float = 0.24, step_m: float = 0.02, heading_step_deg: float = 15.0,
                headings: int | None = None, turn_step_deg: float = 5.0) -> Array:
     """Offsets (K, 3) dx, dy, heading: `cell_walk` at every heading step (the first
     `headings` of them if given), as one path a robot could drive (2 cm a frame: 0.6 m/s at
-    30 fps). At a walk's end the markers slow down (half a step), turn on the spot to the
-    next heading (`turn_step_deg` a frame: 2.6 rad/s) and walk the cell back."""
+    30 fps). At a walk's end the markers slow down, turn on the spot to the next heading
+    (`turn_step_deg` a frame: 2.6 rad/s), come back and walk the cell back."""
     walk = cell_walk(pitch_m, step_m)
     count = round(360 / heading_step_deg) if headings is None else headings
     turns = max(1, round(heading_step_deg / turn_step_deg))
@@ -132,10 +138,14 @@ def sweep_path(pitch_m: float = 0.24, step_m: float = 0.02, heading_step_deg: fl
         w = walk if k % 2 == 0 else walk[::-1]
         th = np.radians(90.0 + k * heading_step_deg)
         out.append(np.column_stack([w, np.full(len(w), th)]))
-        if k + 1 < count and len(w) > 1:  # slow down, then turn there to the next heading
-            stop = w[-1] + 0.5 * (w[-1] - w[-2])
-            dth = np.radians(heading_step_deg) * np.arange(turns) / turns
-            out.append(np.column_stack([np.tile(stop, (turns, 1)), th + dth]))
+        if k + 1 < count and len(w) > 1:
+            end, v = w[-1], w[-1] - w[-2]
+            nxt = th + np.radians(heading_step_deg)
+            stop = [(*(end + a * v), th) for a in _STOP]
+            spin = [(*(end + _STOP[-1] * v), th + np.radians(heading_step_deg) * i / turns)
+                    for i in range(1, turns)]
+            back = [(*(end + a * v), nxt) for a in _BACK]
+            out.append(np.array(stop + spin + back))
     return np.concatenate(out)
 
 

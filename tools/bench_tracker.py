@@ -29,13 +29,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+import hw_mock.camera as synthetic_camera
 from hw_mock.camera import CircleScene, SyntheticCamera, accuracy_camera, mixed_fleet
+from hw_mock.sweep import CONDITIONS, VIEWS, SweepScene, sweep_path
 from nxtform.config import load_arena, mock_fleet
 from nxtform.geometry import wrap
-from nxtform.vision.aruco import plane_poses
+from nxtform.vision.aruco import Detections, default_detector, plane_poses
 from nxtform.vision.calibration import CameraCalibration, default_camera
 from nxtform.vision.markers import dictionary
-from nxtform.vision.tracker import Tracker
+from nxtform.vision.tracker import Tracker, TrackerParams, TrackResult
 
 
 def default_poses(det: cv2.aruco.ArucoDetector, img: np.ndarray, ids: np.ndarray,
@@ -65,7 +67,28 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--scene", choices=("accuracy", "loop"), default="accuracy")
+    ap.add_argument("--no-net", action="store_true",
+                    help="scene: the tracker without its safety net (to measure its cost)")
+    ap.add_argument("--sweep", action="store_true",
+                    help="the blind-spot sweep instead of a scene (hw_mock/sweep.py)")
+    ap.add_argument("--views", default=",".join(VIEWS), help="sweep: views, comma-separated")
+    ap.add_argument("--conditions", default=",".join(CONDITIONS),
+                    help="sweep: camera conditions, comma-separated")
+    ap.add_argument("--step", type=float, default=0.02, help="sweep: offset step, metres")
+    ap.add_argument("--headings", type=int, default=None,
+                    help="sweep: only the first N of the 15-degree headings")
+    ap.add_argument("--quiet-modules", type=int, default=None,
+                    help="sweep: draw markers with this wide a quiet zone (modules)")
+    ap.add_argument("--supersample", type=int, default=2,
+                    help="sweep: the renderer's samples per pixel and axis")
     args = ap.parse_args()
+    if args.sweep:
+        return run_sweep(args)
+    return run_scene(args)
+
+
+def run_scene(args: argparse.Namespace) -> int:
+    """The scene benchmark (module docstring)."""
     arena = load_arena(Path(__file__).parents[1] / "configs/arena.yaml")
     if args.scene == "loop":
         fleet = mock_fleet(4)
@@ -88,11 +111,24 @@ def main() -> int:
         frames.append((t, *cam.render(scene.poses(t), t, scene.velocities(), exposure_s=0.004,
                                       visible=vis)))
     render_ms = (time.perf_counter() - t0) / args.frames * 1e3
-    tracker = Tracker(fleet, calib)
+    params = TrackerParams(net=not args.no_net) if args.no_net else None
+    net, net_s = default_detector(), []
+    search = net.detect_windows
+
+    def timed(gray: np.ndarray, windows: list) -> Detections:
+        """The net's own search, timed."""
+        a = time.perf_counter()
+        found = search(gray, windows)
+        net_s.append(time.perf_counter() - a)
+        return found
+
+    net.detect_windows = timed  # type: ignore[method-assign]
+    tracker = Tracker(fleet, calib, params, net_detector=net)
+    fired, nets = [], 0
     default = cv2.aruco.ArucoDetector(dictionary(), cv2.aruco.DetectorParameters())
     ids = tracker.ids
     ours_s = theirs_s = 0.0
-    ours, theirs, full, strip = [], [], [], []
+    ours, theirs, full, strip, idle = [], [], [], [], []
     pos_err, head_err, d_err = [], [], []
     seen = dseen = visible = 0
     for t, img, truth in frames:
@@ -106,7 +142,11 @@ def main() -> int:
         ours.append(b - a)
         theirs.append(c - b)
         full.append(bool(res.full_frame))
-        strip.append(getattr(res, "strip", -1) >= 0)
+        strip.append(getattr(res, "strip", -1) >= 0 and not getattr(res, "idle_scan", False))
+        idle.append(bool(getattr(res, "idle_scan", False)))
+        now = getattr(res, "net_rescues", 0) + getattr(res, "net_misses", 0)
+        fired.append(now > nets)  # the net searched in this frame
+        nets = now
         vis = truth.visible
         ok = res.seen & vis
         seen += int(ok.sum())
@@ -128,8 +168,8 @@ def main() -> int:
         "default_detect_rate": round(dseen / visible, 4),
     }
     ms = np.array(ours) * 1e3
-    full_a, strip_a = np.array(full), np.array(strip)
-    other = ~full_a & ~strip_a
+    full_a, strip_a, idle_a = np.array(full), np.array(strip), np.array(idle)
+    other = ~full_a & ~strip_a & ~idle_a
     out.update({
         "p50_ms": round(float(np.percentile(ms, 50)), 3),
         "p99_ms": round(float(np.percentile(ms, 99)), 3),
@@ -139,7 +179,14 @@ def main() -> int:
         "full_ms": round(float(ms[full_a].mean()), 3) if full_a.any() else None,
         "strip_frames": int(strip_a.sum()),
         "strip_ms": round(float(ms[strip_a].mean()), 3) if strip_a.any() else None,
+        "idle_frames": int(idle_a.sum()),
+        "idle_ms": round(float(ms[idle_a].mean()), 3) if idle_a.any() else None,
+        "net_rescues": int(getattr(res, "net_rescues", 0)),
+        "net_misses": int(getattr(res, "net_misses", 0)),
         "window_only_ms": round(float(ms[other].mean()), 3) if other.any() else None,
+        "net_frames": int(np.count_nonzero(fired)),
+        "net_frames_ms": round(float(ms[np.array(fired)].mean()), 3) if any(fired) else None,
+        "net_search_ms": round(float(np.mean(net_s)) * 1e3, 3) if net_s else None,
     })
     print(f"frames {n}, render {render_ms:.2f} ms/frame, default detector + plane "
           f"pos p95 {np.percentile(d_err, 95) * 1e3:.3f} mm")
@@ -148,7 +195,132 @@ def main() -> int:
           f"{out['default_ms_per_frame']:.2f} (p99 {out['default_p99_ms']:.2f}): "
           f"{out['speedup']:.2f}x; whole-frame searches "
           f"{out['full_frames']} ({out['full_ms']} ms), strip scans {out['strip_frames']} "
-          f"({out['strip_ms']} ms), windows only {out['window_only_ms']} ms")
+          f"({out['strip_ms']} ms), idle scans {out['idle_frames']} ({out['idle_ms']} ms), "
+          f"windows only {out['window_only_ms']} ms; net: searched in {out['net_frames']} "
+          f"frames ({out['net_frames_ms']} ms, its search {out['net_search_ms']} ms), "
+          f"{out['net_rescues']} rescued, "
+          f"{out['net_misses']} not found")
+    print(json.dumps(out))
+    return 0
+
+
+def on_grid(path: np.ndarray, step_m: float, heading_step_deg: float = 15.0) -> np.ndarray:
+    """Which offsets of a sweep path (K, 3) are the sweep's poses (on the step grid and at a
+    heading step), not the turns between them."""
+    xy = path[:, :2] / step_m
+    deg = np.degrees(path[:, 2]) / heading_step_deg
+    return (np.all(np.abs(xy - np.round(xy)) < 1e-6, axis=1)
+            & (np.abs(deg - np.round(deg)) < 1e-6))
+
+
+def sweep_one(scene: SweepScene, path: np.ndarray, poses_at: np.ndarray) -> dict:
+    """One view under one condition along the sweep's path: the tracker run over all of its
+    frames as a sequence (timed), and at the sweep's poses (`poses_at`), without any prior,
+    the tracker's whole-frame detector, its window detector at the predicted windows and
+    OpenCV's default detector (timed)."""
+    tracker = Tracker(scene.fleet, scene.calib)
+    default = cv2.aruco.ArucoDetector(dictionary(), cv2.aruco.DetectorParameters())
+    keys = ("poses", "tracked_poses", "tracker_misses", "tracker_wrong", "detector_misses",
+            "detector_misreads", "window_misses", "window_misreads", "default_misses",
+            "default_misreads")
+    out = dict.fromkeys(keys, 0)
+    ours, theirs, whole = [], [], []
+    res: TrackResult | None = None
+    everyone = np.arange(len(tracker.ids))
+    dt = np.full(len(everyone), 1 / 30)  # the windows of robots predicted from the last frame
+    for f, offset in enumerate(path):
+        img, truth = scene.render(offset)
+        vis = truth.visible
+        a = time.perf_counter()
+        res = tracker.update(img, f / 30.0)
+        ours.append(time.perf_counter() - a)
+        out["tracked_poses"] += int(vis.sum())
+        out["tracker_misses"] += int(np.count_nonzero(vis & ~res.seen))
+        ok = res.seen & vis
+        err = np.hypot(*(res.poses[ok, :2] - truth.poses[ok, :2]).T)
+        out["tracker_wrong"] += int(np.count_nonzero(err > 0.01))
+        if not poses_at[f]:
+            continue
+        out["poses"] += int(vis.sum())
+        b = time.perf_counter()
+        corners, ids, _ = default.detectMarkers(img)
+        c = time.perf_counter()
+        det = tracker.detector.detect(img)
+        theirs.append(c - b)
+        whole.append(time.perf_counter() - c)
+        dd = Detections(np.asarray(ids).ravel() if ids is not None else np.zeros(0, int),
+                        np.asarray(corners).reshape(-1, 4, 2))
+        wins = [w for _, w in tracker.windows_at(truth.poses, everyone, dt)]
+        for name, found in (("detector", det), ("default", dd),
+                            ("window", tracker.detector.detect_windows(img, wins))):
+            hit, bad = scene.score(found.ids, found.corners, truth)
+            out[f"{name}_misses"] += int(np.count_nonzero(vis & ~hit))
+            out[f"{name}_misreads"] += bad
+    out["ours_s"], out["theirs_s"], out["whole_s"] = ours, theirs, whole
+    out["net_rescues"] = res.net_rescues if res is not None else 0
+    out["net_misses"] = res.net_misses if res is not None else 0
+    return out
+
+
+def run_sweep(args: argparse.Namespace) -> int:
+    """The blind-spot sweep: every view under every condition along the whole path."""
+    if args.quiet_modules is not None:
+        # The synthetic camera draws markers with markers.QUIET_MODULES, bound at its import.
+        synthetic_camera.QUIET_MODULES = args.quiet_modules
+    path = sweep_path(step_m=args.step, headings=args.headings)
+    poses_at = on_grid(path, args.step)
+    total: dict = {}
+    by = {}
+    t0 = time.perf_counter()
+    for vname in args.views.split(","):
+        for cname in args.conditions.split(","):
+            scene = SweepScene(VIEWS[vname], CONDITIONS[cname], seed=args.seed,
+                               supersample=args.supersample)
+            r = sweep_one(scene, path, poses_at)
+            line = {k: v for k, v in r.items() if not k.endswith("_s")}
+            line["ms_per_frame"] = round(float(np.mean(r["ours_s"])) * 1e3, 3)
+            line["default_ms_per_frame"] = round(float(np.mean(r["theirs_s"])) * 1e3, 3)
+            by[f"{vname}/{cname}"] = line
+            print(f"{vname:13s} {cname:12s} poses {r['poses']:6d}  misses: tracker "
+                  f"{r['tracker_misses']}, its detector {r['detector_misses']} (misread "
+                  f"{r['detector_misreads']}), windows {r['window_misses']} (misread "
+                  f"{r['window_misreads']}), default {r['default_misses']} (misread "
+                  f"{r['default_misreads']}); tracker {line['ms_per_frame']:.2f} ms/frame, "
+                  f"default {line['default_ms_per_frame']:.2f}", flush=True)
+            for k, v in r.items():
+                total[k] = total.get(k, 0) + v if not k.endswith("_s") else total.get(k, []) + v
+    ms = np.array(total["ours_s"]) * 1e3
+    dms = np.array(total["theirs_s"]) * 1e3
+    wms = np.array(total["whole_s"]) * 1e3
+    out = {"bench": "tracker-sweep", "frames": len(ms), "poses": total["poses"],
+           "step_m": args.step, "headings": args.headings or 24,
+           "quiet_modules": args.quiet_modules or synthetic_camera.QUIET_MODULES,
+           "supersample": args.supersample}
+    out.update({k: total[k] for k in total if not k.endswith("_s") and k != "poses"})
+    out.update({
+        "ms_per_frame": round(float(ms.mean()), 3),
+        "default_ms_per_frame": round(float(dms.mean()), 3),
+        "speedup": round(float(dms.mean() / ms.mean()), 2),
+        "p50_ms": round(float(np.percentile(ms, 50)), 3),
+        "p99_ms": round(float(np.percentile(ms, 99)), 3),
+        "max_ms": round(float(ms.max()), 3),
+        "default_p99_ms": round(float(np.percentile(dms, 99)), 3),
+        "detector_ms_per_frame": round(float(wms.mean()), 3),
+        "detect_rate": round(1 - total["tracker_misses"] / max(total["tracked_poses"], 1), 6),
+        "default_detect_rate": round(1 - total["default_misses"] / max(total["poses"], 1), 6),
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "by": by,
+    })
+    print(f"poses {out['poses']} in {out['frames']} frames: misses by the tracker "
+          f"{out['tracker_misses']} of {out['tracked_poses']} (wrong by > 1 cm "
+          f"{out['tracker_wrong']}), by its whole-frame "
+          f"detector {out['detector_misses']} (misreads {out['detector_misreads']}), in its "
+          f"windows {out['window_misses']} ({out['window_misreads']}), by OpenCV's default "
+          f"{out['default_misses']} ({out['default_misreads']}); net rescues "
+          f"{out['net_rescues']}, net misses {out['net_misses']}")
+    print(f"tracker {out['ms_per_frame']:.2f} ms/frame (p50 {out['p50_ms']:.2f}, p99 "
+          f"{out['p99_ms']:.2f}) vs default {out['default_ms_per_frame']:.2f}: "
+          f"{out['speedup']:.2f}x; its whole-frame detector {out['detector_ms_per_frame']:.2f}")
     print(json.dumps(out))
     return 0
 
