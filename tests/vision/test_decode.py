@@ -63,4 +63,4 @@ def test_a_robots_plate_is_not_read_as_a_marker() -> None:
         found, bad = scene.score(det.ids, det.corners, truth)
         assert found[truth.visible].all()
         misreads += bad
-    assert misreads == 0  # 10 without the rule
+    assert misreads == 0  # 5 without the rule
