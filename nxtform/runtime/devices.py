@@ -13,6 +13,7 @@ import dataclasses
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -124,12 +125,17 @@ def brick_connector(robot: RobotConfig, info: Any) -> Connector:
     return devfile_connector(path)
 
 
-def wait_links_up(links: LinkSet) -> None:
+def wait_links_up(links: LinkSet, step: Callable[[], None] | None = None) -> None:
+    """Until every link is up, within LINKS_UP_TIMEOUT_S of wall time; on held time `step`
+    moves the world on between looks (the bricks answer only as time passes)."""
     t_end = time.monotonic() + LINKS_UP_TIMEOUT_S
     while time.monotonic() < t_end:
         if links.up_mask().all():
             return
-        time.sleep(0.02)
+        if step is None:
+            time.sleep(0.02)
+        else:
+            step()
     down = [f"{link.name} ({link.last_error or link.state})" for link in links if not link.up]
     raise RunEndedError(f"failed: bricks not reachable within {LINKS_UP_TIMEOUT_S:g} s: "
                          + ", ".join(down), device=True)

@@ -108,6 +108,11 @@ def run_whole_loop(a: argparse.Namespace, sc: Scenario, launch: WorldLaunch | No
     return run(session)
 
 
+# Held time while the links connect moves in steps this long (their Bluetooth round trips are
+# about 77 ms: a step is a fraction of one).
+CONNECT_STEP_NS = 5_000_000
+
+
 class WholeLoop:
     """One whole-loop flight as a `nxtform.runtime.lifecycle.Session`."""
 
@@ -169,24 +174,30 @@ class WholeLoop:
         self.clock = self.lockstep if self.lockstep is not None else RealClock(offset)
         now = self.clock.now
         self.frames = devices.open_frames(info, self.device)
+        ls = self.lockstep
+        if ls is not None:  # from here the world moves only when this process waits: the
+            ls.take()       # links connect on held time, their round trips cost no wall time
         self.links = LinkSet([NxtLink(r, connect=devices.brick_connector(r, info),
                                       lease_s=LEASE_S, lease_model=LEASE_MODEL,
                                       clock_ns=self.clock.now_ns)
-                              for r in sc.fleet.robots]).start()
+                              for r in sc.fleet.robots])
         self.fps = info.fps if info is not None else 30.0
-        if self.lockstep is not None:
-            self.lockstep.links = self.links
-            self.frames = LockstepFrames(self.frames, self.lockstep)
+        if ls is not None:
+            ls.links = self.links
+            self.links.pace_by_commands(True)
+            self.frames = LockstepFrames(self.frames, ls)
+        self.links.start()
         self.source = TrackerPoseSource(
             self.frames, Tracker(sc.fleet, self.calib), 1.0 / a.rate,
             wait_s=FRAME_WAIT * min(1.0 / a.rate, 1.0 / self.fps), clock=now)
         self.sink = LinkSink(self.links, self.source, clock=now)
-        devices.wait_links_up(self.links)
-        ls = self.lockstep
+        devices.wait_links_up(
+            self.links, None if ls is None
+            else lambda: ls.sleep_until_ns(ls.now_ns() + CONNECT_STEP_NS))
         if ls is None:
             self.t_start_ns, warm_ms = self.source.phase_to_camera(1.0 / a.rate, now)
         else:
-            ls.take()  # from here the world moves only when the loop waits
+            ls.flight_starts()  # the connecting advances counted apart
             self.t_start_ns, warm_ms = self.source.phase_to_publication(
                 now, lambda: ls.next_publication_ns, int(ls.grid["frame_period_ns"]),
                 int(ls.grid["publish_lag_ns"]))

@@ -81,6 +81,7 @@ class LockstepClock:
         self.advances = 0
         self.barrier_timeouts = 0
         self.advance_ms: list[float] = []  # wall time per advance (the world's share)
+        self.setup_advances = 0  # before the flight (links connecting, phasing)
 
     # ------------------------------------------------------------------------ session
 
@@ -101,6 +102,13 @@ class LockstepClock:
         self.next_publication_ns = int(self.grid["next_publication_ns"])
         self.modelled_delay_s = ns_to_s(int(self.grid["host_delay_ns"]))
         return self._t_ns
+
+    def flight_starts(self) -> None:
+        """From here `advances` and their wall times count the flight's; those before (links
+        connecting on held time) are `setup_advances`."""
+        self.setup_advances += self.advances
+        self.advances = 0
+        self.advance_ms.clear()
 
     def release(self) -> None:
         """Let the world's bricks take what the links wrote last, and run the world free."""
@@ -167,7 +175,8 @@ class LockstepClock:
 
     def stats(self) -> dict[str, Any]:
         a = np.asarray(self.advance_ms) if self.advance_ms else np.zeros(1)
-        return {"advances": self.advances, "barrier_timeouts": self.barrier_timeouts,
+        return {"advances": self.advances, "setup_advances": self.setup_advances,
+                "barrier_timeouts": self.barrier_timeouts,
                 "advance_p50_ms": float(np.median(a)),
                 "advance_p99_ms": float(np.percentile(a, 99)),
                 "host_delay_s": self.modelled_delay_s}
