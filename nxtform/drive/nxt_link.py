@@ -31,11 +31,11 @@ from typing import Any
 import numpy as np
 import nxt.brick
 import nxt.error
-import nxt.locator
 import nxt.motor
 from nxt.telegram import Opcode, Telegram
 
 from nxtform.config import ConfigError, RobotConfig
+from nxtform.drive.connect import address_connector, connect_devfile
 from nxtform.drive.lease import LeaseModel, probe_reset_count
 from nxtform.drive.nxt_adapter import LeasedBrick, reset_count_telegram
 from nxtform.timebase import NS_PER_S, ns_to_s, s_to_ns
@@ -68,26 +68,22 @@ class LinkTimeoutError(TimeoutError):
 
 
 def default_connector(robot: RobotConfig) -> Connector:
-    """How to reach `robot.brick` with nxt-python; a mock brick needs a resolved pty path."""
+    """How to reach `robot.brick` (`nxtform.drive.connect`: one-line errors); a mock brick needs
+    a resolved pty path."""
     addr = robot.brick
-    if addr.kind == "bluetooth":
-        return lambda: nxt.locator.find(backends=["bluetooth"], host=addr.address, config=None)
-    if addr.kind == "devfile":
-        return devfile_connector(addr.address)
-    if addr.kind == "usb":
-        name = addr.address or None
-        return lambda: nxt.locator.find(backends=["usb"], name=name, config=None)
     if addr.kind == "mock":
         raise ConfigError(
             f"robot {robot.name}: brick 'mock:{addr.address}' is a mock brick with no device to "
             "open; run with --dry-run, or pass connect= with the mock's pty path"
         )
-    raise ConfigError(f"robot {robot.name}: unknown brick kind {addr.kind!r}")
+    if addr.kind not in ("bluetooth", "devfile", "usb"):
+        raise ConfigError(f"robot {robot.name}: unknown brick kind {addr.kind!r}")
+    return address_connector(addr)
 
 
 def devfile_connector(path: str) -> Connector:
-    """nxt-python's devfile backend on `path` (an rfcomm device or a mock brick's pty)."""
-    return lambda: nxt.locator.find(backends=["devfile"], filename=path, config=None)
+    """nxt-python's devfile socket on `path` (an rfcomm device or a mock brick's pty)."""
+    return lambda: connect_devfile(path)
 
 
 def configure_timeouts(brick: nxt.brick.Brick, read_timeout_s: float) -> int | None:

@@ -53,7 +53,8 @@ def test_unreachable_device_is_shown_down(tmp_path, capsys):
     assert main(["bricks", "--fleet", str(fleet), "--timeout", "0.6"]) == 1
     out = capsys.readouterr().out
     row = next(line for line in out.splitlines() if line.startswith("far"))
-    assert " down " in row and "BrickNotFoundError" in row
+    assert " down " in row and "BrickNotFoundError" not in row
+    assert f"no device file {tmp_path / 'rfcomm9'} (ENOENT): " in row and "rfcomm bind" in row
     assert out.splitlines()[-1] == "0 of 1 up"
 
 
