@@ -22,12 +22,11 @@ import cv2
 
 from hw_mock.process import WorldOptions, WorldProcess
 from nxtform.errors import ConfigError
-from nxtform.scenario.wire import WORLD_FILE, read_scenario
+from nxtform.scenario.wire import ENV_CLOCK_START, WORLD_FILE, read_scenario
 from nxtform.timebase import parse_s_ns
 
 # The world's clock starts at this time (seconds, exact decimal) instead of the machine's
 # monotonic clock: for tests of a machine that has been up for months. `--clock-start-s` too.
-ENV_CLOCK_START = "NXTFORM_WORLD_CLOCK_START_S"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock-start-s", default=os.environ.get(ENV_CLOCK_START),
                    help="start the world's clock at this time (seconds) instead of the "
                         f"machine's monotonic clock, to test long uptimes (or ${ENV_CLOCK_START})")
+    p.add_argument("--held", action="store_true",
+                   help="start with the clock held: nothing moves until a controller takes it "
+                        "in lockstep (nxtform fly --fast), so a run is the same every time")
     return p
 
 
@@ -84,7 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     run_dir = a.run_dir or Path("runs") / time.strftime("world-%Y%m%d-%H%M%S")
     run_dir.mkdir(parents=True, exist_ok=True)
     o = WorldOptions(scenario, a.camera, a.fps, a.exposure_ms / 1000, run_dir, a.parent_pid,
-                     a.linger_s, a.host_delay_ms / 1000, clock_start_ns)
+                     a.linger_s, a.host_delay_ms / 1000, clock_start_ns, a.held)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

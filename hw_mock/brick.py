@@ -128,6 +128,8 @@ class MockBrickServer:
         self._held = False
         self._held_frames: list[bytes] = []
         self.frames_in_session = 0  # telegrams read from the current pty (the lockstep barrier)
+        self.requests_in_session = 0  # of them, those that ask for a reply
+        self.replies_in_session = 0  # replies written to the current pty
         self.off = False
         self.applied: deque[Applied] = deque(maxlen=log_size)
         self.frames_in = 0
@@ -165,6 +167,11 @@ class MockBrickServer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    @property
+    def requests_pending(self) -> int:
+        """Requests read on the current link and not yet answered."""
+        return self.requests_in_session - self.replies_in_session
 
     @property
     def connected(self) -> bool:
@@ -262,6 +269,7 @@ class MockBrickServer:
         os.replace(tmp, self.path)
         self._inbuf.clear()
         self.frames_in_session = 0
+        self.requests_in_session = self.replies_in_session = 0
 
     def _close_pty(self) -> None:
         with contextlib.suppress(FileNotFoundError):
@@ -355,8 +363,7 @@ class MockBrickServer:
         return len(frames)
 
     def _admit(self, t: int, frame: bytes) -> None:
-        wants_reply = frame[0] in (0x00, 0x01) and not frame[0] & NO_REPLY
-        delivery, _ = self._channel.admit(t, frame, wants_reply)
+        delivery, _ = self._channel.admit(t, frame, _wants_reply(frame))
         if not self._deliveries or self._deliveries[-1] is not delivery:
             self._deliveries.append(delivery)
 
@@ -418,6 +425,7 @@ class MockBrickServer:
                     self._admit(t, frame)
                 self.frames_in += 1
                 self.frames_in_session += 1
+                self.requests_in_session += _wants_reply(frame)
 
     def _deliver(self, now: int) -> None:
         while self._deliveries and self._deliveries[0].t_effect_ns <= now:
@@ -439,8 +447,14 @@ class MockBrickServer:
             try:
                 os.write(self._master, framed)  # one write per framed reply (nxt_protocol.md)
                 self.replies_out += 1
+                self.replies_in_session += 1
             except OSError:
                 return
+
+
+def _wants_reply(frame: bytes) -> bool:
+    """A direct or system command that asks for a reply (bit 7 of its first byte clear)."""
+    return frame[0] in (0x00, 0x01) and not frame[0] & NO_REPLY
 
 
 def make_world(

@@ -25,9 +25,13 @@ from nxtform.timebase import ns_to_s
 class WorldClock:
     """`now_ns()` / `now()` for every part of the world: the physics, the bricks, the camera."""
 
-    def __init__(self, start_ns: int | None = None) -> None:
-        self._offset_ns = 0 if start_ns is None else int(start_ns) - time.monotonic_ns()
-        self._held_ns: int | None = None  # the time in lockstep, None when free-running
+    def __init__(self, start_ns: int | None = None, held: bool = False) -> None:
+        now = time.monotonic_ns()
+        start = now if start_ns is None else int(start_ns)
+        self._offset_ns = start - now
+        # the time in lockstep, None when free-running; `held`: from the start, exactly at it,
+        # so that nothing happens before a controller moves it (a --fast run the same each time)
+        self._held_ns: int | None = start if held else None
         # Held by whoever moves the world: the free-running threads while they advance it, the
         # lockstep stepper while it steps; `hold` and `release` take it to switch cleanly.
         self.mutex = threading.RLock()

@@ -155,8 +155,11 @@ class ControlServer:
         wp = self.wp
         if cmd == "status":
             return wp.status()
-        if cmd == "clock":
-            return {"t_ns": wp.clock.now_ns(), "held": wp.clock.held}
+        if cmd == "clock":  # held: time stands; controlled: a controller holds it
+            return {"t_ns": wp.clock.now_ns(), "held": wp.clock.held,
+                    "controlled": self._lockstep_busy.locked()}
+        if cmd == "pending":
+            return {"pending": wp.pending()}
         if cmd == "camera":
             if req.get("on", True):
                 wp.camera_on.set()

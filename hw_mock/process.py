@@ -76,6 +76,8 @@ class WorldOptions:
     host_delay_s: float = 0.006
     # The world clock's start (ns); None: the machine's monotonic clock, as nxtform's.
     clock_start_ns: int | None = None
+    # Start with the clock held: nothing moves until a controller takes it in lockstep.
+    held: bool = False
 
 
 class WorldProcess:
@@ -91,7 +93,7 @@ class WorldProcess:
         arena = sc.arena
         self.camera = SyntheticCamera(calib, self.fleet, arena, seed=sc.seed)
         self.timing = BtTiming()
-        self.clock = WorldClock(o.clock_start_ns)
+        self.clock = WorldClock(o.clock_start_ns, held=o.held)
         t0_ns = self.clock.now_ns()
         self.world = World(bodies, sc.start_poses, WorldParams(motor=MotorModel()), sc.seed,
                            ns_to_s(t0_ns))
@@ -277,6 +279,11 @@ class WorldProcess:
             "publish_lag_ms_p99": float(np.percentile(pm, 99)) if pm else None,
             "collisions_total": w.collisions, "obstacle_collisions_total": w.obstacle_collisions,
         }
+
+    def pending(self) -> dict[str, int]:
+        """Requests each brick has read on its current link and not yet answered: on held time a
+        controller connecting its links moves time on only once each has its request in."""
+        return {s.name: s.requests_pending for s in self.farm.servers}
 
     def truth(self, t_from_ns: int, t_to_ns: int, out: str | None) -> dict[str, Any]:
         """True poses sampled in [t_from_ns, t_to_ns], collisions and closest approach in that

@@ -19,7 +19,7 @@ from nxtform.errors import ConfigError, UsageError
 from nxtform.nominal import V_MAX_M_S
 from nxtform.scenario.resolve import ScenarioOptions, resolve, warn_if_infeasible
 from nxtform.scenario.scenario import Scenario
-from nxtform.simlink.world import ENV_WORLD, WorldLaunch, launch_world
+from nxtform.simlink.world import ENV_WORLD, WorldLaunch, held_world_args, launch_world
 
 
 def register(sub: Any) -> None:
@@ -117,5 +117,6 @@ def _launch_world(a: argparse.Namespace, sc: Scenario) -> WorldLaunch | None:
     if not a.dry_run or os.environ.get(ENV_WORLD):
         return None
     a.out = a.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
-    return launch_world(sc.for_world(), a.out, a.camera)
+    return launch_world(sc.for_world(), a.out, a.camera,
+                        extra_args=held_world_args() if a.fast else ())
 

@@ -332,6 +332,14 @@ class NxtLink:
             "last_error": self.last_error,
         }
 
+    def restart_schedule(self, now_ns: int) -> None:
+        """Heartbeats and battery reads timed as if the session had started at `now_ns`: on
+        held time a flight then begins the same whenever its links came up."""
+        with self._lock:
+            self._next_beat = now_ns + self._heartbeat_ns
+            self._next_battery = now_ns + self._battery_period_ns
+            self.last_contact = now_ns
+
     # ------------------------------------------------------------------------ the thread
 
     def _wake(self) -> None:
@@ -458,7 +466,12 @@ class NxtLink:
         s = self._session
         assert s is not None
         now = self.clock_ns()
-        due = self._pending.deadline_ns if self._pending else self._beat_due_at(s, now)
+        if self._pending is not None:
+            due = self._pending.deadline_ns
+        elif self.paced_by_commands:  # a heartbeat goes only with a command: wait for one
+            due = now + RIDE_WINDOW_NS
+        else:
+            due = self._beat_due_at(s, now)
         timeout = min(0.05, max(0, due - now) / NS_PER_S)
         fds = [self._wake_r] if s.fd is None else [self._wake_r, s.fd]
         readable, _, _ = select.select(fds, [], [], timeout)

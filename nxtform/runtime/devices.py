@@ -27,7 +27,13 @@ from nxtform.scenario.scenario import Scenario
 from nxtform.scenario.wire import WorldInfo
 from nxtform.simlink.client import WorldLinkError
 from nxtform.simlink.lockstep import world_clock_offset_ns
-from nxtform.simlink.world import ENV_WORLD, WorldLaunch, launch_world, stop_world
+from nxtform.simlink.world import (
+    ENV_WORLD,
+    WorldLaunch,
+    held_world_args,
+    launch_world,
+    stop_world,
+)
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.camera import DeviceSettings, FrameSource, load_device_settings
 
@@ -73,7 +79,8 @@ def connect_world(a: argparse.Namespace, sc: Scenario, out: Path,
                               f"world (nxtform world prints it): {exc}") from None
     try:
         if launch is None:
-            launch = launch_world(sc.for_world(), out, a.camera)
+            launch = launch_world(sc.for_world(), out, a.camera,
+                                  extra_args=held_world_args() if a.fast else ())
         proc, info = launch.proc, launch.ready()
     except RuntimeError as exc:  # its message ends with the world's last log lines
         raise RunEndedError(f"failed: {exc}", device=True) from None

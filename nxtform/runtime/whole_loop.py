@@ -109,8 +109,27 @@ def run_whole_loop(a: argparse.Namespace, sc: Scenario, launch: WorldLaunch | No
 
 
 # Held time while the links connect moves in steps this long (their Bluetooth round trips are
-# about 77 ms: a step is a fraction of one).
+# about 77 ms: a step is a fraction of one), each once every link not yet up has its request at
+# its brick (waited for at most CONNECT_WAIT_S of wall time): each request is then admitted at
+# the same held time in every run.
 CONNECT_STEP_NS = 5_000_000
+CONNECT_WAIT_S = 0.5
+# The flight's set-up (the tracker's first frames) starts this long after the clock was taken,
+# or once the links are up if that is later (connecting takes about 0.4 s of held time).
+HELD_SETUP_NS = 1_000_000_000
+
+
+def connect_step(ls: LockstepClock) -> None:
+    """One step of held time while the links connect (see CONNECT_STEP_NS)."""
+    links = ls.links
+    assert links is not None
+    t_end = time.monotonic() + CONNECT_WAIT_S
+    while time.monotonic() < t_end:
+        pending = ls.pending()
+        if all(link.up or pending.get(link.name, 0) > 0 for link in links):
+            break
+        time.sleep(0.0005)
+    ls.sleep_until_ns(ls.now_ns() + CONNECT_STEP_NS)
 
 
 class WholeLoop:
@@ -175,8 +194,9 @@ class WholeLoop:
         now = self.clock.now
         self.frames = devices.open_frames(info, self.device)
         ls = self.lockstep
+        t_taken = 0
         if ls is not None:  # from here the world moves only when this process waits: the
-            ls.take()       # links connect on held time, their round trips cost no wall time
+            t_taken = ls.take()  # links connect on held time, their round trips cost no wall time
         self.links = LinkSet([NxtLink(r, connect=devices.brick_connector(r, info),
                                       lease_s=LEASE_S, lease_model=LEASE_MODEL,
                                       clock_ns=self.clock.now_ns)
@@ -191,12 +211,15 @@ class WholeLoop:
             self.frames, Tracker(sc.fleet, self.calib), 1.0 / a.rate,
             wait_s=FRAME_WAIT * min(1.0 / a.rate, 1.0 / self.fps), clock=now)
         self.sink = LinkSink(self.links, self.source, clock=now)
-        devices.wait_links_up(
-            self.links, None if ls is None
-            else lambda: ls.sleep_until_ns(ls.now_ns() + CONNECT_STEP_NS))
+        devices.wait_links_up(self.links, None if ls is None else lambda: connect_step(ls))
         if ls is None:
             self.t_start_ns, warm_ms = self.source.phase_to_camera(1.0 / a.rate, now)
         else:
+            # The flight's set-up starts at the same held time whenever the links came up, with
+            # their heartbeats timed from there: a --fast run is the same from run to run.
+            ls.sleep_until_ns(t_taken + HELD_SETUP_NS)
+            for link in self.links:
+                link.restart_schedule(ls.now_ns())
             ls.flight_starts()  # the connecting advances counted apart
             self.t_start_ns, warm_ms = self.source.phase_to_publication(
                 now, lambda: ls.next_publication_ns, int(ls.grid["frame_period_ns"]),
@@ -305,6 +328,8 @@ class WholeLoop:
 
     def brake(self) -> None:
         if self.links is not None:
+            if self.lockstep is not None:  # the last tick's commands written (no held time
+                self.links.flush()         # passes), not dropped for the brakes by chance
             self.links.stop_all()  # first of all: every motor braked
         if self.lockstep is not None:
             try:

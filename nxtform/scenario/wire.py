@@ -34,6 +34,9 @@ from nxtform.errors import ConfigError
 
 SCENARIO_FILE = "scenario.json"
 WORLD_FILE = "world.json"
+# The world process's clock start (seconds) when none is given on its command line (tests of
+# long uptimes; `python -m hw_mock --clock-start-s`).
+ENV_CLOCK_START = "NXTFORM_WORLD_CLOCK_START_S"
 SCENARIO_VERSION = 1
 
 

@@ -51,7 +51,7 @@ def world_clock_offset_ns(control_path: str, tries: int = 5) -> int:
             t0 = time.monotonic_ns()
             reply = client.ask({"cmd": "clock"})
             t1 = time.monotonic_ns()
-            if reply.get("held"):
+            if reply.get("controlled"):
                 raise WorldLinkError("another controller holds the world's clock")
             if best is None or t1 - t0 < best[0]:
                 best = (t1 - t0, int(reply["t_ns"]) - (t0 + t1) // 2)
@@ -102,6 +102,10 @@ class LockstepClock:
         self.next_publication_ns = int(self.grid["next_publication_ns"])
         self.modelled_delay_s = ns_to_s(int(self.grid["host_delay_ns"]))
         return self._t_ns
+
+    def pending(self) -> dict[str, int]:
+        """Requests each brick has read and not yet answered (by brick name)."""
+        return dict(self._ask({"cmd": "pending"})["pending"])
 
     def flight_starts(self) -> None:
         """From here `advances` and their wall times count the flight's; those before (links

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from nxtform.scenario.wire import (
+    ENV_CLOCK_START,
     SCENARIO_FILE,
     WORLD_FILE,
     WorldInfo,
@@ -27,8 +28,19 @@ from nxtform.scenario.wire import (
 )
 from nxtform.simlink.client import JsonLinesClient, WorldLinkError
 
-__all__ = ["ENV_WORLD", "WorldInfo", "WorldLaunch", "WorldLinkError", "launch_world",
-           "spawn_world", "start_world", "stop_world", "world_args", "world_request"]
+__all__ = [
+    "ENV_WORLD",
+    "WorldInfo",
+    "WorldLaunch",
+    "WorldLinkError",
+    "held_world_args",
+    "launch_world",
+    "spawn_world",
+    "start_world",
+    "stop_world",
+    "world_args",
+    "world_request",
+]
 
 
 def world_request(info: WorldInfo, req: dict[str, Any], timeout_s: float = 5.0
@@ -46,6 +58,16 @@ def world_args(scenario_file: Path, camera: Path) -> list[str]:
 
 # A running world for nxtform to use instead of starting one: the path of its world.json.
 ENV_WORLD = "NXTFORM_WORLD"
+# Where a held world's clock starts unless NXTFORM_WORLD_CLOCK_START_S says otherwise: every
+# --fast run of a scenario starts at the same time, so its floats round the same way.
+HELD_CLOCK_START_S = "0"
+
+
+def held_world_args() -> list[str]:
+    """The world's options for a --fast run: its clock held from the start (nothing moves
+    before the controller takes it), at the same start time every run."""
+    start = [] if os.environ.get(ENV_CLOCK_START) else ["--clock-start-s", HELD_CLOCK_START_S]
+    return ["--held", *start]
 
 
 def start_world(ws: WorldScenario, run_dir: Path, camera: Path, *, linger_s: float = 10.0,

@@ -176,6 +176,32 @@ def test_fast_dry_run_holds_the_wedge_through_pixels_and_ptys(tmp_path):
 
 
 @pytest.mark.slow
+def test_a_fast_run_is_the_same_every_time(tmp_path):
+    """The world starts held at the same time, the links connect step by step with each
+    request in before time moves, and the flight starts at the same held time: two runs of one
+    scenario give the same true poses and telemetry, byte for byte, however the machine
+    scheduled the two processes' threads (one of them runs beside a busy process)."""
+    outs = [tmp_path / "a", tmp_path / "b"]
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        for k, out in enumerate(outs):
+            if k == 1:  # the first run beside a busy process, the second on its own
+                busy.kill()
+                busy.wait()
+            code, err = finish(fly(["--formation", "wedge", "--robots", "3", "--duration", "3",
+                                    "--seed", "2"], out), 120)
+            assert code == 0, err[-3000:]
+    finally:
+        busy.kill()
+        busy.wait()
+    for name in ("truth.csv", "telemetry.csv"):
+        a, b = ((out / name).read_bytes() for out in outs)
+        assert len(a) > 1000 and a == b, name
+    s = json.loads((outs[0] / "summary.json").read_text())
+    assert s["lockstep"]["setup_advances"] > 0  # the links did connect on held time
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("start_s", ["0", "2444.2", "100000", "10000000"])
 def test_fast_dry_run_completes_whatever_the_world_clock_started_at(tmp_path, start_s):
     """A world started at any time (a machine up for seconds or for months) flies on held time

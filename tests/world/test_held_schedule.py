@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import pytest
 from hypothesis import example, given
 from hypothesis import strategies as st
 
@@ -196,3 +197,12 @@ def test_a_loop_at_another_rate_loses_no_frame_and_every_wait_finds_one(
     found, _ = fly_held(world, rate_hz, 60, s_to_ns(0.006), telegrams)
     check(world)
     assert found == 60
+
+
+@pytest.mark.parametrize("start_ns", [0, 2_444_200_000_000, 10**16 + 7])
+def test_a_world_clock_started_held_stands_exactly_at_its_start(start_ns):
+    clock = WorldClock(start_ns, held=True)
+    assert clock.held and clock.now_ns() == start_ns and clock.hold() == start_ns
+    clock.set_ns(start_ns + 5)
+    assert clock.now_ns() == start_ns + 5
+    assert clock.release() >= start_ns + 5 and not clock.held
