@@ -1,7 +1,8 @@
 """`nxtform bricks`: list the fleet's bricks, connect to each, show battery, round trip, state.
 
 With `--dry-run` every robot gets a mock brick (hw_mock) on its own pty, with Bluetooth timing,
-in this process, and the links reach them through nxt-python's devfile backend.
+in this process, and the links reach them through nxt-python's devfile backend. A brick that
+cannot be reached shows why and what to do, in one line (`nxtform.drive.connect_errors`).
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ from typing import Any
 
 from nxtform.cli import UsageError
 from nxtform.config import FleetConfig, RobotConfig, load_fleet
-from nxtform.drive.nxt_link import LinkSet, NxtLink, devfile_connector
+from nxtform.drive.connect import address_connector
+from nxtform.drive.connect_errors import BrickConnectError
+from nxtform.drive.nxt_link import Connector, LinkSet, NxtLink, devfile_connector
 
 
 def register(subparsers: Any) -> None:
@@ -30,6 +33,8 @@ def register(subparsers: Any) -> None:
 
 def _address(robot: RobotConfig) -> str:
     b = robot.brick
+    if b.kind == "usb" and not b.address:
+        return "usb"
     return f"{b.kind}:{b.address}" if b.kind in ("mock", "usb") else b.address
 
 
@@ -37,18 +42,35 @@ def _row(robot: RobotConfig, st: dict[str, Any], shown: str) -> str:
     rtt = st["rtt_ms"]["p50"]
     battery = st["battery_mv"]
     lease = {True: "yes", False: "no", None: "?"}[st["lease_supported"]]
-    note = "" if st["state"] == "up" else (st["last_error"] or "")
+    note = "" if st["state"] == "up" else _note(st["last_error"])
     return (f"{robot.name:<10} {shown:<24} {st['state']:<10} "
             f"{'-' if battery is None else battery:>7} {'-' if rtt is None else f'{rtt:.1f}':>8} "
             f"{lease:>5}  {note}")
 
 
+def _note(last_error: str | None) -> str:
+    """A connect error's own line (cause: fix) without its type; other errors as the link
+    reports them."""
+    prefix = f"{BrickConnectError.__name__}: "
+    text = last_error or ""
+    return text[len(prefix):] if text.startswith(prefix) else text
+
+
+def _connector(robot: RobotConfig, paths: dict[str, str] | None,
+               link_s: float) -> Connector | None:
+    """The dry run's pty, or the fleet's address with a Bluetooth connect that ends (with its
+    own message) before the link's deadline; None for a mock brick (NxtLink says why)."""
+    if paths is not None:
+        return devfile_connector(paths[robot.name])
+    if robot.brick.kind == "mock":
+        return None
+    return address_connector(robot.brick, timeout_s=link_s - min(1.0, link_s * 0.2))
+
+
 def _links(fleet: FleetConfig, paths: dict[str, str] | None, timeout: float) -> LinkSet:
-    links = []
-    for r in fleet.robots:
-        connect = devfile_connector(paths[r.name]) if paths is not None else None
-        links.append(NxtLink(r, connect=connect, connect_timeout_s=max(0.5, timeout * 0.8)))
-    return LinkSet(links)
+    link_s = max(0.5, timeout * 0.8)
+    return LinkSet(NxtLink(r, connect=_connector(r, paths, link_s), connect_timeout_s=link_s)
+                   for r in fleet.robots)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -61,3 +61,37 @@ def test_unreachable_device_is_shown_down(tmp_path, capsys):
 @pytest.mark.parametrize("bad", ["--timeout=-1", "--timeout=nan"])
 def test_timeout_must_be_positive(bad, capsys):
     assert main(["bricks", "--fleet", str(FLEET), bad]) == 2
+
+
+def test_unreachable_bricks_show_the_cause_and_the_fix_in_one_line(tmp_path, capsys, monkeypatch):
+    """No Bluetooth in this Python (and no PyBluez), no libusb: each row says so, not
+    BrickNotFoundError / NoBackendError."""
+    import socket
+    import sys
+
+    import usb.core
+
+    def no_libusb(*args, **kwargs):
+        raise usb.core.NoBackendError("No backend available")
+
+    monkeypatch.delattr(socket, "AF_BLUETOOTH", raising=False)
+    monkeypatch.setitem(sys.modules, "bluetooth", None)
+    monkeypatch.setitem(sys.modules, "libusb_package", None)
+    monkeypatch.setattr(usb.core, "find", no_libusb)
+    fleet = tmp_path / "fleet.yaml"
+    fleet.write_text(
+        "robots:\n"
+        "  - {name: bt, marker_id: 1, marker_size_m: 0.08, marker_height_m: 0.12,\n"
+        "     brick: '00:16:53:01:02:03', wheel_radius_m: 0.028, track_m: 0.12}\n"
+        "  - {name: cable, marker_id: 2, marker_size_m: 0.08, marker_height_m: 0.12,\n"
+        "     brick: usb, wheel_radius_m: 0.028, track_m: 0.12}\n"
+    )
+    assert main(["bricks", "--fleet", str(fleet), "--timeout", "0.6"]) == 1
+    out = capsys.readouterr().out
+    rows = {line.split()[0]: line for line in out.splitlines() if line.startswith(("bt", "cab"))}
+    assert " down " in rows["bt"] and " down " in rows["cable"]
+    assert "  this Python has no Bluetooth sockets (socket.AF_BLUETOOTH" in rows["bt"]
+    assert "sudo rfcomm bind 0 00:16:53:01:02:03" in rows["bt"]
+    assert "  libusb is not installed (pyusb: no backend available): pip install" in rows["cable"]
+    assert "Error" not in out  # no exception names
+    assert out.splitlines()[-1] == "0 of 2 up"
