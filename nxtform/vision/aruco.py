@@ -12,7 +12,7 @@ import numpy as np
 
 from nxtform.geometry import Array
 from nxtform.vision.calibration import CameraCalibration, intersect_plane
-from nxtform.vision.decode import read_quads, sides
+from nxtform.vision.decode import plausible, read_quads, sides
 from nxtform.vision.markers import dictionary, marker_corners_local
 
 
@@ -184,15 +184,20 @@ def _detect(det: cv2.aruco.ArucoDetector, gray: Array, dx: int = 0,
     `decode.read_quads` reads (ArUco's own reading fails on markers of about 3 px a module),
     shifted by dx.
 
-    A square read as a marker around a smaller one is dropped: a robot's dark plate with the
+    ArUco's markers must be `decode.plausible` (it reads the odd sliver as a marker), and a
+    square read as a marker around a smaller one is dropped: a robot's dark plate with the
     white-framed marker on it can read as a marker (id 32 looks like that), to ArUco as well.
     """
     gray = np.ascontiguousarray(gray)  # a strip: copied once, not by each remap
     corners, ids, rejected = det.detectMarkers(gray)
     found = _pack(corners, ids, 0, 0)
-    if second and len(rejected):
-        quads = np.concatenate([np.asarray(r, float).reshape(1, 4, 2) for r in rejected])
-        found = _merge(found, _second_reading(gray, quads, found))
+    quads = [np.asarray(r, float).reshape(1, 4, 2) for r in rejected] if second else []
+    if len(found.ids):
+        ok = plausible(gray, found.corners)
+        quads.append(found.corners[~ok])  # not believed: read again, like a rejected one
+        found = Detections(found.ids[ok], found.corners[ok])
+    if second and quads:
+        found = _merge(found, _second_reading(gray, np.concatenate(quads), found))
     if len(found.ids) > 1:
         side = sides(found.corners)
         holds = _inside(found.corners, found.corners) & (side[:, None] > 1.25 * side[None, :])

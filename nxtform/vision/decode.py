@@ -23,11 +23,13 @@ from nxtform.vision.verify import line_corners
 
 MIN_CONTRAST = 40.0  # grey levels between the border's black and the quiet zone's white
 MAX_BORDER_ERRORS = 1  # border cells read white
-MAX_QUIET_ERRORS = 3  # quiet-zone cells read black (of 28)
+MAX_QUIET_ERRORS = 3  # quiet-zone cells read black (of 28): darker than QUIET_FLOOR of the
+QUIET_FLOOR = 0.3  # way from the border's black to the quiet zone's white
 MIN_MARGIN = 0.1  # every data cell this fraction of the contrast away from the threshold
 DICTIONARY_SIZE = 100
 REFIT = 0.05  # edges measured again after a first fit that moved a corner this much (of a side)
 MAX_MOVE = 0.25  # a fit that moves a corner further (of a side) is not believed
+MIN_SIDE_RATIO = 0.5  # a marker's shortest side is at least this much of its longest
 
 
 def _grid() -> tuple[Array, Array, Array, Array]:
@@ -139,10 +141,25 @@ def _framed(v: Array, slack: int = 0) -> tuple[Array, Array, Array]:
     bright = 0.5 * (quiet[:, 13] + quiet[:, 14])  # the median: a few blurred cells do not count
     thr = 0.5 * (bright + dark)[:, None]
     contrast = bright - dark
+    grey = (dark + QUIET_FLOOR * contrast)[:, None]  # motion smears a 1-module quiet zone
     ok = ((contrast >= MIN_CONTRAST)
           & (np.count_nonzero(border > thr, axis=1) <= MAX_BORDER_ERRORS + slack)
-          & (np.count_nonzero(quiet <= thr, axis=1) <= MAX_QUIET_ERRORS + slack))
+          & (np.count_nonzero(quiet <= grey, axis=1) <= MAX_QUIET_ERRORS + slack))
     return ok, thr, contrast
+
+
+def plausible(gray: Array, quads: Array) -> Array:
+    """Whether quadrilaterals (M, 4, 2) that ArUco read could be markers (M,): about square
+    (shortest side at least half the longest) and showing a black border in a white quiet
+    zone. ArUco reads the odd sliver along a robot's plate as a marker."""
+    q = clockwise(quads)
+    if len(q) == 0:
+        return np.zeros(0, bool)
+    d = q[:, _NEXT] - q
+    side = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
+    square = side.min(axis=1) >= MIN_SIDE_RATIO * side.max(axis=1)
+    framed, _, _ = _framed(_sample(gray, q), slack=4)
+    return square & framed
 
 
 def read_quads(gray: Array, quads: Array, min_side_px: float = 8.0) -> tuple[Array, Array]:
