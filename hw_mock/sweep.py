@@ -183,25 +183,28 @@ class SweepScene:
         return self.camera.render(self.poses(offset), GAIN_PERIOD_S / 4, vel,
                                   exposure_s=c.exposure_s)
 
-    def score(self, ids: Array, corners: Array, truth: FrameTruth) -> tuple[Array, int]:
-        """Which markers (N,) a set of detections (ids (M,), corners (M, 4, 2)) found, and how
-        many of them are misreads: an id where no marker of that id is (a reference marker
-        on the floor counts where it is)."""
+    def score(self, ids: Array, corners: Array, truth: FrameTruth) -> tuple[Array, int, int]:
+        """Which markers (N,) a set of detections (ids (M,), corners (M, 4, 2)) found; how many
+        detections are misreads (on a marker, another id) and how many are false (an id where
+        no marker is; a reference marker on the floor counts where it is)."""
         tc = truth.corners_px
         centre = tc.mean(axis=1)
         side = np.linalg.norm(tc - np.roll(tc, -1, axis=1), axis=2).mean(axis=1)
         found = np.zeros(len(self.ids), bool)
-        misreads = 0
+        misreads = false = 0
         for mid, c in zip(np.asarray(ids).ravel(), np.asarray(corners).reshape(-1, 4, 2),
                           strict=True):
             p = c.mean(axis=0)
             d = np.linalg.norm(centre - p, axis=1)
             k = int(np.argmin(d))
-            if self.ids[k] == mid and d[k] < 0.25 * side[k]:
-                found[k] = True
+            if d[k] < 0.25 * side[k]:
+                if self.ids[k] == mid:
+                    found[k] = True
+                else:
+                    misreads += 1
                 continue
             ref = np.flatnonzero(self.reference_ids == mid)
             if len(ref) and np.min(np.linalg.norm(self.reference_px[ref] - p, axis=1)) < 20:
                 continue
-            misreads += 1
-        return found & truth.visible, misreads
+            false += 1
+        return found & truth.visible, misreads, false

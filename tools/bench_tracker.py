@@ -21,6 +21,7 @@ for 5 frames (200-204, coasting).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -79,6 +80,8 @@ def main() -> int:
                     help="sweep: only the first N of the 15-degree headings")
     ap.add_argument("--quiet-modules", type=int, default=None,
                     help="sweep: draw markers with this wide a quiet zone (modules)")
+    ap.add_argument("--blur", type=float, default=None,
+                    help="sweep: this lens blur (px) for every condition")
     ap.add_argument("--supersample", type=int, default=2,
                     help="sweep: the renderer's samples per pixel and axis")
     args = ap.parse_args()
@@ -220,9 +223,9 @@ def sweep_one(scene: SweepScene, path: np.ndarray, poses_at: np.ndarray) -> dict
     OpenCV's default detector (timed)."""
     tracker = Tracker(scene.fleet, scene.calib)
     default = cv2.aruco.ArucoDetector(dictionary(), cv2.aruco.DetectorParameters())
-    keys = ("poses", "tracked_poses", "tracker_misses", "tracker_wrong", "detector_misses",
-            "detector_misreads", "window_misses", "window_misreads", "default_misses",
-            "default_misreads")
+    keys = ["poses", "tracked_poses", "tracker_misses", "tracker_wrong"]
+    keys += [f"{who}_{what}" for who in ("detector", "window", "default")
+             for what in ("misses", "misreads", "false")]
     out = dict.fromkeys(keys, 0)
     ours, theirs, whole = [], [], []
     res: TrackResult | None = None
@@ -253,13 +256,19 @@ def sweep_one(scene: SweepScene, path: np.ndarray, poses_at: np.ndarray) -> dict
         wins = [w for _, w in tracker.windows_at(truth.poses, everyone, dt)]
         for name, found in (("detector", det), ("default", dd),
                             ("window", tracker.detector.detect_windows(img, wins))):
-            hit, bad = scene.score(found.ids, found.corners, truth)
+            hit, bad, false = scene.score(found.ids, found.corners, truth)
             out[f"{name}_misses"] += int(np.count_nonzero(vis & ~hit))
             out[f"{name}_misreads"] += bad
+            out[f"{name}_false"] += false
     out["ours_s"], out["theirs_s"], out["whole_s"] = ours, theirs, whole
     out["net_rescues"] = res.net_rescues if res is not None else 0
     out["net_misses"] = res.net_misses if res is not None else 0
     return out
+
+
+def _mmf(r: dict, who: str) -> str:
+    """'misses (misreads, false)' of one detector."""
+    return f"{r[who + '_misses']} ({r[who + '_misreads']}, {r[who + '_false']})"
 
 
 def run_sweep(args: argparse.Namespace) -> int:
@@ -274,19 +283,20 @@ def run_sweep(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     for vname in args.views.split(","):
         for cname in args.conditions.split(","):
-            scene = SweepScene(VIEWS[vname], CONDITIONS[cname], seed=args.seed,
-                               supersample=args.supersample)
+            cond = CONDITIONS[cname]
+            if args.blur is not None:
+                cond = dataclasses.replace(cond, blur_px=args.blur)
+            scene = SweepScene(VIEWS[vname], cond, seed=args.seed, supersample=args.supersample)
             r = sweep_one(scene, path, poses_at)
             line = {k: v for k, v in r.items() if not k.endswith("_s")}
             line["ms_per_frame"] = round(float(np.mean(r["ours_s"])) * 1e3, 3)
             line["default_ms_per_frame"] = round(float(np.mean(r["theirs_s"])) * 1e3, 3)
             by[f"{vname}/{cname}"] = line
-            print(f"{vname:13s} {cname:12s} poses {r['poses']:6d}  misses: tracker "
-                  f"{r['tracker_misses']}, its detector {r['detector_misses']} (misread "
-                  f"{r['detector_misreads']}), windows {r['window_misses']} (misread "
-                  f"{r['window_misreads']}), default {r['default_misses']} (misread "
-                  f"{r['default_misreads']}); tracker {line['ms_per_frame']:.2f} ms/frame, "
-                  f"default {line['default_ms_per_frame']:.2f}", flush=True)
+            print(f"{vname:13s} {cname:12s} poses {r['poses']:6d}  misses (misreads, false): "
+                  f"tracker {r['tracker_misses']}, its detector {_mmf(r, 'detector')}, "
+                  f"windows {_mmf(r, 'window')}, default {_mmf(r, 'default')}; tracker "
+                  f"{line['ms_per_frame']:.2f} ms/frame, default "
+                  f"{line['default_ms_per_frame']:.2f}", flush=True)
             for k, v in r.items():
                 total[k] = total.get(k, 0) + v if not k.endswith("_s") else total.get(k, []) + v
     ms = np.array(total["ours_s"]) * 1e3
@@ -295,7 +305,7 @@ def run_sweep(args: argparse.Namespace) -> int:
     out = {"bench": "tracker-sweep", "frames": len(ms), "poses": total["poses"],
            "step_m": args.step, "headings": args.headings or 24,
            "quiet_modules": args.quiet_modules or synthetic_camera.QUIET_MODULES,
-           "supersample": args.supersample}
+           "supersample": args.supersample, "blur_px": args.blur}
     out.update({k: total[k] for k in total if not k.endswith("_s") and k != "poses"})
     out.update({
         "ms_per_frame": round(float(ms.mean()), 3),
@@ -313,11 +323,10 @@ def run_sweep(args: argparse.Namespace) -> int:
     })
     print(f"poses {out['poses']} in {out['frames']} frames: misses by the tracker "
           f"{out['tracker_misses']} of {out['tracked_poses']} (wrong by > 1 cm "
-          f"{out['tracker_wrong']}), by its whole-frame "
-          f"detector {out['detector_misses']} (misreads {out['detector_misreads']}), in its "
-          f"windows {out['window_misses']} ({out['window_misreads']}), by OpenCV's default "
-          f"{out['default_misses']} ({out['default_misreads']}); net rescues "
-          f"{out['net_rescues']}, net misses {out['net_misses']}")
+          f"{out['tracker_wrong']}); misses (misreads, false detections) by its whole-frame "
+          f"detector {_mmf(out, 'detector')}, in its windows {_mmf(out, 'window')}, by "
+          f"OpenCV's default {_mmf(out, 'default')}; net rescues {out['net_rescues']}, net "
+          f"misses {out['net_misses']}")
     print(f"tracker {out['ms_per_frame']:.2f} ms/frame (p50 {out['p50_ms']:.2f}, p99 "
           f"{out['p99_ms']:.2f}) vs default {out['default_ms_per_frame']:.2f}: "
           f"{out['speedup']:.2f}x; its whole-frame detector {out['detector_ms_per_frame']:.2f}")

@@ -65,13 +65,13 @@ def test_every_pose_found_and_read_right(view: str, condition: str) -> None:
         misreads += int(np.count_nonzero(err > 0.002))
         wins = tracker.windows_at(truth.poses, everyone, np.full(len(everyone), 1 / 30))
         win = tracker.detector.detect_windows(img, [w for _, w in wins])
-        found, bad = scene.score(win.ids, win.corners, truth)
+        found, bad, false = scene.score(win.ids, win.corners, truth)
         win_misses += int(np.count_nonzero(vis & ~found))
-        win_misreads += bad
+        win_misreads += bad + false
         dd = _default(img, default)
-        found, bad = scene.score(dd.ids, dd.corners, truth)
+        found, bad, false = scene.score(dd.ids, dd.corners, truth)
         d_misses += int(np.count_nonzero(vis & ~found))
-        d_misreads += bad
+        d_misreads += bad + false
     print(f"\n{view} {condition}: {poses} poses; misses: tracker {misses} (wrong {misreads}), "
           f"its windows {win_misses} (misread {win_misreads}); OpenCV default {d_misses} "
           f"(misread {d_misreads})")

@@ -60,7 +60,7 @@ def test_a_robots_plate_is_not_read_as_a_marker() -> None:
     for offset in path[np.random.default_rng(0).integers(0, len(path), 40)]:
         img, truth = scene.render(offset)
         det = detector.detect(img)
-        found, bad = scene.score(det.ids, det.corners, truth)
+        found, bad, false = scene.score(det.ids, det.corners, truth)
         assert found[truth.visible].all()
-        misreads += bad
+        misreads += bad + false
     assert misreads == 0  # 5 without the rule
