@@ -71,6 +71,8 @@ def run(args: argparse.Namespace) -> int:
     if res is not None:
         unknown = ", ".join(f"{k}x{v}" for k, v in sorted(res.unknown_by_id.items())) or "none"
         print(f"unknown marker ids ignored: {res.unknown_ids} ({unknown}); "
-              f"rejected jumps: {res.rejected_jumps}; wrong size: {res.rejected_size}",
+              f"rejected jumps: {res.rejected_jumps}; wrong size: {res.rejected_size}; "
+              f"found only by the safety net: {res.net_rescues}, not by it either: "
+              f"{res.net_misses}",
               file=sys.stderr)
     return 0
