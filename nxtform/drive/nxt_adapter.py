@@ -10,7 +10,8 @@ The driver needs three things it has no public method for:
   once and blocks for the round trip);
 - the backend socket itself: to count the telegrams written through it (the lockstep barrier)
   and to give its device a read timeout (the devfile backend's `_device`, a tty; the Bluetooth
-  backend's `_sock`, an RFCOMM socket), so that no read can block forever.
+  backend's `_sock`, an RFCOMM socket, as on `nxtform.drive.rfcomm.RfcommSock`), so that no read
+  can block forever.
 
 `LeasedBrick` does these over a `Brick` obtained the ordinary way (`nxt.locator.find`), in
 nxt-python's own style, under the brick's own lock like every public method. None of the names
@@ -94,7 +95,7 @@ class LeasedBrick:
             termios.tcsetattr(fd, termios.TCSANOW, attrs)
             termios.tcflush(fd, termios.TCIOFLUSH)
             return int(fd)
-        inner = getattr(sock, "_sock", None)  # nxt.backend.bluetooth.BluetoothSock
+        inner = getattr(sock, "_sock", None)  # BluetoothSock, nxtform.drive.rfcomm.RfcommSock
         if inner is not None and hasattr(inner, "settimeout"):
             inner.settimeout(read_timeout_s)
             return int(inner.fileno())
