@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -153,6 +154,8 @@ class World:
         self._hist_pose = np.zeros((hist, n, 3))
         self._hist_i = 0
         self._record()
+        self._scalar_dt: float | None = None  # `_scalar_constants`, made on first use
+        self._scalar_lists: tuple[list[Any], ...] = ()
 
     @property
     def n(self) -> int:
@@ -321,14 +324,9 @@ class World:
 
     def _advance_scalar(self, steps: int, dt: float) -> None:
         """`steps` substeps of `_substep`, robot by robot in Python floats (bit-identical)."""
-        h = self.hidden
         n = self.n
-        db, gain = h.deadband_power.tolist(), h.gain_dps_per_power.tolist()
-        lag = h.lag_s.tolist()
-        decay = np.exp(-dt / h.lag_s).tolist()  # the same np.exp as (3)
-        slip1 = (1.0 - h.slip_fraction).tolist()
-        direction, wr = self.direction.tolist(), self.wheel_radius.tolist()
-        track, en = self.track.tolist(), self.enabled.tolist()
+        db, gain, lag, decay, slip1, direction, wr, track = self._scalar_constants(dt)
+        en = self.enabled.tolist()
         power, dps, deg = self.power.tolist(), self.shaft_dps.tolist(), self.shaft_deg.tolist()
         stop, stopped = self.stop_at_deg.tolist(), self.stopped_by_limit.tolist()
         pose = self.pose.tolist()
@@ -367,6 +365,19 @@ class World:
         self.pose = np.array(pose, dtype=float)
         self.power[:], self.shaft_dps[:], self.shaft_deg[:] = power, dps, deg
         self.stop_at_deg[:], self.stopped_by_limit[:] = stop, stopped
+
+    def _scalar_constants(self, dt: float) -> tuple[list[Any], ...]:
+        """What `_advance_scalar` reads but never changes, as Python floats, made once per
+        substep length (the stepper calls it about 15 times a tick, for a few substeps each)."""
+        if self._scalar_dt != dt:
+            h = self.hidden
+            self._scalar_lists = (
+                h.deadband_power.tolist(), h.gain_dps_per_power.tolist(), h.lag_s.tolist(),
+                np.exp(-dt / h.lag_s).tolist(),  # the same np.exp as (3)
+                (1.0 - h.slip_fraction).tolist(), self.direction.tolist(),
+                self.wheel_radius.tolist(), self.track.tolist())
+            self._scalar_dt = dt
+        return self._scalar_lists
 
     def _check_contacts_scalar(self, pose: list[list[float]]) -> None:
         """`_check_contacts` on Python floats: pairs by sqrt(dx*dx + dy*dy) as linalg.norm."""
