@@ -315,3 +315,19 @@ def test_dry_run_recovers_hidden_motor_parameters(tmp_path, capsys):
     assert "worst: gain" in captured.out and f"wrote {out}" in captured.out
     print(f"\ndry run: gain error max {100 * gain_err.max():.2f} %, deadband "
           f"error max {100 * dead_err.max():.2f} %")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_readme_dry_run_calibrates_the_whole_fleet(tmp_path, capsys, seed):
+    """`nxtform calibrate motors --dry-run` as the README gives it (the whole fleet, the default
+    powers): every robot is seen before the sweep starts, and every motor is fitted."""
+    out = tmp_path / "motors.yaml"
+    code = calibrate("--dry-run", "--seed", str(seed), "--quiet", "--out", str(out))
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    names = load_fleet(FLEET).names()
+    cal = MotorCalibration.load(out, names)
+    hidden = make_world(load_fleet(FLEET), seed=seed).hidden
+    gain_err = np.abs(cal.gain_dps_per_power / hidden.gain_dps_per_power - 1)
+    assert gain_err.max() < 0.05, (cal.gain_dps_per_power, hidden.gain_dps_per_power)
