@@ -37,7 +37,8 @@ def register(sub: Any) -> None:
                       help="wall-clock time (the default)")
     mode.add_argument("--fast", dest="fast", action="store_true",
                       help="dry run on simulated time, as fast as the machine goes: nxtform "
-                           "holds the world's clock (the same pipeline, about 2-3x real time)")
+                           "holds the world's clock (the same pipeline, about 3-4x real time "
+                           "for 4 robots on 2 cores; the same result every run)")
     p.set_defaults(fast=False)
     p.add_argument("--controller", default="vf", choices=sorted(CONTROLLERS))
     p.add_argument("--fleet", type=Path, default=Path("configs/fleet.yaml"))
