@@ -131,34 +131,36 @@ def _sample(gray: Array, quads: Array) -> Array:
     return vals.astype(np.float64)
 
 
-def _framed(v: Array, slack: int = 0) -> tuple[Array, Array, Array]:
-    """Whether cell samples (M, 64) show a black border in a white quiet zone with enough
-    contrast (`slack` more wrong cells allowed, for corners not refined yet); the threshold
-    halfway between them (M, 1) and the contrast (M,)."""
+def _framed(v: Array, slack: int = 0, quiet: bool = True) -> tuple[Array, Array, Array]:
+    """Whether cell samples (M, 64) show a black border in a white quiet zone (`quiet`; else
+    only darker than it) with enough contrast (`slack` more wrong cells allowed, for corners
+    not refined yet); the threshold halfway between them (M, 1) and the contrast (M,)."""
     border = v[:, _BORDER]
-    quiet = np.sort(v[:, _QUIET], axis=1)
+    ring = np.sort(v[:, _QUIET], axis=1)
     dark = border.mean(axis=1)
-    bright = 0.5 * (quiet[:, 13] + quiet[:, 14])  # the median: a few blurred cells do not count
+    bright = 0.5 * (ring[:, 13] + ring[:, 14])  # the median: a few blurred cells do not count
     thr = 0.5 * (bright + dark)[:, None]
     contrast = bright - dark
     grey = (dark + QUIET_FLOOR * contrast)[:, None]  # motion smears a 1-module quiet zone
     ok = ((contrast >= MIN_CONTRAST)
-          & (np.count_nonzero(border > thr, axis=1) <= MAX_BORDER_ERRORS + slack)
-          & (np.count_nonzero(quiet <= grey, axis=1) <= MAX_QUIET_ERRORS + slack))
+          & (np.count_nonzero(border > thr, axis=1) <= MAX_BORDER_ERRORS + slack))
+    if quiet:
+        ok &= np.count_nonzero(ring <= grey, axis=1) <= MAX_QUIET_ERRORS + slack
     return ok, thr, contrast
 
 
 def plausible(gray: Array, quads: Array) -> Array:
     """Whether quadrilaterals (M, 4, 2) that ArUco read could be markers (M,): about square
-    (shortest side at least half the longest) and showing a black border in a white quiet
-    zone. ArUco reads the odd sliver along a robot's plate as a marker."""
+    (shortest side at least half the longest) with a black border brighter around it. ArUco
+    reads the odd sliver along a robot's plate as a marker. (Not the quiet zone: ArUco's
+    corners, unrefined, lie up to 1.5 px inside, and its ring falls on the border.)"""
     q = clockwise(quads)
     if len(q) == 0:
         return np.zeros(0, bool)
     d = q[:, _NEXT] - q
     side = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
     square = side.min(axis=1) >= MIN_SIDE_RATIO * side.max(axis=1)
-    framed, _, _ = _framed(_sample(gray, q), slack=4)
+    framed, _, _ = _framed(_sample(gray, q), slack=4, quiet=False)
     return square & framed
 
 
