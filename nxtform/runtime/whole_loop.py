@@ -463,6 +463,9 @@ def _device_figures(r: WholeLoop, s: dict[str, Any]) -> None:
             "track_p50_ms": float(np.median(src.track_ms)) if src.track_ms else None,
             "track_p99_ms": float(np.percentile(src.track_ms, 99)) if src.track_ms else None,
             "torn_frames": getattr(src.frames, "torn", None),
+            # robots found only by the tracker's safety net (OpenCV's defaults in the windows
+            # the tuned search found nothing in), and those it did not find either
+            "net_rescues": src.tracker.net_rescues, "net_misses": src.tracker.net_misses,
         }
     if r.watchdog is not None:
         s["watchdog_fired"] = r.watchdog.fired

@@ -154,6 +154,8 @@ def test_fast_dry_run_holds_the_wedge_through_pixels_and_ptys(tmp_path):
     # on held time every tick is on its deadline and tracks a frame of its own
     assert s["ticks"] == 901 and s["deadline_misses"] == 0
     assert s["camera"]["frames_used"] >= s["ticks"] and s["camera"]["unseen_robot_ticks"] == 0
+    # the tracker's safety net is counted in the summary; every robot is in view all along
+    assert s["camera"]["net_misses"] == 0 and s["camera"]["net_rescues"] >= 0
     assert s["lockstep"]["barrier_timeouts"] == 0
     assert s["formation_rms_m"] < 0.03 and s["settled"]
     assert s["collisions"] == 0 and s["min_pair_distance_m"] > 0.18
