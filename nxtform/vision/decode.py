@@ -19,7 +19,7 @@ import numpy as np
 from nxtform.geometry import Array
 from nxtform.vision.markers import MODULES, marker_image
 from nxtform.vision.refine import edge_points
-from nxtform.vision.verify import line_corners
+from nxtform.vision.verify import line_corners, square_to_quads
 
 MIN_CONTRAST = 40.0  # grey levels between the border's black and the quiet zone's white
 MAX_BORDER_ERRORS = 1  # border cells read white
@@ -63,28 +63,6 @@ _NEXT = np.array([1, 2, 3, 0])  # the corner after each one
 _UNIT_H = np.column_stack([_PTS, np.ones(len(_PTS))]).T  # (3, 64) homogeneous sample points
 
 
-def square_to_quads(quads: Array, pts_h: Array = _UNIT_H) -> Array:
-    """Points (3, P) (homogeneous) of the unit square mapped into each quadrilateral
-    (M, 4, 2) by the homography that takes (0,0), (1,0), (1,1), (0,1) to its corners:
-    (M, P, 2)."""
-    x, y = quads[..., 0], quads[..., 1]
-    dx1, dx2, dx3 = x[:, 1] - x[:, 2], x[:, 3] - x[:, 2], x[:, 0] - x[:, 1] + x[:, 2] - x[:, 3]
-    dy1, dy2, dy3 = y[:, 1] - y[:, 2], y[:, 3] - y[:, 2], y[:, 0] - y[:, 1] + y[:, 2] - y[:, 3]
-    den = dx1 * dy2 - dx2 * dy1
-    with np.errstate(divide="ignore", invalid="ignore"):
-        g = (dx3 * dy2 - dx2 * dy3) / den
-        h = (dx1 * dy3 - dx3 * dy1) / den
-    hom = np.empty((len(quads), 3, 3))
-    hom[:, 0] = np.column_stack([x[:, 1] - x[:, 0] + g * x[:, 1],
-                                 x[:, 3] - x[:, 0] + h * x[:, 3], x[:, 0]])
-    hom[:, 1] = np.column_stack([y[:, 1] - y[:, 0] + g * y[:, 1],
-                                 y[:, 3] - y[:, 0] + h * y[:, 3], y[:, 0]])
-    hom[:, 2] = np.column_stack([g, h, np.ones(len(quads))])
-    p = hom @ pts_h  # (M, 3, P)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return (p[:, :2] / p[:, 2:]).transpose(0, 2, 1)
-
-
 def clockwise(quads: Array) -> Array:
     """The quadrilaterals (M, 4, 2) with their corners turned clockwise on the image (y down),
     the order of ArUco's corners and of `edge_points`."""
@@ -125,7 +103,7 @@ def _moved(a: Array, b: Array) -> Array:
 
 def _sample(gray: Array, quads: Array) -> Array:
     """Grey values (M, 64) at the centres of the 8x8 cells of each quadrilateral (M, 4, 2)."""
-    uv = square_to_quads(quads).astype(np.float32)
+    uv = square_to_quads(quads, _UNIT_H).astype(np.float32)
     vals = cv2.remap(gray, uv[..., 0], uv[..., 1], cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE)  # one row per quadrilateral
     return vals.astype(np.float64)

@@ -84,16 +84,47 @@ _DATA = np.flatnonzero(~_BORDER)
 _BORDER_I = np.flatnonzero(_BORDER)
 
 
+def square_to_quads(quads: Array, pts_h: Array) -> Array:
+    """Points (3, P) (homogeneous) of the unit square mapped into each quadrilateral
+    (M, 4, 2) by the homography that takes (0,0), (1,0), (1,1), (0,1) to its corners:
+    (M, P, 2)."""
+    x, y = quads[..., 0], quads[..., 1]
+    dx1, dx2, dx3 = x[:, 1] - x[:, 2], x[:, 3] - x[:, 2], x[:, 0] - x[:, 1] + x[:, 2] - x[:, 3]
+    dy1, dy2, dy3 = y[:, 1] - y[:, 2], y[:, 3] - y[:, 2], y[:, 0] - y[:, 1] + y[:, 2] - y[:, 3]
+    den = dx1 * dy2 - dx2 * dy1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = (dx3 * dy2 - dx2 * dy3) / den
+        h = (dx1 * dy3 - dx3 * dy1) / den
+    hom = np.empty((len(quads), 3, 3))
+    hom[:, 0] = np.column_stack([x[:, 1] - x[:, 0] + g * x[:, 1],
+                                 x[:, 3] - x[:, 0] + h * x[:, 3], x[:, 0]])
+    hom[:, 1] = np.column_stack([y[:, 1] - y[:, 0] + g * y[:, 1],
+                                 y[:, 3] - y[:, 0] + h * y[:, 3], y[:, 0]])
+    hom[:, 2] = np.column_stack([g, h, np.ones(len(quads))])
+    p = hom @ pts_h  # (M, 3, P)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (p[:, :2] / p[:, 2:]).transpose(0, 2, 1)
+
+
+# verify()'s sample points on the unit square (0, 0) top-left .. (1, 1) bottom-right,
+# homogeneous (3, 64)
+_LOCAL_H = np.vstack([_LOCAL[:, 0] + 0.5, 0.5 - _LOCAL[:, 1], np.ones(len(_LOCAL))])
+
+
 def verify(gray: Array, calib: CameraCalibration, poses: Array, ids: Array, sizes: Array,
            heights: Array) -> Array:
-    """For each marker pose, whether the image shows that id's pattern there (M,) bool."""
+    """For each marker pose, whether the image shows that id's pattern there (M,) bool.
+
+    The cells are sampled through the homography of the marker's four projected corners (the
+    lens's distortion bends a marker's cells by at most 0.02 px): 4 points projected a marker,
+    not 64."""
     m = len(poses)
     if m == 0:
         return np.zeros(0, bool)
-    w = _to_world(_LOCAL, poses, np.asarray(sizes, float), np.asarray(heights, float))
-    uv = calib.project(w.reshape(-1, 3)).astype(np.float32).reshape(1, -1, 2)
-    vals = cv2.remap(gray, uv, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                     borderValue=0).reshape(m, -1).astype(float)
+    corners = project_squares(calib, poses, sizes, heights)
+    uv = square_to_quads(corners, _LOCAL_H).astype(np.float32)
+    vals = cv2.remap(gray, uv[..., 0], uv[..., 1], cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(float)
     cells, quiet = vals[:, :36], vals[:, 36:]
     pattern = _data_patterns(tuple(int(i) for i in ids))  # (M, 16) True = white
     border = cells[:, _BORDER_I]
