@@ -88,9 +88,9 @@ class MarkerDetector:
         """All markers lying whole in the columns x0..x1 of the frame, with the whole-frame
         parameters (the perimeter limits scaled so they mean the same pixels as there).
 
-        `quick`: one threshold pass (the smallest window), no corner refinement and no second
-        reading of the squares ArUco could not read: a third of the cost, but blind to some
-        markers of 3 px a module (docs/vision.md); for scans that can only count unknown ids.
+        `quick`: one threshold pass (the smallest window), no corner refinement, ArUco's
+        readings as they are (no second reading, no checks): a third of the cost, but blind to
+        some markers of 3 px a module (docs/vision.md); for scans that only count unknown ids.
         """
         h, w = gray.shape[:2]
         x0, x1 = max(int(x0), 0), min(int(x1), w)
@@ -182,7 +182,7 @@ def _detect(det: cv2.aruco.ArucoDetector, gray: Array, dx: int = 0,
             second: bool = True) -> Detections:
     """ArUco's markers in `gray`, and (`second`) those of its rejected squares that
     `decode.read_quads` reads (ArUco's own reading fails on markers of about 3 px a module),
-    shifted by dx.
+    shifted by dx. Without `second`, ArUco's readings as they are.
 
     ArUco's markers must be `decode.plausible` (it reads the odd sliver as a marker), and a
     square read as a marker around a smaller one is dropped: a robot's dark plate with the
@@ -191,12 +191,15 @@ def _detect(det: cv2.aruco.ArucoDetector, gray: Array, dx: int = 0,
     gray = np.ascontiguousarray(gray)  # a strip: copied once, not by each remap
     corners, ids, rejected = det.detectMarkers(gray)
     found = _pack(corners, ids, 0, 0)
-    quads = [np.asarray(r, float).reshape(1, 4, 2) for r in rejected] if second else []
+    if not second:  # a quick look: ArUco's readings as they are
+        found.corners[..., 0] += dx
+        return found
+    quads = [np.asarray(r, float).reshape(1, 4, 2) for r in rejected]
     if len(found.ids):
         ok = plausible(gray, found.corners)
         quads.append(found.corners[~ok])  # not believed: read again, like a rejected one
         found = Detections(found.ids[ok], found.corners[ok])
-    if second and quads:
+    if quads:
         found = _merge(found, _second_reading(gray, np.concatenate(quads), found))
     if len(found.ids) > 1:
         side = sides(found.corners)
