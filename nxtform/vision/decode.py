@@ -13,12 +13,11 @@ quiet zone's white, and the 16 data bits must match a dictionary pattern exactly
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from nxtform.geometry import Array
 from nxtform.vision.markers import MODULES, marker_image
-from nxtform.vision.refine import edge_points
+from nxtform.vision.refine import edge_points, sample_points
 from nxtform.vision.verify import line_corners, square_to_quads
 
 MIN_CONTRAST = 40.0  # grey levels between the border's black and the quiet zone's white
@@ -103,10 +102,8 @@ def _moved(a: Array, b: Array) -> Array:
 
 def _sample(gray: Array, quads: Array) -> Array:
     """Grey values (M, 64) at the centres of the 8x8 cells of each quadrilateral (M, 4, 2)."""
-    uv = square_to_quads(quads, _UNIT_H).astype(np.float32)
-    vals = cv2.remap(gray, uv[..., 0], uv[..., 1], cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)  # one row per quadrilateral
-    return vals.astype(np.float64)
+    uv = square_to_quads(quads, _UNIT_H)
+    return sample_points(gray, uv[..., 0], uv[..., 1]).reshape(len(quads), -1).astype(float)
 
 
 def _framed(v: Array, slack: int = 0, quiet: bool = True) -> tuple[Array, Array, Array]:

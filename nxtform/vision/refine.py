@@ -36,6 +36,28 @@ _XY = np.stack([_NORMALS, _NORMALS @ np.array([[0.0, 1.0], [-1.0, 0.0]])], -1)
 _CONST = np.array([[1.0, 0.0, -1.0], [0.0, -1.0, -1.0], [-1.0, 0.0, -1.0], [0.0, 1.0, -1.0]])
 
 
+MAX_ROW = 32000  # OpenCV's remap wants a map's sides under 32767
+
+
+def sample_points(gray: Array, x: Array, y: Array, border: int = cv2.BORDER_REPLICATE
+                  ) -> Array:
+    """Bilinear samples of `gray` at points (x, y) of any shape, flat (remapped as one row, the
+    fastest: remap pays per row; several rows only past MAX_ROW points)."""
+    x = np.asarray(x, np.float32).ravel()
+    y = np.asarray(y, np.float32).ravel()
+    n = len(x)
+    if n == 0:
+        return np.zeros(0, gray.dtype)
+    cols = min(n, MAX_ROW)
+    rows = -(-n // cols)
+    if rows * cols != n:
+        x = np.pad(x, (0, rows * cols - n))
+        y = np.pad(y, (0, rows * cols - n))
+    out = cv2.remap(gray, x.reshape(rows, cols), y.reshape(rows, cols), cv2.INTER_LINEAR,
+                    borderMode=border, borderValue=0)
+    return out.ravel()[:n]
+
+
 def edge_points(gray: Array, corners: Array) -> Array:
     """Sub-pixel points (M, 4, S, 2) on the 4 edges of each square given by `corners` (M, 4, 2)."""
     c = np.asarray(corners, float).reshape(-1, 4, 2)
@@ -51,10 +73,7 @@ def edge_points(gray: Array, corners: Array) -> Array:
     # profile sample positions (M, 4, S, P), x and y apart (cheaper than one (..., 2) array)
     px = (base[..., 0, None] + _S * step[:, :, None, 0, None]).astype(np.float32)
     py = (base[..., 1, None] + _S * step[:, :, None, 1, None]).astype(np.float32)
-    # one row per square: a map's sides must stay under 32767 (OpenCV's remap)
-    vals = cv2.remap(gray, px.reshape(m, -1), py.reshape(m, -1), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)
-    v = vals.reshape(m, -1, PROFILE_POINTS).astype(np.float64)
+    v = sample_points(gray, px, py).reshape(m, -1, PROFILE_POINTS).astype(np.float64)
     lo = v[..., :2].mean(axis=(1, 2))
     hi = v[..., -2:].mean(axis=(1, 2))
     vn = (v - lo[:, None, None]) / np.maximum(hi - lo, 1.0)[:, None, None]

@@ -17,7 +17,7 @@ import numpy as np
 from nxtform.geometry import Array
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.markers import MODULES, marker_corners_local, marker_image
-from nxtform.vision.refine import edge_points, fit_on_planes
+from nxtform.vision.refine import edge_points, fit_on_planes, sample_points
 
 MIN_CONTRAST = 40.0
 MAX_DATA_ERRORS = 1
@@ -122,9 +122,9 @@ def verify(gray: Array, calib: CameraCalibration, poses: Array, ids: Array, size
     if m == 0:
         return np.zeros(0, bool)
     corners = project_squares(calib, poses, sizes, heights)
-    uv = square_to_quads(corners, _LOCAL_H).astype(np.float32)
-    vals = cv2.remap(gray, uv[..., 0], uv[..., 1], cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(float)
+    uv = square_to_quads(corners, _LOCAL_H)
+    vals = sample_points(gray, uv[..., 0], uv[..., 1], cv2.BORDER_CONSTANT).reshape(m, -1)
+    vals = vals.astype(float)
     cells, quiet = vals[:, :36], vals[:, 36:]
     pattern = _data_patterns(tuple(int(i) for i in ids))  # (M, 16) True = white
     border = cells[:, _BORDER_I]
