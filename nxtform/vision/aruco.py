@@ -12,7 +12,7 @@ import numpy as np
 
 from nxtform.geometry import Array
 from nxtform.vision.calibration import CameraCalibration, intersect_plane
-from nxtform.vision.decode import plausible, read_quads, sides
+from nxtform.vision.decode import first_look, plausible, read_looked, sides
 from nxtform.vision.markers import dictionary, marker_corners_local
 
 
@@ -184,7 +184,8 @@ def _detect(det: cv2.aruco.ArucoDetector, gray: Array, dx: int = 0,
     `decode.read_quads` reads (ArUco's own reading fails on markers of about 3 px a module),
     shifted by dx. Without `second`, ArUco's readings as they are.
 
-    ArUco's markers must be `decode.plausible` (it reads the odd sliver as a marker), and a
+    ArUco's markers must be `decode.plausible`, about square (it reads the odd sliver as a
+    marker; such a reading is read again like a rejected square), and a
     square read as a marker around a smaller one is dropped: a robot's dark plate with the
     white-framed marker on it can read as a marker (id 32 looks like that), to ArUco as well.
     """
@@ -196,7 +197,7 @@ def _detect(det: cv2.aruco.ArucoDetector, gray: Array, dx: int = 0,
         return found
     quads = [np.asarray(r, float).reshape(1, 4, 2) for r in rejected]
     if len(found.ids):
-        ok = plausible(gray, found.corners)
+        ok = plausible(found.corners)
         quads.append(found.corners[~ok])  # not believed: read again, like a rejected one
         found = Detections(found.ids[ok], found.corners[ok])
     if quads:
@@ -213,17 +214,23 @@ def _detect(det: cv2.aruco.ArucoDetector, gray: Array, dx: int = 0,
 def _second_reading(gray: Array, quads: Array, found: Detections) -> Detections:
     """Markers read in rejected squares (M, 4, 2), but not in those about a found marker or
     inside one; of two readings of one marker, the first."""
-    keep = ~(_inside(quads, found.corners).any(axis=1)
-             | _inside(found.corners, quads).any(axis=0))
-    ids, corners = read_quads(gray, quads[keep])
+    q, keep = first_look(gray, quads)
+    q = q[keep]
+    if len(q) and len(found.ids):
+        q = q[~(_inside(q, found.corners).any(axis=1) | _inside(found.corners, q).any(axis=0))]
+    if len(q) == 0:
+        return Detections.empty()
+    ids, corners = read_looked(gray, q)
     ok = ids >= 0
     ids, corners = ids[ok], corners[ok]
-    side = sides(corners)
-    holds = _inside(corners, corners)  # [i, j]: quad j's centre inside quad i
-    similar = (side[:, None] < 1.25 * side[None, :]) & (side[None, :] < 1.25 * side[:, None])
-    twin = holds & holds.T & similar & np.tri(len(ids), k=-1, dtype=bool)
-    drop = twin.any(axis=1)
-    return Detections(ids[~drop], corners[~drop])
+    if len(ids) > 1:
+        side = sides(corners)
+        holds = _inside(corners, corners)  # [i, j]: quad j's centre inside quad i
+        similar = (side[:, None] < 1.25 * side[None, :]) & (side[None, :] < 1.25 * side[:, None])
+        twin = holds & holds.T & similar & np.tri(len(ids), k=-1, dtype=bool)
+        keep2 = ~twin.any(axis=1)
+        ids, corners = ids[keep2], corners[keep2]
+    return Detections(ids, corners)
 
 
 def _inside(quads: Array, others: Array) -> Array:

@@ -106,10 +106,10 @@ def _sample(gray: Array, quads: Array) -> Array:
     return sample_points(gray, uv[..., 0], uv[..., 1]).reshape(len(quads), -1).astype(float)
 
 
-def _framed(v: Array, slack: int = 0, quiet: bool = True) -> tuple[Array, Array, Array]:
-    """Whether cell samples (M, 64) show a black border in a white quiet zone (`quiet`; else
-    only darker than it) with enough contrast (`slack` more wrong cells allowed, for corners
-    not refined yet); the threshold halfway between them (M, 1) and the contrast (M,)."""
+def _framed(v: Array, slack: int = 0) -> tuple[Array, Array, Array]:
+    """Whether cell samples (M, 64) show a black border in a white quiet zone with enough
+    contrast (`slack` more wrong cells allowed, for corners not refined yet); the threshold
+    halfway between them (M, 1) and the contrast (M,)."""
     border = v[:, _BORDER]
     ring = np.sort(v[:, _QUIET], axis=1)
     dark = border.mean(axis=1)
@@ -118,52 +118,61 @@ def _framed(v: Array, slack: int = 0, quiet: bool = True) -> tuple[Array, Array,
     contrast = bright - dark
     grey = (dark + QUIET_FLOOR * contrast)[:, None]  # motion smears a 1-module quiet zone
     ok = ((contrast >= MIN_CONTRAST)
-          & (np.count_nonzero(border > thr, axis=1) <= MAX_BORDER_ERRORS + slack))
-    if quiet:
-        ok &= np.count_nonzero(ring <= grey, axis=1) <= MAX_QUIET_ERRORS + slack
+          & (np.count_nonzero(border > thr, axis=1) <= MAX_BORDER_ERRORS + slack)
+          & (np.count_nonzero(ring <= grey, axis=1) <= MAX_QUIET_ERRORS + slack))
     return ok, thr, contrast
 
 
-def plausible(gray: Array, quads: Array) -> Array:
-    """Whether quadrilaterals (M, 4, 2) that ArUco read could be markers (M,): about square
-    (shortest side at least half the longest) with a black border brighter around it. ArUco
-    reads the odd sliver along a robot's plate as a marker. (Not the quiet zone: ArUco's
-    corners, unrefined, lie up to 1.5 px inside, and its ring falls on the border.)"""
-    q = clockwise(quads)
-    if len(q) == 0:
-        return np.zeros(0, bool)
+def plausible(quads: Array) -> Array:
+    """Whether quadrilaterals (M, 4, 2) that ArUco read are about square (M,): the shortest
+    side at least half the longest. ArUco reads the odd sliver along a robot's plate as a
+    marker; its border bits it has checked itself."""
+    q = np.asarray(quads, float).reshape(-1, 4, 2)
     d = q[:, _NEXT] - q
     side = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
-    square = side.min(axis=1) >= MIN_SIDE_RATIO * side.max(axis=1)
-    framed, _, _ = _framed(_sample(gray, q), slack=4, quiet=False)
-    return square & framed
+    return side.min(axis=1) >= MIN_SIDE_RATIO * side.max(axis=1)
 
 
-def read_quads(gray: Array, quads: Array, min_side_px: float = 8.0) -> tuple[Array, Array]:
-    """The id each quadrilateral (M, 4, 2) shows (-1: none) and its corners in ArUco order
-    (top-left of the printed marker first), refined on its edges.
-
-    A cheap look at the unrefined cells first drops what has no black frame in a white one
-    (most candidates: clutter, the markers' own inner shapes); only the rest is refined.
-    """
+def first_look(gray: Array, quads: Array, min_side_px: float = 8.0) -> tuple[Array, Array]:
+    """The quadrilaterals (M, 4, 2) turned clockwise, and the indices of those a cheap look
+    at their unrefined cells finds framed: a black border in a white quiet zone, with slack
+    (most candidates are not: clutter, the markers' own inner shapes)."""
     q = clockwise(quads)
-    ids = np.full(len(q), -1, np.int64)
     if len(q) == 0:
-        return ids, q
+        return q, np.zeros(0, int)
     framed, _, _ = _framed(_sample(gray, q), slack=4)
-    keep = np.flatnonzero((sides(q) >= min_side_px) & framed)
-    if len(keep) == 0:
-        return ids, q
-    r = refined_quads(gray, q[keep])
+    # (No look at the data bits: every 16-bit pattern is within 3 bits of some code, and
+    # markers ArUco rejected come up 3 bits off unrefined.)
+    return q, np.flatnonzero((sides(q) >= min_side_px) & framed)
+
+
+def read_looked(gray: Array, quads: Array) -> tuple[Array, Array]:
+    """The id each clockwise quadrilateral (M, 4, 2) shows (-1: none), read on its refined
+    edges, and its corners in ArUco order (top-left of the printed marker first)."""
+    ids = np.full(len(quads), -1, np.int64)
+    if len(quads) == 0:
+        return ids, quads
+    r = refined_quads(gray, quads)
     v = _sample(gray, r)
     ok, thr, contrast = _framed(v)
     data = v[:, _DATA]
     ok &= (np.abs(data - thr) >= MIN_MARGIN * contrast[:, None]).all(axis=1)
     code = (data > thr) @ _WEIGHTS
-    out = q.copy()
+    out = quads.copy()
     for j in np.flatnonzero(ok):
         turn, mid = np.nonzero(code[j] == _CODES)
         if len(mid):
-            ids[keep[j]] = mid[0]
-            out[keep[j]] = r[j][(np.arange(4) + turn[0]) % 4]
+            ids[j] = mid[0]
+            out[j] = r[j][(np.arange(4) + turn[0]) % 4]
     return ids, out
+
+
+def read_quads(gray: Array, quads: Array, min_side_px: float = 8.0) -> tuple[Array, Array]:
+    """The id each quadrilateral (M, 4, 2) shows (-1: none) and its corners in ArUco order
+    (top-left of the printed marker first), refined on its edges: `first_look`, then
+    `read_looked` for those it passes."""
+    q, keep = first_look(gray, quads, min_side_px)
+    ids = np.full(len(q), -1, np.int64)
+    if len(keep):
+        ids[keep], q[keep] = read_looked(gray, q[keep])
+    return ids, q
