@@ -95,11 +95,16 @@ def test_newest_command_wins_and_stale_ones_are_dropped(farm, fleet):
     try:
         for p in range(-100, 101):
             link.command(p, -p)
-        assert wait_for(lambda: sets(server) and sets(server)[-1].power == -100)
+        # Settled: every command sent or dropped, and each one sent applied on both ports (the
+        # first command's own left -100 must not pass for the last one's right -100).
+        def settled() -> bool:
+            st = link.stats()
+            return st["sent"] + st["dropped"] == 201 and len(sets(server)) >= 2 * st["sent"]
+        assert wait_for(settled), (link.stats(), len(sets(server)))
         st = link.stats()
-        assert st["dropped"] > 0 and st["sent"] + st["dropped"] == 201
-        left = [a for a in sets(server) if a.port == 1]
-        assert left[-1].power == 100  # the last command, not some stale one in between
+        assert st["dropped"] > 0
+        last = {a.port: a.power for a in sets(server)}  # each port's last applied power
+        assert last == {1: 100, 2: -100}  # the last command, not some stale one in between
     finally:
         link.close()
 
