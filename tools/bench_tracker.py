@@ -10,7 +10,9 @@ tracker's per-frame p50 / p99 / max (the real-time loop cares about the slow fra
 default detector's p99, and the mean cost and count of the tracker's frames with a search
 beyond its robots' windows: a whole-frame search (`full_*`: the first frame, or no robot
 tracked) and a strip scan (`strip_*`: one strip of the frame, see docs/vision.md). The time
-of one frame is wall-clock (perf_counter) and includes what the machine's load adds.
+of one frame is wall-clock (perf_counter) and includes what the machine's load adds; the
+tracker's CPU time a frame (`cpu_p50_ms`, `cpu_p99_ms`: process time) does not, so on a busy
+machine it is the one that shows the tracker's own slow frames.
 
 `--scene loop` is the whole loop's view instead: the dry run's camera (`default_camera()`,
 f = 650 px, 2.9 m high, 8 cm markers about 19 px wide), 4 robots on 0.4 m circles at 0.3 m/s,
@@ -134,10 +136,12 @@ def run_scene(args: argparse.Namespace) -> int:
     ours, theirs, full, strip, idle = [], [], [], [], []
     pos_err, head_err, d_err = [], [], []
     seen = dseen = visible = 0
+    cpu = []  # the tracker's CPU time a frame: what the machine's load does not add
     for t, img, truth in frames:
-        a = time.perf_counter()
+        a, ca = time.perf_counter(), time.process_time()
         res = tracker.update(img, t)
         b = time.perf_counter()
+        cpu.append(time.process_time() - ca)
         dp, ds = default_poses(default, img, ids, calib, tracker.sizes, tracker.heights)
         c = time.perf_counter()
         ours_s += b - a
@@ -177,6 +181,7 @@ def run_scene(args: argparse.Namespace) -> int:
         "p50_ms": round(float(np.percentile(ms, 50)), 3),
         "p99_ms": round(float(np.percentile(ms, 99)), 3),
         "max_ms": round(float(ms.max()), 3),
+        **cpu_percentiles(cpu),
         "default_p99_ms": round(float(np.percentile(np.array(theirs) * 1e3, 99)), 3),
         "full_frames": int(full_a.sum()),
         "full_ms": round(float(ms[full_a].mean()), 3) if full_a.any() else None,
@@ -194,7 +199,8 @@ def run_scene(args: argparse.Namespace) -> int:
     print(f"frames {n}, render {render_ms:.2f} ms/frame, default detector + plane "
           f"pos p95 {np.percentile(d_err, 95) * 1e3:.3f} mm")
     print(f"tracker {out['ms_per_frame']:.2f} ms/frame (p50 {out['p50_ms']:.2f}, p99 "
-          f"{out['p99_ms']:.2f}, max {out['max_ms']:.2f}) vs default "
+          f"{out['p99_ms']:.2f}, max {out['max_ms']:.2f}; CPU p50 {out['cpu_p50_ms']:.2f}, "
+          f"p99 {out['cpu_p99_ms']:.2f}) vs default "
           f"{out['default_ms_per_frame']:.2f} (p99 {out['default_p99_ms']:.2f}): "
           f"{out['speedup']:.2f}x; whole-frame searches "
           f"{out['full_frames']} ({out['full_ms']} ms), strip scans {out['strip_frames']} "
@@ -205,6 +211,15 @@ def run_scene(args: argparse.Namespace) -> int:
           f"{out['net_misses']} not found")
     print(json.dumps(out))
     return 0
+
+
+def cpu_percentiles(cpu_s: list[float]) -> dict[str, float]:
+    """The tracker's per-frame CPU time (process time: its OpenCV threads included, the time
+    other processes hold the cores excluded), p50 and p99 in ms: on a loaded machine the
+    wall-clock p99 is the scheduler's, this one the tracker's own."""
+    ms = np.array(cpu_s) * 1e3
+    return {"cpu_p50_ms": round(float(np.percentile(ms, 50)), 3),
+            "cpu_p99_ms": round(float(np.percentile(ms, 99)), 3)}
 
 
 def on_grid(path: np.ndarray, step_m: float, heading_step_deg: float = 15.0) -> np.ndarray:
@@ -227,16 +242,17 @@ def sweep_one(scene: SweepScene, path: np.ndarray, poses_at: np.ndarray) -> dict
     keys += [f"{who}_{what}" for who in ("detector", "window", "default")
              for what in ("misses", "misreads", "false")]
     out = dict.fromkeys(keys, 0)
-    ours, theirs, whole = [], [], []
+    ours, theirs, whole, cpu = [], [], [], []
     res: TrackResult | None = None
     everyone = np.arange(len(tracker.ids))
     dt = np.full(len(everyone), 1 / 30)  # the windows of robots predicted from the last frame
     for f, offset in enumerate(path):
         img, truth = scene.render(offset)
         vis = truth.visible
-        a = time.perf_counter()
+        a, ca = time.perf_counter(), time.process_time()
         res = tracker.update(img, f / 30.0)
         ours.append(time.perf_counter() - a)
+        cpu.append(time.process_time() - ca)
         out["tracked_poses"] += int(vis.sum())
         out["tracker_misses"] += int(np.count_nonzero(vis & ~res.seen))
         ok = res.seen & vis
@@ -260,7 +276,7 @@ def sweep_one(scene: SweepScene, path: np.ndarray, poses_at: np.ndarray) -> dict
             out[f"{name}_misses"] += int(np.count_nonzero(vis & ~hit))
             out[f"{name}_misreads"] += bad
             out[f"{name}_false"] += false
-    out["ours_s"], out["theirs_s"], out["whole_s"] = ours, theirs, whole
+    out["ours_s"], out["theirs_s"], out["whole_s"], out["cpu_s"] = ours, theirs, whole, cpu
     out["net_rescues"] = res.net_rescues if res is not None else 0
     out["net_misses"] = res.net_misses if res is not None else 0
     return out
@@ -314,6 +330,7 @@ def run_sweep(args: argparse.Namespace) -> int:
         "p50_ms": round(float(np.percentile(ms, 50)), 3),
         "p99_ms": round(float(np.percentile(ms, 99)), 3),
         "max_ms": round(float(ms.max()), 3),
+        **cpu_percentiles(total["cpu_s"]),
         "default_p99_ms": round(float(np.percentile(dms, 99)), 3),
         "detector_ms_per_frame": round(float(wms.mean()), 3),
         "detect_rate": round(1 - total["tracker_misses"] / max(total["tracked_poses"], 1), 6),
@@ -328,7 +345,8 @@ def run_sweep(args: argparse.Namespace) -> int:
           f"OpenCV's default {_mmf(out, 'default')}; net rescues {out['net_rescues']}, net "
           f"misses {out['net_misses']}")
     print(f"tracker {out['ms_per_frame']:.2f} ms/frame (p50 {out['p50_ms']:.2f}, p99 "
-          f"{out['p99_ms']:.2f}) vs default {out['default_ms_per_frame']:.2f}: "
+          f"{out['p99_ms']:.2f}; CPU p50 {out['cpu_p50_ms']:.2f}, p99 {out['cpu_p99_ms']:.2f}) "
+          f"vs default {out['default_ms_per_frame']:.2f}: "
           f"{out['speedup']:.2f}x; its whole-frame detector {out['detector_ms_per_frame']:.2f}")
     print(json.dumps(out))
     return 0
