@@ -22,6 +22,7 @@ DIRECT, SYSTEM, REPLY, NO_REPLY = 0x00, 0x01, 0x02, 0x80
 PLAYTONE, SETOUTPUTSTATE, GETOUTPUTSTATE = 0x03, 0x04, 0x06
 RESETMOTORPOSITION, GETBATTERYLEVEL, KEEPALIVE = 0x0A, 0x0B, 0x0D
 UPDATE_RESET_COUNT, GET_DEVICE_INFO = 0x21, 0x9B
+GET_FIRMWARE_VERSION = 0x88  # system command
 OK, UNKNOWN_OPCODE, OUT_OF_RANGE = 0x00, 0xBE, 0xC0
 MOTORON, BRAKE, REGULATED = 0x01, 0x02, 0x04
 RUN_IDLE, RUN_RUNNING = 0x00, 0x20
@@ -56,7 +57,7 @@ class OutputPort:
 
 @dataclass
 class BrickInfo:
-    """What GET DEVICE INFO and GETBATTERYLEVEL report."""
+    """What GET DEVICE INFO, GET FIRMWARE VERSION and GETBATTERYLEVEL report."""
 
     name: str = "NXT"
     bt_address: str = "00:16:53:00:00:01"
@@ -64,6 +65,9 @@ class BrickInfo:
     free_flash: int = 40000
     battery_mv: int = 7800
     sleep_minutes: int = 10
+    # (major, minor) as LEGO firmware 1.29 reports them: protocol 1.124, firmware 1.29.
+    protocol_version: tuple[int, int] = (1, 124)
+    firmware_version: tuple[int, int] = (1, 29)
 
 
 @dataclass
@@ -261,4 +265,8 @@ class MockBrick:
                 bytes([OK]) + name + addr + bytes(self.info.link_quality)
                 + struct.pack("<I", self.info.free_flash)
             )
+        if op == GET_FIRMWARE_VERSION:  # minor before major, protocol then firmware
+            (p_major, p_minor), (f_major, f_minor) = (self.info.protocol_version,
+                                                      self.info.firmware_version)
+            return bytes([OK, p_minor, p_major, f_minor, f_major])
         return bytes([UNKNOWN_OPCODE])

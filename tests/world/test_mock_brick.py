@@ -96,6 +96,12 @@ def test_battery_keepalive_device_info_and_tone(farm, brick):
             .duration_ms) == (440, 200)
 
 
+def test_firmware_version_answers_as_lego_1_29_byte_exact(brick):
+    # GET FIRMWARE VERSION (system 0x88): status, protocol minor, major, firmware minor, major.
+    assert raw_request(brick, bytes([0x01, 0x88])) == bytes([0x02, 0x88, 0x00, 124, 1, 29, 1])
+    assert brick.get_firmware_version() == ((1, 124), (1, 29))
+
+
 def test_find_by_host_uses_device_info(farm):
     b = nxt.locator.find(backends=["devfile"], filename=farm.path("r2"), host="00:16:53:00:00:01",
                          config=None)
