@@ -166,6 +166,11 @@ def read_yaml(path: str | Path) -> Section:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{p}: file not found") from None
+    except UnicodeDecodeError as exc:  # a binary file, or text in another encoding
+        raise ConfigError(f"{p}: not a text file: expected YAML in UTF-8, byte {exc.start} is "
+                          f"0x{exc.object[exc.start]:02x}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a folder, expected a YAML file") from None
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read ({exc.strerror})") from None
     try:
@@ -221,13 +226,19 @@ class BrickAddress:
 
 
 @dataclass(frozen=True)
-class RobotConfig:
-    """One robot of the fleet: its marker, its brick and its drive base."""
+class MarkerConfig:
+    """What the camera needs of one robot: its name and its marker (id, side, height)."""
 
     name: str
     marker_id: int
     marker_size_m: float
     marker_height_m: float
+
+
+@dataclass(frozen=True)
+class RobotConfig(MarkerConfig):
+    """One robot of the fleet: its marker, its brick and its drive base."""
+
     brick: BrickAddress
     left_port: str
     right_port: str
@@ -238,11 +249,13 @@ class RobotConfig:
 
 
 @dataclass(frozen=True)
-class FleetConfig:
-    robots: tuple[RobotConfig, ...]
+class MarkerFleet:
+    """The robots as the camera knows them (`load_markers`): enough to track, not to drive."""
+
+    robots: tuple[MarkerConfig, ...]
     source: str = "<built in>"
 
-    def by_name(self, name: str) -> RobotConfig:
+    def by_name(self, name: str) -> MarkerConfig:
         for r in self.robots:
             if r.name == name:
                 return r
@@ -252,43 +265,73 @@ class FleetConfig:
         return [r.name for r in self.robots]
 
 
+@dataclass(frozen=True)
+class FleetConfig(MarkerFleet):
+    """The whole fleet (`load_fleet`): markers, bricks and drive bases."""
+
+    robots: tuple[RobotConfig, ...]
+    source: str = "<built in>"
+
+    def by_name(self, name: str) -> RobotConfig:
+        for r in self.robots:
+            if r.name == name:
+                return r
+        raise KeyError(name)
+
+
+# The keys of a fleet entry beyond the marker's: read by the commands that drive.
+DRIVE_KEYS = ("brick", "left_port", "right_port", "motor_direction", "wheel_radius_m",
+              "track_m", "radius_m")
+
+
+def _marker(sec: Section) -> MarkerConfig:
+    return MarkerConfig(
+        name=sec.string("name"),
+        marker_id=sec.integer("marker_id", min=0, max=999),
+        marker_size_m=sec.number("marker_size_m", min=0.0, max=1.0, strict_min=True),
+        marker_height_m=sec.number("marker_height_m", min=0.0, max=2.0),
+    )
+
+
+def _robot(sec: Section) -> RobotConfig:
+    sec.string("name")  # first, then the brick: the keys a robot is known by
+    brick_text = sec.string("brick")
+    brick = BrickAddress.parse(brick_text)
+    if brick is None:
+        raise sec.fail(
+            "brick",
+            "a Bluetooth address (00:16:53:AA:BB:CC), a device file (/dev/rfcomm0), "
+            "'usb' or 'usb:<name>', or 'mock:<name>'",
+            brick_text,
+        )
+    left = sec.string("left_port", "B", choices=MOTOR_PORTS)
+    right = sec.string("right_port", "C", choices=MOTOR_PORTS)
+    if left == right:
+        raise sec.fail("right_port", f"a port other than left_port ({left})", right)
+    direction = sec.integer("motor_direction", 1)
+    if direction not in (1, -1):
+        raise sec.fail("motor_direction", "1 or -1", direction)
+    m = _marker(sec)
+    return RobotConfig(
+        m.name, m.marker_id, m.marker_size_m, m.marker_height_m,
+        brick=brick,
+        left_port=left,
+        right_port=right,
+        motor_direction=direction,
+        wheel_radius_m=sec.number("wheel_radius_m", min=0.0, max=0.5, strict_min=True),
+        track_m=sec.number("track_m", min=0.0, max=2.0, strict_min=True),
+        radius_m=sec.number("radius_m", 0.09, min=0.0, max=2.0, strict_min=True),
+    )
+
+
 def parse_fleet(top: Section) -> FleetConfig:
+    """Every robot with its marker, brick and drive base (`fly`, `bricks`, `calibrate
+    motors`): a missing brick key is an error naming it."""
     entries = top.sections("robots", min_items=1)
     top.done()
     robots = []
     for sec in entries:
-        name = sec.string("name")
-        brick_text = sec.string("brick")
-        brick = BrickAddress.parse(brick_text)
-        if brick is None:
-            raise sec.fail(
-                "brick",
-                "a Bluetooth address (00:16:53:AA:BB:CC), a device file (/dev/rfcomm0), "
-                "'usb' or 'usb:<name>', or 'mock:<name>'",
-                brick_text,
-            )
-        left = sec.string("left_port", "B", choices=MOTOR_PORTS)
-        right = sec.string("right_port", "C", choices=MOTOR_PORTS)
-        if left == right:
-            raise sec.fail("right_port", f"a port other than left_port ({left})", right)
-        direction = sec.integer("motor_direction", 1)
-        if direction not in (1, -1):
-            raise sec.fail("motor_direction", "1 or -1", direction)
-        robots.append(
-            RobotConfig(
-                name=name,
-                marker_id=sec.integer("marker_id", min=0, max=999),
-                marker_size_m=sec.number("marker_size_m", min=0.0, max=1.0, strict_min=True),
-                marker_height_m=sec.number("marker_height_m", min=0.0, max=2.0),
-                brick=brick,
-                left_port=left,
-                right_port=right,
-                motor_direction=direction,
-                wheel_radius_m=sec.number("wheel_radius_m", min=0.0, max=0.5, strict_min=True),
-                track_m=sec.number("track_m", min=0.0, max=2.0, strict_min=True),
-                radius_m=sec.number("radius_m", 0.09, min=0.0, max=2.0, strict_min=True),
-            )
-        )
+        robots.append(_robot(sec))
         sec.done()
     unique(entries, "name", [r.name for r in robots])
     unique(entries, "marker_id", [r.marker_id for r in robots])
@@ -296,7 +339,30 @@ def parse_fleet(top: Section) -> FleetConfig:
     return FleetConfig(tuple(robots), top.source)
 
 
+def parse_markers(top: Section) -> MarkerFleet:
+    """Every robot's name and marker only (`track`, `markers`): a fleet file of marker keys
+    is enough, a full one is read too. The drive keys are not checked here (the commands that
+    drive check them), but any other key is still an error: a typo must not pass."""
+    entries = top.sections("robots", min_items=1)
+    top.done()
+    robots = []
+    for sec in entries:
+        robots.append(_marker(sec))
+        for key in DRIVE_KEYS:
+            sec.raw(key, None)
+        sec.done()
+    unique(entries, "name", [r.name for r in robots])
+    unique(entries, "marker_id", [r.marker_id for r in robots])
+    return MarkerFleet(tuple(robots), top.source)
+
+
+def load_markers(path: str | Path) -> MarkerFleet:
+    """The fleet file as the tracking commands need it (`parse_markers`)."""
+    return parse_markers(read_yaml(path))
+
+
 def load_fleet(path: str | Path) -> FleetConfig:
+    """The fleet file with everything driving needs (`parse_fleet`)."""
     return parse_fleet(read_yaml(path))
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nxtform.config import load_arena, load_fleet
+from nxtform.config import load_arena, load_markers
 from nxtform.vision.markers import (
     BOARD_FIRST_ID,
     BOARD_MARKER_M,
@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     """Write every marker and the board; list them in `markers.txt`."""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    fleet = load_fleet(args.fleet)
+    fleet = load_markers(args.fleet)
     arena = load_arena(args.arena)
     listing = [f"dictionary {DICTIONARY_NAME}; sizes are the black square's side; "
                f"each has a white quiet zone of {QUIET_MODULES} module (1/{MODULES} of the side)"]

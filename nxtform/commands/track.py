@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from nxtform.cli import UsageError
-from nxtform.config import load_fleet
+from nxtform.config import load_markers
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.camera import open_recording
 from nxtform.vision.tracker import Tracker
@@ -32,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Track every frame; one CSV row per robot seen in a frame."""
-    fleet = load_fleet(args.fleet)
+    fleet = load_markers(args.fleet)
     calib = CameraCalibration.load(args.camera)
     source = open_recording(args.video, args.fps)
     tracker = Tracker(fleet, calib)

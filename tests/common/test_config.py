@@ -75,3 +75,42 @@ def test_arena_errors(tmp_path):
     p.write_text("bounds: {min: [0, 0], max: [4, 3]}\nobstacles: [{centre: [1, 1]}]\n")
     with pytest.raises(ConfigError, match=r"obstacles\[0\]\.radius_m: expected this key"):
         load_arena(p)
+
+
+@pytest.mark.parametrize("content", [b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\xff\xfe",
+                                     "robots: [{name: r\xe9}]\n".encode("latin-1")])
+def test_binary_or_non_utf8_file_is_one_clear_error(tmp_path, content):
+    bad = tmp_path / "fleet.yaml"
+    bad.write_bytes(content)
+    with pytest.raises(ConfigError, match=r"fleet\.yaml: not a text file: expected YAML in "
+                       r"UTF-8, byte \d+ is 0x[0-9a-f]{2}$"):
+        load_fleet(bad)
+
+
+def test_binary_fleet_via_the_cli_is_one_line_exit_2(tmp_path, capsys):
+    from nxtform.cli import main
+
+    bad = tmp_path / "fleet.yaml"
+    bad.write_bytes(bytes(range(256)))
+    code = main(["track", "--video", "x.mkv", "--fleet", str(bad)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert f"{bad}: not a text file" in err[0]
+
+
+def test_marker_only_fleet_loads_for_tracking_but_not_for_driving(tmp_path):
+    from nxtform.config import load_markers
+
+    p = fleet_file(tmp_path, "{name: a, marker_id: 1, marker_size_m: 0.08, "
+                   "marker_height_m: 0.12}")
+    fleet = load_markers(p)
+    assert fleet.names() == ["a"] and fleet.robots[0].marker_size_m == 0.08
+    with pytest.raises(ConfigError, match=r"robots\[0\]\.brick: expected this key"):
+        load_fleet(p)
+    full = load_markers("configs/fleet.yaml")  # a full fleet file reads as markers too
+    assert [r.marker_id for r in full.robots] == [1, 2, 3, 4, 5, 6]
+    dup = fleet_file(tmp_path, "{name: a, marker_id: 1, marker_size_m: 0.08, "
+                     "marker_height_m: 0.12}", "{name: b, marker_id: 1, marker_size_m: 0.08, "
+                     "marker_height_m: 0.12}")
+    with pytest.raises(ConfigError, match=r"robots\[1\]\.marker_id: expected a value not used"):
+        load_markers(dup)
