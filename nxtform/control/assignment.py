@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import linear_sum_assignment
 
 from nxtform.geometry import Array
 
@@ -35,6 +34,10 @@ def assign_slots(positions: Array, slots_world: Array) -> NDArray[np.int64]:
         raise ValueError("positions and slots must be finite")
     if n == 0:
         return np.zeros(0, dtype=np.int64)
+    # scipy.optimize takes 0.3-0.4 s to import: loaded at the first assignment (a run loads it
+    # on a thread while its devices connect, `nxtform.runtime.preload`), not with the module.
+    from scipy.optimize import linear_sum_assignment
+
     diff = p[:, None, :] - s[None, :, :]
     cost = np.einsum("ijk,ijk->ij", diff, diff)
     rows, cols = linear_sum_assignment(cost)

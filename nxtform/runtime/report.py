@@ -7,11 +7,9 @@ formation figures are distances from robots to their slots after the formation h
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import sys
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -121,7 +119,7 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def _load_pyplot() -> Any:
+def load_pyplot() -> Any:
     """matplotlib's pyplot on the Agg backend (files only, no display)."""
     import matplotlib
 
@@ -131,22 +129,9 @@ def _load_pyplot() -> Any:
     return plt
 
 
-def preload_plotting() -> threading.Thread:
-    """Load matplotlib (about 0.3 s) on a thread of its own while the caller waits for
-    devices, so the plot at the run's end does not wait for it. Whoever plots imports it
-    anyway: an import still under way is waited for, one that failed is tried again."""
-    def load() -> None:
-        with contextlib.suppress(Exception):
-            _load_pyplot()
-
-    th = threading.Thread(target=load, name="preload-plotting", daemon=True)
-    th.start()
-    return th
-
-
 def plot_trajectories(rec: RunRecorder, path: str | Path, title: str = "") -> None:
     """Paths of target, slots and robots, and each robot's slot error over time."""
-    plt = _load_pyplot()
+    plt = load_pyplot()
 
     t = np.asarray(rec.t)
     fig, (ax, ax_err) = plt.subplots(

@@ -46,13 +46,13 @@ from nxtform.runtime.flight import Flight, FlightParts
 from nxtform.runtime.lifecycle import run
 from nxtform.runtime.loop import FixedRateLoop
 from nxtform.runtime.pipeline import LinkSink, LoopWatchdog, TrackerPoseSource
+from nxtform.runtime.preload import preload_for_run
 from nxtform.runtime.progress import Progress
 from nxtform.runtime.report import (
     RunRecorder,
     draw_trajectories,
     formation_summary,
     percentile_ms,
-    preload_plotting,
 )
 from nxtform.runtime.supervisor import Supervisor
 from nxtform.runtime.telemetry import TelemetryWriter
@@ -182,7 +182,7 @@ class WholeLoop:
     def _open_devices(self) -> float:
         """Camera, links and clock, phased to the camera; returns the tracker's ms a frame."""
         a, sc = self.a, self.sc
-        preload_plotting()  # while the world starts and the links connect
+        preload_for_run()  # while the world starts and the links connect
         # The one clock of frames, commands and the lease: wall time on hardware, the world's
         # own time in a dry run (the same as wall time for a world that never was in lockstep).
         self.world_proc, self.info, offset = devices.connect_world(a, sc, self.out,
