@@ -21,6 +21,7 @@ from pathlib import Path
 import cv2
 
 from hw_mock.process import WorldOptions, WorldProcess
+from hw_mock.wiring import MISTAKES, parse_wiring
 from nxtform.errors import ConfigError
 from nxtform.scenario.wire import ENV_CLOCK_START, WORLD_FILE, read_scenario
 from nxtform.timebase import parse_s_ns
@@ -54,6 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--held", action="store_true",
                    help="start with the clock held: nothing moves until a controller takes it "
                         "in lockstep (nxtform fly --fast), so a run is the same every time")
+    p.add_argument("--wiring", default="",
+                   help="wiring mistakes built into robots, for the first-flight check: "
+                        "ROBOT=MISTAKE[+MISTAKE],... with MISTAKE one of " + ", ".join(MISTAKES)
+                        + " (e.g. r2=swapped,r3=left-reversed,r4=marker-rot-90,r5=off)")
     return p
 
 
@@ -82,11 +87,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"python -m hw_mock: error: {exc}", file=sys.stderr)
         return 2
+    try:
+        wiring = parse_wiring(a.wiring, scenario.fleet.names())
+    except ValueError as exc:
+        parser.error(f"--wiring: {exc}")
     cv2.setNumThreads(1)  # the machine's other core is the controller's (see whole_loop)
     run_dir = a.run_dir or Path("runs") / time.strftime("world-%Y%m%d-%H%M%S")
     run_dir.mkdir(parents=True, exist_ok=True)
     o = WorldOptions(scenario, a.camera, a.fps, a.exposure_ms / 1000, run_dir, a.parent_pid,
-                     a.linger_s, a.host_delay_ms / 1000, clock_start_ns, a.held)
+                     a.linger_s, a.host_delay_ms / 1000, clock_start_ns, a.held, wiring)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

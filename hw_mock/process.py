@@ -32,7 +32,7 @@ import os
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,7 @@ from hw_mock.firmware import SETOUTPUTSTATE
 from hw_mock.lockstep import RENDER_MODEL_NS
 from hw_mock.schedule import Grid
 from hw_mock.truth import contact_summary
+from hw_mock.wiring import RobotWiring
 from hw_mock.world import PORTS, MotorModel, RobotBody, World, WorldParams
 from hw_mock.world_events import apply_world_event
 from nxtform.rt import raise_priority, realtime_thread
@@ -78,6 +79,8 @@ class WorldOptions:
     clock_start_ns: int | None = None
     # Start with the clock held: nothing moves until a controller takes it in lockstep.
     held: bool = False
+    # Wiring mistakes built into robots, by name (`hw_mock.wiring`, `--wiring`).
+    wiring: dict[str, RobotWiring] = field(default_factory=dict)
 
 
 class WorldProcess:
@@ -87,8 +90,12 @@ class WorldProcess:
         self.o = o
         sc = o.scenario
         self.fleet = sc.fleet
-        bodies = [RobotBody(r.name, r.wheel_radius_m, r.track_m, r.radius_m, r.left_port,
-                            r.right_port, r.motor_direction) for r in self.fleet.robots]
+        self.wiring = [o.wiring.get(r.name, RobotWiring()) for r in self.fleet.robots]
+        bodies = [w.body(RobotBody(r.name, r.wheel_radius_m, r.track_m, r.radius_m, r.left_port,
+                                   r.right_port, r.motor_direction))
+                  for r, w in zip(self.fleet.robots, self.wiring, strict=True)]
+        # A marker mounted turned: the camera draws it turned by this much (rad) on the robot.
+        self.marker_yaw = np.array([w.marker_yaw_rad for w in self.wiring])
         calib = CameraCalibration.load(o.camera)
         arena = sc.arena
         self.camera = SyntheticCamera(calib, self.fleet, arena, seed=sc.seed)
@@ -127,6 +134,9 @@ class WorldProcess:
 
     def start(self) -> WorldProcess:
         self.farm.start()
+        for server, w in zip(self.farm.servers, self.wiring, strict=True):
+            if w.off:  # switched off before anyone connects: no device, no answer
+                server.switch_off()
         for name, fn in (("physics", self._physics), ("camera", self._camera)):
             th = threading.Thread(target=fn, name=name, daemon=True)
             th.start()
@@ -236,6 +246,7 @@ class WorldProcess:
         t_k = ns_to_s(t_k_ns)
         w0 = time.perf_counter()
         poses = self.world.pose_at(t_k)
+        poses[:, 2] += self.marker_yaw
         v, w = self.world.velocities()
         img, _ = self.camera.render(poses, t_k, np.column_stack([v, w]),
                                     exposure_s=self.o.exposure_s, visible=~self.hidden)

@@ -58,6 +58,10 @@ class RobotBody:
     left_port: str = "B"
     right_port: str = "C"
     motor_direction: int = 1
+    # Wiring as built, when it differs from what the fleet file says (`hw_mock.wiring`): each
+    # motor's mounting (-1: turned around, its wheel runs backwards) and ports with no motor.
+    mounting: tuple[int, int] = (1, 1)
+    unplugged: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -124,8 +128,12 @@ class World:
         self.track = np.array([b.track_m for b in self.bodies])
         self.radius = np.array([b.radius_m for b in self.bodies])
         self.direction = np.array([b.motor_direction for b in self.bodies], dtype=float)
+        # How each shaft turns its wheel: the robot's motor_direction times the motor's mounting.
+        self.wheel_sign = self.direction[:, None] * np.array(
+            [b.mounting for b in self.bodies], dtype=float).reshape(n, 2)
         self._port_to_motor = [
-            {b.left_port: LEFT, b.right_port: RIGHT} for b in self.bodies
+            {p: m for p, m in ((b.left_port, LEFT), (b.right_port, RIGHT))
+             if p not in b.unplugged} for b in self.bodies
         ]
         self.t = float(t0)
         # Time is t0 + substeps * substep_s, not a running sum: a sum drifts by an ulp a substep
@@ -225,7 +233,7 @@ class World:
     # ------------------------------------------------------------------------ physics
 
     def _body_velocity(self, noise: Array | None = None) -> tuple[Array, Array]:
-        wheel_rad_s = np.deg2rad(self.shaft_dps) * self.direction[:, None]
+        wheel_rad_s = np.deg2rad(self.shaft_dps) * self.wheel_sign
         ground = wheel_rad_s * self.wheel_radius[:, None] * (1.0 - self.hidden.slip_fraction)
         if noise is not None:
             ground = ground * noise
@@ -349,8 +357,8 @@ class World:
                     if s == s and ((si[m] >= s) if pw[m] >= 0 else (si[m] <= s)):
                         pw[m], sti[m], stopped[i][m] = 0.0, math.nan, True
                 # (5) as _body_velocity, (6) as integrate_unicycle
-                gl = di[LEFT] * _DEG2RAD * direction[i] * wr[i] * slip1[i][LEFT]
-                gr = di[RIGHT] * _DEG2RAD * direction[i] * wr[i] * slip1[i][RIGHT]
+                gl = di[LEFT] * _DEG2RAD * direction[i][LEFT] * wr[i] * slip1[i][LEFT]
+                gr = di[RIGHT] * _DEG2RAD * direction[i][RIGHT] * wr[i] * slip1[i][RIGHT]
                 pose[i] = _unicycle(pose[i], 0.5 * (gl + gr), (gr - gl) / track[i], dt)
             substeps += 1
             tt = t0 + substeps * dt
@@ -374,7 +382,7 @@ class World:
             self._scalar_lists = (
                 h.deadband_power.tolist(), h.gain_dps_per_power.tolist(), h.lag_s.tolist(),
                 np.exp(-dt / h.lag_s).tolist(),  # the same np.exp as (3)
-                (1.0 - h.slip_fraction).tolist(), self.direction.tolist(),
+                (1.0 - h.slip_fraction).tolist(), self.wheel_sign.tolist(),
                 self.wheel_radius.tolist(), self.track.tolist())
             self._scalar_dt = dt
         return self._scalar_lists
