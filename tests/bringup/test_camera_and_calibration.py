@@ -26,7 +26,7 @@ class FakeCapture:
     def __init__(self, size=(1280, 720), fps=30.0, manual_exposure=True) -> None:
         self.size, self.fps, self.manual = size, fps, manual_exposure
         self.props: dict[int, float] = {cv2.CAP_PROP_AUTO_EXPOSURE: 3.0}
-        self._next = time.monotonic()
+        self._next: float | None = None  # set at the first grab, when the camera starts
 
     def isOpened(self) -> bool:  # noqa: N802 (OpenCV's name)
         return True
@@ -41,7 +41,8 @@ class FakeCapture:
         return float(self.fps if prop == cv2.CAP_PROP_FPS else self.props.get(prop, 0.0))
 
     def grab(self) -> bool:
-        self._next += 1.0 / self.fps
+        now = time.monotonic()
+        self._next = (now if self._next is None else self._next) + 1.0 / self.fps
         time.sleep(max(0.0, self._next - time.monotonic()))
         return True
 
