@@ -28,6 +28,7 @@ SS = 2  # supersampling per axis
 _ToTexel = Callable[..., tuple[float, float]]  # world (x, y) -> floor texture (col, row)
 _MODULE_TEX = 8  # texels per marker module in robot textures
 _MAP_ROWS = 32  # output rows interpolated at a time (stays in cache)
+NOISE_IMAGES = 3  # noise images a camera keeps; each frame crops one at a random offset
 
 
 @dataclass(frozen=True)
@@ -116,6 +117,26 @@ def _normalized_map(calib: CameraCalibration, ss: int) -> Array:
         a = av[rows]
         out[rows] = along_u[iv[rows]] * (1 - a) + along_u[iv[rows] + 1] * a
     return out
+
+
+def rng_state_words(rng: np.random.Generator) -> Array:
+    """A PCG64 generator's whole state as 6 uint64 words (state and increment, 128 bits each,
+    low word first; the buffered 32-bit half and its flag)."""
+    st = rng.bit_generator.state
+    if st["bit_generator"] != "PCG64":
+        raise ValueError(f"expected a PCG64 generator, got {st['bit_generator']}")
+    mask = (1 << 64) - 1
+    s, inc = st["state"]["state"], st["state"]["inc"]
+    return np.array([s & mask, s >> 64, inc & mask, inc >> 64, st["has_uint32"],
+                     st["uinteger"]], dtype=np.uint64)
+
+
+def set_rng_state_words(rng: np.random.Generator, words: Array) -> None:
+    """Put a PCG64 generator in the state `rng_state_words` gave."""
+    w = [int(x) for x in words]
+    rng.bit_generator.state = {"bit_generator": "PCG64",
+                               "state": {"state": w[0] | w[1] << 64, "inc": w[2] | w[3] << 64},
+                               "has_uint32": w[4], "uinteger": w[5]}
 
 
 def _sample_sprite(sp: _RobotSprite, tc: Array) -> Array:
@@ -393,15 +414,29 @@ class SyntheticCamera:
         return img.astype(np.float32)
 
     def _make_noise(self) -> list[tuple[Array, Array]]:
-        """A few large noise images split in positive/negative parts, cropped per frame."""
-        out = []
+        """A few large noise images split in positive/negative parts, cropped per frame. They
+        come from the cache with the state the camera's generator had after drawing them
+        (0.3 s of a world's start-up), so every frame after is the one drawn without it."""
+        shape = (NOISE_IMAGES, 2, self.height + 32, self.width + 32)
+        inputs = {"rng": rng_state_words(self.rng), "shape": shape,
+                  "std": self.effects.noise_std}
+        packed = cached("noise", inputs, lambda: self._draw_noise(shape))
+        split = int(np.prod(shape))
+        set_rng_state_words(self.rng, packed[split:].view(np.uint64))
+        images = packed[:split].reshape(shape)
+        return [(images[k, 0], images[k, 1]) for k in range(NOISE_IMAGES)]
+
+    def _draw_noise(self, shape: tuple[int, int, int, int]) -> Array:
+        """The noise images drawn from the camera's generator, packed (uint8, flat) with the
+        generator's state after them (`rng_state_words`, as bytes)."""
         std = self.effects.noise_std
-        for _ in range(3):
-            n = self.rng.normal(0, std, (self.height + 32, self.width + 32))
-            pos = np.clip(np.round(n), 0, 255).astype(np.uint8)
-            neg = np.clip(np.round(-n), 0, 255).astype(np.uint8)
-            out.append((pos, neg))
-        return out
+        images = np.empty(shape, np.uint8)
+        for k in range(shape[0]):
+            n = self.rng.normal(0, std, shape[2:])
+            images[k, 0] = np.clip(np.round(n), 0, 255).astype(np.uint8)
+            images[k, 1] = np.clip(np.round(-n), 0, 255).astype(np.uint8)
+        state = rng_state_words(self.rng).view(np.uint8)
+        return np.concatenate([images.ravel(), state])
 
     # ------------------------------------------------------------------ per frame
     def marker_corners(self, poses: Array) -> Array:

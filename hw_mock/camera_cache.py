@@ -1,8 +1,10 @@
 """The synthetic camera's start-up images, kept on disk by everything they are drawn from.
 
-The lens's undistortion map and the static floor as the camera sees it take most of a world
-process's start-up (about 0.2 and 0.7 s); they depend only on the calibration, the arena, the
-seed, the camera's effects and its supersampling, and on the code and libraries that draw them.
+The lens's undistortion map, the static floor as the camera sees it and the sensor noise images
+take most of a world process's start-up (about 0.2, 0.7 and 0.3 s); they depend only on the
+calibration, the arena, the seed (for the noise: the state of the camera's generator, stored
+after it in the entry), the camera's effects and its supersampling, and on the code and
+libraries that draw them.
 An entry is a .npy file named by a hash of all of those, the source of the drawing modules and
 the numpy and OpenCV versions included, so a change to any of them draws afresh; a file that
 does not load is drawn again and replaced. Writes go to a temporary file renamed into place, so

@@ -7,7 +7,7 @@ import pytest
 
 from hw_mock import camera as camera_mod
 from hw_mock import camera_cache
-from hw_mock.camera import SyntheticCamera
+from hw_mock.camera import SyntheticCamera, rng_state_words
 from nxtform.config import load_arena, mock_fleet
 from nxtform.vision.calibration import default_camera
 
@@ -20,7 +20,19 @@ def _camera(seed: int = 1) -> SyntheticCamera:
 
 
 def _static(cam: SyntheticCamera) -> bytes:
-    return cam._nmap.tobytes() + cam.background.tobytes() + cam._background_u8.tobytes()
+    noise = b"".join(pos.tobytes() + neg.tobytes() for pos, neg in cam._noise)
+    return (cam._nmap.tobytes() + cam.background.tobytes() + cam._background_u8.tobytes()
+            + noise + rng_state_words(cam.rng).tobytes())
+
+
+def _frames(cam: SyntheticCamera, count: int = 3) -> list[bytes]:
+    """Frames of two moving robots: each crops the noise where the camera's generator says."""
+    out = []
+    for k in range(count):
+        poses = np.array([[1.0 + 0.05 * k, 1.2, 0.1 * k], [2.0, 1.5 - 0.03 * k, 1.0]])
+        img, _ = cam.render(poses, k / 30, np.array([[0.3, 0.5], [0.2, -0.4]]))
+        out.append(img.tobytes())
+    return out
 
 
 def test_a_camera_from_the_cache_is_the_camera_drawn_afresh(tmp_path, monkeypatch):
@@ -29,14 +41,24 @@ def test_a_camera_from_the_cache_is_the_camera_drawn_afresh(tmp_path, monkeypatc
     monkeypatch.setenv(camera_cache.ENV_CACHE, str(tmp_path))
     assert _static(_camera()) == drawn  # drawn, and stored
     entries = sorted(p.name.split("-")[0] for p in tmp_path.glob("*.npy"))
-    assert entries == ["floor", "lens"]
+    assert entries == ["floor", "lens", "noise"]
 
     def not_drawn(*_: object) -> None:
         raise AssertionError("drawn, not loaded")
 
     monkeypatch.setattr(camera_mod, "_normalized_map", not_drawn)
     monkeypatch.setattr(SyntheticCamera, "_render_background", not_drawn)
+    monkeypatch.setattr(SyntheticCamera, "_draw_noise", not_drawn)
     assert _static(_camera()) == drawn
+
+
+def test_frames_after_a_start_from_the_cache_are_the_frames_drawn_afresh(tmp_path, monkeypatch):
+    monkeypatch.setenv(camera_cache.ENV_CACHE, "off")
+    fresh = _frames(_camera())
+    monkeypatch.setenv(camera_cache.ENV_CACHE, str(tmp_path))
+    assert _frames(_camera()) == fresh  # drawn, and stored
+    assert _frames(_camera()) == fresh  # loaded: the generator goes on from the same state
+    assert _frames(_camera(seed=2)) != fresh
 
 
 def test_another_seed_draws_another_floor_on_the_same_lens_map(tmp_path, monkeypatch):
