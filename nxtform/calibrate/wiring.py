@@ -78,8 +78,8 @@ class Verdict:
         """One line: `r2: ok (...)` or `r2: <finding>; <finding>`."""
         if self.ok:
             yaw = ("" if self.marker_yaw_deg is None
-                   else f", marker within {abs(self.marker_yaw_deg):.0f} deg of the heading")
-            return f"{self.name}: ok (both wheels forward on their ports{yaw})"
+                   else f"; marker {self.marker_yaw_deg:+.1f} deg from the heading")
+            return f"{self.name}: ok (each motor drives its own wheel forward{yaw})"
         return f"{self.name}: " + "; ".join(self.findings)
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nxtform.calibrate.first_flight import CheckPlan
 from nxtform.calibrate.motor_sweep import MARGIN_M, CalibrationError, Rig, SweepPlan
 from nxtform.cli import UsageError
 from nxtform.config import ArenaConfig, ConfigError, FleetConfig, load_arena, load_fleet
@@ -32,14 +33,23 @@ from nxtform.vision.calibration import CameraCalibration, default_camera
 from nxtform.vision.camera import frames_of, open_source
 from nxtform.vision.tracker import Tracker
 
+USER_HELP = """\
+Calibrate, in this order: the camera's lens (intrinsics, once per camera), its pose over the
+floor (floor, whenever the camera moves), then each robot's motors (motors). Before the first
+flight, `calibrate motors --check` finds wiring mistakes (ports swapped, a motor reversed, a
+marker turned, a robot that does not move). See docs/calibration.md.
+"""
+
 
 def _add_source(p: argparse.ArgumentParser) -> None:
     """The image source options shared by the targets."""
-    p.add_argument("--camera-index", type=int, default=None, help="camera device index")
-    p.add_argument("--video", default=None, help="video file")
-    p.add_argument("--images", default=None, help="folder of images")
+    p.add_argument("--camera-index", type=int, default=None,
+                   help="camera device index, e.g. 0 for /dev/video0 (one of the three "
+                   "sources is needed)")
+    p.add_argument("--video", default=None, help="video file to read frames from")
+    p.add_argument("--images", default=None, help="folder of images to read")
     p.add_argument("--synthetic", action="store_true",
-                   help="use hw_mock's synthetic camera (the default camera) instead")
+                   help="no camera: views rendered by the simulator (for trying it out)")
 
 
 def register_intrinsics(sub: argparse._SubParsersAction) -> None:
@@ -49,9 +59,13 @@ def register_intrinsics(sub: argparse._SubParsersAction) -> None:
                        "angles, near every edge and corner of the image.")
     _add_source(p)
     p.add_argument("--out", default="calibration/camera.yaml",
-                   help="file to write (its pose is kept if it exists)")
-    p.add_argument("--max-views", type=int, default=40)
-    p.add_argument("--step", type=int, default=1, help="use every n-th frame of a video")
+                   help="file to write; the floor pose in it is kept if it exists "
+                   "(default: %(default)s)")
+    p.add_argument("--max-views", type=int, default=40,
+                   help="most board views used, spread over those found (default: "
+                   "%(default)s)")
+    p.add_argument("--step", type=int, default=1,
+                   help="use every n-th frame of a video (default: %(default)s)")
     p.set_defaults(func=run_intrinsics)
 
 
@@ -61,41 +75,70 @@ def register_floor(sub: argparse._SubParsersAction) -> None:
                        description="Needs intrinsics first; the reference markers must lie at "
                        "the positions given in the arena file.")
     _add_source(p)
-    p.add_argument("--calib", default="calibration/camera.yaml", help="intrinsics to use")
-    p.add_argument("--arena", default="configs/arena.yaml")
-    p.add_argument("--out", default=None, help="file to write (default: --calib)")
-    p.add_argument("--frames", type=int, default=15, help="frames to average")
+    p.add_argument("--calib", default="calibration/camera.yaml",
+                   help="camera file with the intrinsics (default: %(default)s)")
+    p.add_argument("--arena", default="configs/arena.yaml",
+                   help="arena file with the reference markers' positions (default: "
+                   "%(default)s)")
+    p.add_argument("--out", default=None, help="file to write (default: the --calib file)")
+    p.add_argument("--frames", type=int, default=15,
+                   help="frames whose marker corners are averaged (default: %(default)s)")
     p.set_defaults(func=run_floor)
 
 
 def register_motors(sub: argparse._SubParsersAction) -> None:
     """`calibrate motors`: gain and deadband of both motors of every robot."""
     p = sub.add_parser(
-        "motors", help="motor gain and deadband of every robot, measured with the camera",
+        "motors", help="motor gain and deadband of every robot, measured with the camera; "
+        "--check: the first-flight wiring check",
         description="Drives all robots at once through held powers (ahead and back, turns in "
         "place), measures their motion with the camera and fits per motor wheel speed = gain * "
         "(|power| - deadband). Place the robots in view, 0.5 m apart, with about 0.6 m free "
         "ahead of each (at the default top power 70). Writes --out (entries of other robots in "
-        "it are kept) and a PNG beside it.")
+        "it are kept) and a PNG beside it. With --check it only runs each robot's wheels "
+        "slowly, one, the other, then both, and names per robot what is wired wrong.")
     p.add_argument("--dry-run", action="store_true",
-                   help="against a simulated world process: seeded world, mock bricks, "
-                   "synthetic camera")
-    p.add_argument("--fleet", default="configs/fleet.yaml")
-    p.add_argument("--arena", default="configs/arena.yaml")
-    p.add_argument("--camera", default="calibration/camera.yaml", help="camera calibration")
-    p.add_argument("--camera-index", type=int, default=0, help="camera device (not --dry-run)")
+                   help="no hardware: a simulated world with mock bricks and a synthetic camera")
+    p.add_argument("--fleet", default="configs/fleet.yaml",
+                   help="fleet file: robots, markers, bricks, ports (default: %(default)s)")
+    p.add_argument("--arena", default="configs/arena.yaml",
+                   help="arena file (default: %(default)s)")
+    p.add_argument("--camera", default="calibration/camera.yaml",
+                   help="camera calibration file (default: %(default)s)")
+    p.add_argument("--camera-index", type=int, default=0,
+                   help="camera device index, not used with --dry-run (default: %(default)s)")
     p.add_argument("--robots", default=None,
-                   help="comma-separated robot names to calibrate (default: the whole fleet)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the dry run's world")
+                   help="comma-separated robot names (default: the whole fleet)")
+    p.add_argument("--seed", type=int, default=1,
+                   help="--dry-run: seed of the simulated world (default: %(default)s)")
     p.add_argument("--out", "--output", dest="out", default="calibration/motors.yaml",
-                   help="calibration to write; the plot goes beside it as .png")
+                   help="calibration to write; the plot goes beside it as .png (default: "
+                   "%(default)s)")
     p.add_argument("--powers", default=",".join(str(x) for x in SweepPlan().powers),
-                   help="comma-separated power levels 1..100, spanning the deadband")
+                   help="comma-separated power levels 1..100 (percent of full power), "
+                   "spanning the deadband (default: %(default)s)")
     p.add_argument("--hold", type=float, default=SweepPlan().hold_s,
-                   help="seconds each command is held")
+                   help="seconds each power is held (default: %(default)s)")
     p.add_argument("--settle", type=float, default=SweepPlan().settle_s,
-                   help="seconds not measured at the start of each command")
+                   help="seconds not measured at the start of each power (default: "
+                   "%(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    c = p.add_argument_group("first-flight check (--check)")
+    c.add_argument("--check", action="store_true",
+                   help="only the wiring check: each robot's left motor, right motor, then "
+                   "both, forward, slowly; nothing is calibrated or written to --out")
+    c.add_argument("--check-power", type=int, default=CheckPlan().power,
+                   help="power of the check's runs, 1..100 (default: %(default)s)")
+    c.add_argument("--check-hold", type=float, default=CheckPlan().hold_s,
+                   help="seconds each run of the check drives (default: %(default)s)")
+    c.add_argument("--write-fix", action="store_true",
+                   help="write what the fleet file can fix (swapped ports, both motors "
+                   "reversed) into --fleet, keeping its comments and layout; the old file is "
+                   "kept as .bak")
+    c.add_argument("--inject-wiring", default="", metavar="MISTAKES",
+                   help="--dry-run only: build the simulated robots with these mistakes, e.g. "
+                   "r2=swapped,r3=left-reversed,r4=marker-rot-90,r1=unplugged-left,r5=off "
+                   "(also right-reversed, both-reversed, unplugged-right; join with +)")
     p.set_defaults(func=run_motors)
 
 
@@ -107,7 +150,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `calibrate` with one sub-subcommand per target."""
     p = subparsers.add_parser("calibrate",
                               help="calibrate the camera (intrinsics, floor) and the motors",
-                              description=__doc__)
+                              description=USER_HELP,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="target", metavar="TARGET", required=True)
     for add in TARGETS:
         add(sub)
@@ -372,6 +416,12 @@ def run_motors(args: argparse.Namespace) -> int:
     from nxtform.calibrate.motor_fit import FitError, fit_fleet, plot_fits
     from nxtform.calibrate.motor_sweep import hardware_rig, measure, run_sweep
 
+    if args.check:
+        from nxtform.commands._calibrate_check import run_check_command
+
+        return run_check_command(args)
+    if args.write_fix or args.inject_wiring:
+        raise UsageError("--write-fix and --inject-wiring: expected --check with them")
     plan = _plan(args)
     fleet = _select(load_fleet(args.fleet), args.robots)
     arena = load_arena(args.arena)
