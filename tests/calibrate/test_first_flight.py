@@ -11,11 +11,13 @@ from pathlib import Path
 import pytest
 import yaml
 
+from nxtform.calibrate.check_rigs import dry_check_rig
 from nxtform.calibrate.first_flight import CheckPlan, run_check
 from nxtform.calibrate.fleet_edit import apply_fleet_fix
+from nxtform.calibrate.motor_sweep import SweepPlan
 from nxtform.calibrate.wiring import classify
 from nxtform.cli import main
-from nxtform.commands._calibrate_check import dry_check_rig
+from nxtform.commands.calibrate import dry_run_starts
 from nxtform.config import ConfigError, load_arena, load_fleet
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -31,13 +33,14 @@ def check(*args: str) -> int:
 
 
 def test_each_injected_mistake_is_named_and_the_motors_stop_after():
-    fleet = load_fleet(FLEET)
-    with dry_check_rig(fleet, load_arena(ARENA), CAMERA, CheckPlan(), 1, WIRING) as rig:
+    fleet, arena = load_fleet(FLEET), load_arena(ARENA)
+    starts = dry_run_starts(fleet, arena, SweepPlan((CheckPlan().power,)))
+    with dry_check_rig(fleet, arena, starts, CAMERA, CheckPlan(), 1, WIRING) as rig:
         observations = run_check(rig, fleet, CheckPlan())
         assert rig.ask is not None
         status = rig.ask({"cmd": "status"})
     v = {o.name: classify(o) for o in observations}
-    for name, verdict in v.items():
+    for verdict in v.values():
         print(f"\n{verdict.line()}  [marker {verdict.marker_yaw_deg}]")
     assert v["r1"].dead_ports == ("B",) and len(v["r1"].findings) == 1
     assert v["r2"].swapped and v["r2"].fleet_fix == {"left_port": "C", "right_port": "B"}
