@@ -138,7 +138,8 @@ def register_motors(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--inject-wiring", default="", metavar="MISTAKES",
                    help="--dry-run only: build the simulated robots with these mistakes, e.g. "
                    "r2=swapped,r3=left-reversed,r4=marker-rot-90,r1=unplugged-left,r5=off "
-                   "(also right-reversed, both-reversed, unplugged-right; join with +)")
+                   "(also right-reversed, both-reversed, unplugged-right; join with +; "
+                   "default: none, every robot built as the fleet file says)")
     p.set_defaults(func=run_motors)
 
 

@@ -147,3 +147,25 @@ def test_fix_refuses_an_unknown_robot_and_leaves_the_file(tmp_path):
     with pytest.raises(ConfigError, match="no robot z to fix: not changed"):
         apply_fleet_fix(p, {"z": {"left_port": "C"}})
     assert p.read_text() == BLOCK and apply_fleet_fix(p, {"a": {}}) is None
+
+
+def test_calibrate_help_is_for_users_with_every_default():
+    """`calibrate --help` and each target's: no developer notes, every option explained, and
+    every option with a default says it."""
+    import argparse
+
+    from nxtform.cli import build_parser
+
+    parser = build_parser()
+    cal = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)
+               ).choices["calibrate"]
+    assert "register_" not in cal.format_help() and "dry_run_rig" not in cal.format_help()
+    targets = next(a for a in cal._actions if isinstance(a, argparse._SubParsersAction)).choices
+    assert set(targets) == {"intrinsics", "floor", "motors"}
+    for name, p in targets.items():
+        for a in p._actions:
+            if isinstance(a, argparse._HelpAction):
+                continue
+            assert a.help, (name, a.dest)
+            if a.default not in (None, False):
+                assert "default" in a.help, (name, a.dest, a.help)
