@@ -8,14 +8,13 @@ rows are dropped and counted rather than the loop being slowed.
 
 from __future__ import annotations
 
-import contextlib
 import os
-import queue
-import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
+
+from nxtform.runtime.handoff import Handoff
 
 COLUMNS = (
     "t", "robot", "active", "x", "y", "theta", "x_true", "y_true", "theta_true",
@@ -30,46 +29,30 @@ class TelemetryWriter:
     def __init__(self, path: str | Path, robot_names: Sequence[str], max_pending: int = 1000):
         self.path = Path(path)
         self.names = list(robot_names)
-        self._queue: queue.Queue[tuple[float, dict[str, np.ndarray]] | None] = queue.Queue(
-            max_pending
-        )
-        self.dropped = 0
         self.rows_written = 0
-        self.error: BaseException | None = None
         self._file = self.path.open("w", encoding="utf-8", newline="")
         self._file.write(",".join(COLUMNS) + "\n")
         self._file.flush()
-        self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
-        self._thread.start()
+        self._handoff: Handoff[tuple[float, dict[str, np.ndarray]]] = Handoff(
+            "telemetry", self._write_batch, max_pending)
+
+    @property
+    def dropped(self) -> int:
+        """Ticks the loop offered while the writer was `max_pending` behind."""
+        return self._handoff.dropped
+
+    @property
+    def error(self) -> BaseException | None:
+        return self._handoff.error
 
     def write(self, t: float, columns: dict[str, np.ndarray]) -> None:
         """Queue one tick (arrays of length N keyed by column name; missing ones are NaN)."""
-        try:
-            self._queue.put_nowait((t, {k: np.array(v, copy=True) for k, v in columns.items()}))
-        except queue.Full:
-            self.dropped += 1
+        self._handoff.offer((t, {k: np.array(v, copy=True) for k, v in columns.items()}))
 
-    def _run(self) -> None:
-        try:
-            done = False
-            while not done:
-                try:
-                    batch = [self._queue.get(timeout=1.0)]
-                except queue.Empty:
-                    continue
-                while True:
-                    try:
-                        batch.append(self._queue.get_nowait())
-                    except queue.Empty:
-                        break
-                for entry in batch:
-                    if entry is None:
-                        done = True
-                        break
-                    self._write_tick(*entry)
-                self._file.flush()
-        except BaseException as exc:  # kept for close() and the summary to report
-            self.error = exc
+    def _write_batch(self, batch: list[tuple[float, dict[str, np.ndarray]]]) -> None:
+        for entry in batch:
+            self._write_tick(*entry)
+        self._file.flush()
 
     def _write_tick(self, t: float, cols: dict[str, np.ndarray]) -> None:
         n = len(self.names)
@@ -86,10 +69,7 @@ class TelemetryWriter:
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Drain what is queued, flush, close the file (bounded by timeout_s)."""
-        if self._thread.is_alive():
-            with contextlib.suppress(queue.Full):
-                self._queue.put(None, timeout=timeout_s)
-            self._thread.join(timeout_s)
+        self._handoff.close(timeout_s)
         if not self._file.closed:
             self._file.flush()
             self._file.close()
