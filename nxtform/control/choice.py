@@ -1,0 +1,129 @@
+"""Choosing the formation to fly from the free-space look-ahead, with hysteresis.
+
+The candidates are the allowed formations in the mission's order of preference, each at its
+spacings from 1 down to its floor (`freespace.scales_for`): rank 0 is the preferred formation
+at full spacing. The rule (docs/control.md, "Free space decides"):
+
+- down (a less preferred candidate, or a smaller spacing) at once, when the flying candidate
+  will not fit the stretch ahead (`horizon_s`) and another does, unless the flying one is
+  recovering (its worst intrusion is the present one: it only gets better ahead, as when the
+  team forms up at the start of a path whose first metres leave the slots outside). The one
+  taken is the first that fits `lasting` horizons ahead if one does (else the first that fits
+  one): the choice lasts rather than shrinking a step each time the stretch moves on;
+- up (back to a more preferred candidate) only once that one has fitted `lasting` horizons
+  ahead for `hold_s` without a break: it then fits for a horizon at least, with the geometry
+  fixed, so the choice cannot chatter faster than that; and only once no robot of the team is
+  still in a passage the wider candidate would not fit through (closer to a wall or a
+  corridor's flank than its half-width): the slots may fit ahead while the tail of a column is
+  still between the walls;
+- when nothing fits: hold what is flying (the refusal before take-off keeps such stretches
+  shorter than `refuse_after_s`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from nxtform.control.formation import FormationSpec
+from nxtform.control.freespace import (
+    Candidate,
+    FreeSpace,
+    Verdict,
+    scales_for,
+    target_samples,
+)
+from nxtform.control.reference import ReferencePath
+from nxtform.geometry import Array
+
+
+@dataclass(frozen=True)
+class CandidateSet:
+    """The candidates for a team of k robots and their slots `(S, k, 2)`, scaled."""
+
+    candidates: tuple[Candidate, ...]
+    offsets: Array
+
+    def half_width(self, rank: int) -> float:
+        """Half the lateral extent of a candidate's slots (m)."""
+        return float(np.abs(self.offsets[rank, :, 1]).max())
+
+    def rank_of(self, formation: str, scale: float) -> int:
+        """The candidate's rank, or len(candidates) when it is not one (not allowed now)."""
+        for c in self.candidates:
+            if c.formation == formation and abs(c.scale - scale) < 1e-9:
+                return c.rank
+        return len(self.candidates)
+
+
+def candidate_set(formations: dict[str, FormationSpec], preference: Sequence[str], k: int,
+                  robot_radius: float, space: FreeSpace) -> CandidateSet:
+    """Every (formation, scale) the look-ahead weighs for k robots, in order of preference."""
+    cands: list[Candidate] = []
+    offsets: list[Array] = []
+    for name in preference:
+        slots = formations[name].slots_for(k)
+        for scale in scales_for(slots, robot_radius, space.params):
+            cands.append(Candidate(name, float(scale), len(cands)))
+            offsets.append(slots * scale)
+    return CandidateSet(tuple(cands), np.stack(offsets))
+
+
+class FormationChooser:
+    """The look-ahead's verdicts turned into switches, with the hysteresis of the module doc."""
+
+    def __init__(self, space: FreeSpace, path: ReferencePath) -> None:
+        self.space = space
+        self.path = path
+        p = space.params
+        self.offsets_t = np.linspace(0.0, p.lasting * p.horizon_s,
+                                     p.lasting * (p.samples - 1) + 1)
+        self._k = p.samples  # the first horizon's samples
+        self._better_since: float | None = None
+        self.last: Verdict | None = None
+
+    def verdict(self, t: float, cs: CandidateSet, lost: Array | None = None) -> Verdict:
+        """Every candidate weighed over the stretch from t to t + horizon_s."""
+        targets = target_samples(self.path, t + self.offsets_t)
+        intr = self.space.weigh(targets, cs.offsets, lost)  # (S, K)
+        self.last = Verdict(cs.candidates, intr[:, :self._k].max(axis=1), intr[:, 0],
+                            intr.max(axis=1))
+        return self.last
+
+    def decide(self, t: float, cs: CandidateSet, current: Candidate | None,
+               lost: Array | None = None, force: bool = False,
+               robots: Array | None = None) -> Candidate | None:
+        """The candidate to switch to now, or None to keep `current` (None: not a candidate,
+        as after the roster or the preference changed). `force`: no hold (the operator);
+        `robots` `(k, 2)`: where the team's robots are (for the rule on passages)."""
+        v = self.verdict(t, cs, lost)
+        want = v.first_fit()
+        cur = len(cs.candidates) if current is None else cs.rank_of(current.formation,
+                                                                    current.scale)
+        if want is None or want.rank == cur:
+            self._better_since = None
+            return None
+        flying_fits = cur < len(cs.candidates) and bool(v.fits[cur])
+        lasting = v.first_lasting()
+        if want.rank > cur:  # the flying candidate will not fit: down at once, unless recovering
+            self._better_since = None
+            recovering = v.worst_m[cur] <= v.now_m[cur] + 1e-9
+            if recovering and not force:
+                return None
+            return lasting if lasting is not None and lasting.rank >= want.rank else want
+        if not flying_fits or force:
+            self._better_since = None
+            return lasting if lasting is not None and lasting.rank < cur else want
+        if lasting is None or lasting.rank >= cur:  # better only over the short stretch: wait
+            self._better_since = None
+            return None
+        if self._better_since is None:
+            self._better_since = t
+        if robots is not None and self.space.in_narrows(robots, cs.half_width(lasting.rank)):
+            return None
+        if t - self._better_since >= self.space.params.hold_s:
+            self._better_since = None
+            return lasting
+        return None

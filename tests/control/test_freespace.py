@@ -1,0 +1,114 @@
+"""The free-space look-ahead: what fits, the scale floor, passable posts, the chooser's rule."""
+
+import numpy as np
+
+from nxtform.config import ArenaConfig, CircleObstacle, RectObstacle
+from nxtform.control.choice import FormationChooser, candidate_set
+from nxtform.control.formation import FormationSpec
+from nxtform.control.freespace import (
+    Candidate,
+    FreeSpace,
+    FreeSpaceParams,
+    corridor_flanks,
+    scales_for,
+)
+from nxtform.control.reference import WaypointPath
+from nxtform.scenario.flyable import longest_unfit
+
+ARENA = ArenaConfig(0.0, 0.0, 4.0, 3.0)
+CORRIDOR = ArenaConfig(
+    0.0, 0.0, 4.0, 3.0,
+    walls=(RectObstacle(2.4, 0.0, 2.8, 1.2), RectObstacle(2.4, 1.8, 2.8, 3.0)),
+    corridors=(RectObstacle(2.4, 1.2, 2.8, 1.8),),
+)
+FORMATIONS = {"row": FormationSpec("row", "row", 0.3),
+              "column": FormationSpec("column", "column", 0.3)}
+EAST = np.array([[2.0, 1.5, 0.0]])
+
+
+def test_slot_past_the_edge_intrudes_by_its_distance():
+    space = FreeSpace(ARENA, 0.09)
+    # One slot 0.2 m from the bottom edge: needs 0.09 + 0.05, is clear by 0.06.
+    clear = space.weigh(EAST, np.array([[[0.0, -1.3]]]))
+    out = space.weigh(EAST, np.array([[[0.0, -1.45]]]))  # 0.05 from the edge: 0.09 inside
+    assert np.isclose(clear[0, 0], -0.06) and np.isclose(out[0, 0], 0.09)
+
+
+def test_corridor_flanks_block_a_row_beside_the_mouth_even_without_walls():
+    no_walls = ArenaConfig(0.0, 0.0, 4.0, 3.0, corridors=(RectObstacle(2.0, 1.2, 2.8, 1.8),))
+    space = FreeSpace(no_walls, 0.09)
+    row = FORMATIONS["row"].slots_for(5)[None]
+    col = FORMATIONS["column"].slots_for(5)[None]
+    at_mouth = np.array([[2.6, 1.5, 0.0]])  # the target inside the passage
+    assert space.weigh(at_mouth, row)[0, 0] > 0.0
+    assert space.weigh(at_mouth, col)[0, 0] <= 0.0
+
+
+def test_corridor_through_walls_runs_across_its_shorter_side():
+    # 0.4 m long and 0.6 m wide: the walls above and below say which sides are its flanks.
+    flanks = corridor_flanks(CORRIDOR)
+    assert np.allclose(flanks[:, [0, 2]], [[2.4, 2.8], [2.4, 2.8]])
+
+
+def test_post_with_room_beside_it_is_passable_and_one_against_a_wall_is_not():
+    open_post = ArenaConfig(0.0, 0.0, 4.0, 3.0, obstacles=(CircleObstacle(2.0, 1.5, 0.08),))
+    # The same post with walls leaving no robot's width on either side of it, across the path.
+    walled = ArenaConfig(0.0, 0.0, 4.0, 3.0, obstacles=(CircleObstacle(2.0, 1.5, 0.08),),
+                         walls=(RectObstacle(1.9, 0.0, 2.1, 1.35),
+                                RectObstacle(1.9, 1.65, 2.1, 3.0)))
+    slot = np.array([[[0.0, 0.0]]])  # right on the post
+    assert FreeSpace(open_post, 0.09).weigh(EAST, slot)[0, 0] <= 0.0
+    assert FreeSpace(walled, 0.09).weigh(EAST, slot)[0, 0] > 0.0
+
+
+def test_lost_robot_counts_like_a_post():
+    space = FreeSpace(CORRIDOR, 0.09)
+    in_passage = np.array([[2.6, 1.5, 0.0]])
+    slot = np.array([[[0.0, 0.0]]])
+    assert space.weigh(in_passage, slot)[0, 0] <= 0.0
+    # A robot lost in the middle of the passage blocks it: no room beside it.
+    assert space.weigh(in_passage, slot, lost=np.array([[2.6, 1.5]]))[0, 0] > 0.0
+
+
+def test_scale_floor_keeps_slots_two_radii_apart():
+    params = FreeSpaceParams(scale_floor=0.1)
+    scales = scales_for(FORMATIONS["column"].slots_for(4), 0.09, params)
+    assert scales[0] == 1.0 and np.isclose(scales[-1] * 0.3, 0.21)
+    assert len(scales_for(FORMATIONS["column"].slots_for(1), 0.09, params)) == params.scale_steps
+
+
+def test_chooser_goes_down_at_once_and_up_only_after_the_hold():
+    # Heading east along y = 1.5 towards the corridor: the row must become a column before it.
+    space = FreeSpace(CORRIDOR, 0.09)
+    path = WaypointPath([(0.4, 1.5), (3.6, 1.5)], 0.12)  # stops at x = 3.6 after 26.7 s
+    chooser = FormationChooser(space, path)
+    cs = candidate_set(FORMATIONS, ["row", "column"], 5, 0.09, space)
+    row = Candidate("row", 1.0, 0)
+    assert chooser.decide(0.0, cs, row) is None  # the corridor is beyond 2 horizons' reach
+    t_switch = next(t for t in np.arange(0.0, 20.0, 0.2) if chooser.decide(t, cs, row))
+    target_x = 0.4 + 0.12 * t_switch
+    # Switched while the row's outer slots were still a horizon and more from the flank.
+    assert 2.4 - target_x > 0.12 * space.params.horizon_s
+    got = chooser.decide(t_switch, cs, row)
+    assert got is not None and got.formation == "column"
+    # Past the corridor, the row fits again: up only after hold_s of fitting, robots clear.
+    col = got
+    clear = np.array([[3.5, 1.5]])
+    t0 = 40.0
+    assert chooser.decide(t0, cs, col, robots=clear) is None
+    assert chooser.decide(t0 + 1.0, cs, col, robots=clear) is None
+    up = chooser.decide(t0 + space.params.hold_s, cs, col, robots=clear)
+    assert up is not None and up.formation == "row"
+    # A robot still in the passage holds the column.
+    chooser2 = FormationChooser(space, path)
+    stuck = np.array([[3.5, 1.5], [2.6, 1.5]])
+    for t in np.arange(t0, t0 + 5.0, 0.2):
+        assert chooser2.decide(float(t), cs, col, robots=stuck) is None
+
+
+def test_longest_unfit_finds_the_longest_stretch_with_no_candidate():
+    times = np.arange(10) * 0.5
+    intr = np.array([[1, 1, -1, 1, 1, 1, 1, -1, -1, 1],
+                     [1, -1, -1, 1, 1, 1, 1, 1, -1, 1]], dtype=float)
+    assert longest_unfit(intr, times) == (3, 7)
+    assert longest_unfit(-np.abs(intr), times) is None
