@@ -2,22 +2,28 @@
 
 It decides who is in the formation (a robot unseen for `lost_after_s` is dropped and the rest
 re-form with one slot fewer; one seen again for `rejoin_after_s` is taken back), which shape
-is in force (the operator's choice, or `corridor_formation` while the team is in or about to
-enter a corridor it does not fit through), and which robot takes which slot (an optimal
+is in force and at what spacing (the free-space look-ahead, `nxtform.control.freespace` and
+`nxtform.control.choice`: the first of the allowed formations, in order of preference, whose
+slots fit the stretch of path ahead, scaled down to a floor before the next is tried; the
+operator's `switch` puts a formation first), and which robot takes which slot (an optimal
 assignment on squared travel, made again at every change). Each change is a transition whose
-completion time (every robot within `settle_tol_m` of its slot) the summary reports.
+completion time (every robot within `settle_tol_m` of its slot) the summary reports, and each
+switch of formation or spacing an event with its reason (`switch_events`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from nxtform.config import ArenaConfig
 from nxtform.control.assignment import assign_slots
+from nxtform.control.choice import CandidateSet, FormationChooser, candidate_set
 from nxtform.control.formation import FormationSpec, slot_states
+from nxtform.control.freespace import Candidate, FreeSpace, FreeSpaceParams
 from nxtform.control.reference import ReferencePath, TargetState
 from nxtform.geometry import Array
 
@@ -51,31 +57,37 @@ class Supervisor:
         lost_after_s: float = 0.5,
         rejoin_after_s: float = 1.0,
         settle_tol_m: float = 0.02,
-        corridor_lookahead_s: float = 4.0,
+        preference: Sequence[str] = (),
+        freespace: FreeSpaceParams | None = None,
     ) -> None:
         self.path = path
         self.formations = formations
         self.planned = formation
         self.current = formation
+        self.scale = 1.0
         self.n = n
         self.arena = arena
-        self.corridor_formation = corridor_formation
+        self.preference = allowed_order(formation, preference or (corridor_formation,))
         self.robot_radius = robot_radius
         self.lost_after_s = lost_after_s
         self.rejoin_after_s = rejoin_after_s
         self.settle_tol_m = settle_tol_m
-        self.lookahead = np.linspace(0.0, corridor_lookahead_s, 4)
         self.present = np.ones(n, dtype=bool)
         self.offsets = formations[formation].slots_for(n).copy()
         self.transitions: list[Transition] = []
+        self.switch_events: list[dict[str, object]] = []
         self._unseen_since = np.full(n, np.nan)
         self._seen_since = np.zeros(n)
         self._last_poses: Array | None = None
         self._assigned_once = False
-        self._corridors = (
-            np.array([(c.x_min, c.y_min, c.x_max, c.y_max) for c in arena.corridors])
-            if arena is not None and arena.corridors else np.zeros((0, 4))
-        )
+        self._space = (FreeSpace(arena, robot_radius, freespace) if arena is not None
+                       else None)
+        self._chooser = (FormationChooser(self._space, path) if self._space is not None
+                         else None)
+        self._cands: CandidateSet | None = None
+        self._cands_key: tuple[int, tuple[str, ...]] | None = None
+        self._next_look = -np.inf
+        self._forced = False
 
     @property
     def active(self) -> Array:
@@ -90,10 +102,13 @@ class Supervisor:
         return slot_states(self.path.state(t), self.offsets)
 
     def switch(self, formation: str) -> None:
-        """The operator asks for another formation; it takes effect at the next update."""
+        """The operator asks for another formation: it goes first in the order of preference
+        and takes effect at the next update (at a smaller spacing if its own does not fit)."""
         if formation not in self.formations:
             raise KeyError(formation)
         self.planned = formation
+        self.preference = allowed_order(formation, self.preference)
+        self._forced = True
 
     def update(self, t: float, poses: Array, valid: Array) -> None:
         """Roster, shape and assignment for this tick, from the poses the loop has."""
@@ -112,24 +127,69 @@ class Supervisor:
         if back.any():
             self.present |= back
             changes.append(("rejoin", "back " + ",".join(map(str, np.nonzero(back)[0]))))
-        want = self.planned
-        if self._needs_corridor_formation(t):
-            want = self.corridor_formation
-        if want != self.current:
-            changes.append(("switch", f"{self.current} -> {want}"))
-            self.current = want
+        shape = self._choose(t, poses, roster_changed=bool(changes))
+        if shape is not None:
+            changes.append(("switch", shape))
         if changes or not self._assigned_once:
             self._assign(t, poses)
             for kind, detail in changes:
                 self.transitions.append(Transition(kind, t, detail))
         self._check_settled(t, poses)
 
+    def _choose(self, t: float, poses: Array, roster_changed: bool) -> str | None:
+        """The look-ahead (every `period_s`, or at once after a change): the new shape's
+        description when the formation or its spacing changes now, else None."""
+        forced, self._forced = self._forced, False
+        k = int(self.present.sum())
+        if self._chooser is None or k == 0:
+            want = None if self.planned == self.current else Candidate(self.planned, 1.0, 0)
+            return self._apply(t, want, "operator") if want is not None else None
+        if not (forced or roster_changed or t >= self._next_look):
+            return None
+        assert self._space is not None
+        self._next_look = t + self._space.params.period_s
+        cs = self._candidate_set(k)
+        lost = poses[~self.present, :2] if k < self.n else None
+        want = self._chooser.decide(t, cs, Candidate(self.current, self.scale, -1), lost,
+                                    force=forced, robots=poses[self.present, :2])
+        if want is None and forced and self.current != self.planned:
+            want = Candidate(self.planned, 1.0, 0)  # nothing fits: the operator's word holds
+        if want is None:
+            return None
+        return self._apply(t, want, "operator" if forced else "look-ahead")
+
+    def _apply(self, t: float, want: Candidate, reason: str) -> str | None:
+        if want.formation == self.current and abs(want.scale - self.scale) < 1e-9:
+            return None
+        detail = (f"{self.current}@{self.scale:.2f} -> {want.formation}@{want.scale:.2f} "
+                  f"({reason})")
+        verdict = self._chooser.last if self._chooser is not None else None
+        worst = None
+        if verdict is not None and 0 <= want.rank < len(verdict.worst_m):
+            worst = round(float(verdict.worst_m[want.rank]), 3)
+        self.switch_events.append({
+            "t_s": round(t, 3), "from": self.current, "to": want.formation,
+            "scale_from": round(self.scale, 3), "scale": round(want.scale, 3),
+            "reason": reason, "worst_intrusion_m": worst,
+        })
+        self.current, self.scale = want.formation, want.scale
+        return detail
+
+    def _candidate_set(self, k: int) -> CandidateSet:
+        key = (k, tuple(self.preference))
+        if self._cands is None or self._cands_key != key:
+            assert self._space is not None
+            self._cands = candidate_set(self.formations, self.preference, k, self.robot_radius,
+                                        self._space)
+            self._cands_key = key
+        return self._cands
+
     def _assign(self, t: float, poses: Array) -> None:
         idx = np.nonzero(self.present)[0]
         self._assigned_once = True
         if len(idx) == 0:
             return
-        slots = self.formations[self.current].slots_for(len(idx))
+        slots = self.formations[self.current].slots_for(len(idx)) * self.scale
         world = slot_states(self.path.state(t), slots)[:, :2]
         choice = assign_slots(poses[idx, :2], world)
         self.offsets[idx] = slots[choice]
@@ -150,36 +210,29 @@ class Supervisor:
         lat = self.formations[name].slots_for(k)[:, 1]
         return float(lat.max() - lat.min()) + 2 * self.robot_radius + 0.1
 
-    def _needs_corridor_formation(self, t: float) -> bool:
-        """True while the target, soon, or any present slot is in a corridor too narrow."""
-        if len(self._corridors) == 0 or self.planned == self.corridor_formation:
-            return False
-        width = self.formation_width(self.planned)
-        c = self._corridors
-        narrow = np.minimum(c[:, 2] - c[:, 0], c[:, 3] - c[:, 1]) < width
-        if not narrow.any():
-            return False
-        c = c[narrow]
-        ahead = np.array([(s.x, s.y) for s in (self.path.state(t + d) for d in self.lookahead)])
-        refs = self.references(t)[self.present, :2]
-        pts = np.concatenate([ahead, refs])
-        # A margin of half the planned width around each corridor: switch before the mouth.
-        m = width / 2
-        inside = (
-            (pts[:, None, 0] >= c[None, :, 0] - m) & (pts[:, None, 0] <= c[None, :, 2] + m)
-            & (pts[:, None, 1] >= c[None, :, 1] - m) & (pts[:, None, 1] <= c[None, :, 3] + m)
-        )
-        return bool(inside.any())
+
+def allowed_order(first: str, rest: Sequence[str]) -> list[str]:
+    """The order of preference: `first`, then the others in their order, each once."""
+    out = [first]
+    for name in rest:
+        if name not in out:
+            out.append(name)
+    return out
 
 
-def transition_summary(transitions: list[Transition]) -> dict[str, list[float | None]]:
-    """Durations by kind, for summary.json (None where the team never settled)."""
-    out: dict[str, list[float | None]] = {"switch_time_s": [], "recovery_time_s": []}
+def transition_summary(transitions: list[Transition]) -> dict[str, list]:
+    """Durations by kind, for summary.json (None where the team never settled); a switch is
+    one of formation or of spacing (the look-ahead's or the operator's), listed with its time
+    and reason in `formation_switches`."""
+    out: dict[str, list] = {"switch_time_s": [], "recovery_time_s": [],
+                            "formation_switches": []}
     for tr in transitions:
         key = "switch_time_s" if tr.kind == "switch" else "recovery_time_s"
         if tr.kind == "rejoin":
             continue
         out[key].append(None if tr.duration is None else round(tr.duration, 3))
+        if tr.kind == "switch":
+            out["formation_switches"].append({"t_s": round(tr.t_start, 3), "detail": tr.detail})
     return out
 
 

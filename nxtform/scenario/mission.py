@@ -1,5 +1,9 @@
 """Missions: a path, an arena, a team, a formation and a timeline of events, from YAML.
 
+`formation` is the preferred formation and `formations` (optional) the others the team may
+fly, in order of preference (`formations: [wedge, column]`); without it, `formation` then
+`corridor_formation`. The supervisor's free-space look-ahead picks the first that fits.
+
 Events: `switch: <formation>` (the operator asks for another shape), `lose: <robot>` and
 `restore: <robot>` (in a dry run the robot's brick is switched off and its marker hidden, then
 both come back), `add_obstacle: {centre: [x, y], radius_m: r}` (an obstacle appears, in the
@@ -47,6 +51,13 @@ class Mission:
     corridor_formation: str = "column"
     events: tuple[MissionEvent, ...] = field(default_factory=tuple)
     source: str = "<built in>"
+    # The formations allowed, in order of preference (`formation` first); () = the default.
+    preference: tuple[str, ...] = ()
+
+    def allowed(self) -> tuple[str, ...]:
+        """The order of preference the supervisor gets: formation, then the list or default."""
+        rest = self.preference or (self.corridor_formation,)
+        return tuple(dict.fromkeys((self.formation, *rest)))
 
 
 def parse_mission(
@@ -60,6 +71,7 @@ def parse_mission(
     corridor = top.string("corridor_formation", "column")
     if corridor not in formations:
         raise top.fail("corridor_formation", "one of " + ", ".join(formations), corridor)
+    preference = _preference(top, formations)
     raw_arena = top.raw("arena", "configs/arena.yaml")
     if isinstance(raw_arena, str):
         arena_path = Path(raw_arena)
@@ -101,8 +113,19 @@ def parse_mission(
     top.done()
     return Mission(
         name, path, arena, robots, formation, duration, corridor,
-        tuple(sorted(events, key=lambda e: e.at_s)), top.source,
+        tuple(sorted(events, key=lambda e: e.at_s)), top.source, preference,
     )
+
+
+def _preference(top: Section, formations: dict[str, FormationSpec]) -> tuple[str, ...]:
+    """`formations`: a list of formation names, each one of the formations file's."""
+    raw = top.raw("formations", [])
+    if not isinstance(raw, list) or not all(isinstance(x, str) for x in raw):
+        raise top.fail("formations", "a list of formation names", raw)
+    for name in raw:
+        if name not in formations:
+            raise top.fail("formations", "names from " + ", ".join(formations), name)
+    return tuple(raw)
 
 
 def load_mission(path: str | Path, formations: dict[str, FormationSpec]) -> Mission:

@@ -17,6 +17,7 @@ from nxtform.config import ArenaConfig, FleetConfig, load_arena, load_fleet, moc
 from nxtform.control.formation import load_formations, min_slot_distance, slot_states
 from nxtform.control.reference import PATH_KINDS, ReferencePath, default_path, load_path
 from nxtform.errors import ConfigError, UsageError
+from nxtform.scenario.flyable import check_flyable
 from nxtform.scenario.mission import Mission, check_robot_names, load_mission
 from nxtform.scenario.scenario import Scenario
 
@@ -49,12 +50,13 @@ def resolve(o: ScenarioOptions) -> Scenario:
     check_robot_names(mission, fleet.names())
     s = Scenario(mission.name, fleet, mission.arena, mission.path, formations,
                  mission.formation, mission.corridor_formation, mission.duration_s,
-                 mission.events, o.seed, mission.source)
+                 mission.events, o.seed, mission.source, mission.allowed())
     clearance = 2 * float(s.radius.max())
     if s.n > 1 and min_slot_distance(s.slots()) < clearance:
         raise ConfigError(
             f"formation {s.formation}: slots {min_slot_distance(s.slots()):.2f} m apart, "
             f"expected at least {clearance:.2f} m (two robot radii from {fleet.source})")
+    check_flyable(s)
     return s
 
 

@@ -29,6 +29,8 @@ class Scenario:
     events: tuple[MissionEvent, ...]
     seed: int
     source: str = "<command line>"
+    # The formations allowed, in order of preference (the supervisor's look-ahead picks).
+    preference: tuple[str, ...] = ()
 
     @property
     def names(self) -> list[str]:

@@ -20,7 +20,11 @@ def fly_mission(tmp_path, mission, *extra):
 def test_corridor_switches_to_column_and_back(tmp_path):
     s = fly_mission(tmp_path, "configs/missions/corridor.yaml")
     assert s["collisions"] == 0
-    assert len(s["switch_time_s"]) == 2 and all(x is not None for x in s["switch_time_s"])
+    # The look-ahead: to a column (its spacing growing back as the path's start falls behind)
+    # before the mouth, back to the wedge after it; every switch settled.
+    shapes = [sw["detail"].split(" -> ")[1].split("@")[0] for sw in s["formation_switches"]]
+    assert shapes[0] == "column" and shapes[-1] == "wedge" and "wedge" not in shapes[:-1]
+    assert all(x is not None for x in s["switch_time_s"])
     # The walls leave 0.6 m: the wedge (1.2 m wide) would have hit them.
     assert s["min_obstacle_clearance_m"] >= 0.05
     assert s["closest_to_slots_after_last_event_m"] < 0.05

@@ -1,0 +1,68 @@
+"""The free-space look-ahead end to end, in the fast dry run (held time, deterministic)."""
+
+import json
+
+import pytest
+
+from nxtform.cli import main
+
+
+def fly(tmp_path, *args):
+    out = tmp_path / "run"
+    code = main(["fly", *args, "--dry-run", "--sim", "direct", "--fast", "--quiet",
+                 "--out", str(out)])
+    assert code == 0
+    return json.loads((out / "summary.json").read_text())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("formation", "robots", "path"),
+                         [("wedge", 6, "circle"), ("line_abreast", 5, "figure8")])
+def test_off_arena_formation_shrinks_and_reaches_formation(tmp_path, formation, robots, path):
+    # At full spacing the outer slots leave the arena (before the look-ahead: RMS 34-83 cm,
+    # never settled); the look-ahead flies the formation at the spacing the arena leaves.
+    s = fly(tmp_path, "--formation", formation, "--robots", str(robots), "--path", path,
+            "--duration", "60")
+    assert s["collisions"] == 0
+    assert s["formation_switches"], "the look-ahead never changed the shape"
+    assert all("look-ahead" in sw["detail"] for sw in s["formation_switches"])
+    # Every switch begun more than 15 s before the end settled (every robot within 2 cm).
+    settled = [d for d, sw in zip(s["switch_time_s"], s["formation_switches"], strict=True)
+               if sw["t_s"] < 45.0]
+    assert settled and all(d is not None for d in settled)
+    assert s["formation_rms_m"] < 0.10
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 14: the look-ahead switches in time, but a robot "
+                   "is left in the pocket between the post and the wall: needs the deadlock "
+                   "detector's resolution (passing order), not built yet")
+def test_row_through_corridor_with_post_reaches_formation(tmp_path):
+    s = fly(tmp_path, "--mission", "tests/scenario/missions/corridor_post.yaml")
+    assert s["collisions"] == 0
+    assert all(d is not None for d in s["switch_time_s"])
+    assert s["closest_to_slots_after_last_event_m"] < 0.05
+    assert s["formation_rms_m"] < 0.10
+
+
+def test_formation_no_allowed_shape_can_fly_is_refused(tmp_path, capsys):
+    mission = tmp_path / "m.yaml"
+    mission.write_text("robots: 6\nformation: line_abreast\nformations: [line_abreast]\n"
+                       "path: circle\n")
+    code = main(["fly", "--mission", str(mission), "--dry-run", "--sim", "direct", "--fast",
+                 "--quiet", "--out", str(tmp_path / "run")])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(mission) in err[0]
+    assert "formations: none of line_abreast fits" in err[0]
+    assert "path arc" in err[0] and "m outside the free space" in err[0]
+    assert not (tmp_path / "run" / "summary.json").exists()
+
+
+def test_formations_list_names_known_formations(tmp_path, capsys):
+    mission = tmp_path / "m.yaml"
+    mission.write_text("robots: 4\nformations: [wedge, blob]\n")
+    code = main(["fly", "--mission", str(mission), "--dry-run", "--sim", "direct", "--fast",
+                 "--quiet", "--out", str(tmp_path / "run")])
+    assert code == 2
+    assert "formations: expected names from" in capsys.readouterr().err
