@@ -12,8 +12,14 @@ is timed for 4, 20 and 50 robots too, against the usual alternative: a barrier-c
 quadratic program over all pairs (as the Robotarium's `si_barrier_cert`), solved here with
 scipy's SLSQP on the same scene.
 
+The free-space look-ahead (nxtform.control.freespace, one verdict over the corridor arena for
+[wedge, column] at every spacing) is timed for 4, 20 and 50 robots too, against the same
+verdict computed slot by slot and instant by instant in plain Python (both compared). It runs
+every `period_s` (0.2 s, every 6th tick at 30 Hz), so its cost per tick is a sixth of a call.
+
 Last line: {"bench": "control", "us_per_tick": {...}, "baseline_us_per_tick": {...},
-            "avoidance_ms_per_tick": {...}, "qp_baseline_ms_per_tick": {...}}
+            "avoidance_ms_per_tick": {...}, "qp_baseline_ms_per_tick": {...},
+            "lookahead_ms_per_call": {...}, "lookahead_loop_ms_per_call": {...}}
 """
 
 from __future__ import annotations
@@ -142,6 +148,59 @@ def avoidance_figures(repeat: int) -> tuple[dict[str, float], dict[str, float]]:
     return ours, qp
 
 
+def lookahead_loop(space, targets, offsets):
+    """The look-ahead's hard part (bounds, walls, corridor flanks), one point at a time."""
+    b, q = space.bounds, space.q
+    worst = []
+    for cand in offsets:
+        w = -math.inf
+        for tx, ty, th in targets:
+            c, sn = math.cos(th), math.sin(th)
+            for a, lat in cand:
+                x, y = tx + c * a - sn * lat, ty + sn * a + c * lat
+                v = max(b[0] + q - x, x - (b[2] - q), b[1] + q - y, y - (b[3] - q))
+                for r in space.rects:
+                    dx, dy = max(r[0] - x, x - r[2]), max(r[1] - y, y - r[3])
+                    sd = math.hypot(max(dx, 0.0), max(dy, 0.0)) + min(max(dx, dy), 0.0)
+                    v = max(v, q - sd)
+                w = max(w, v)
+        worst.append(w)
+    return np.array(worst)
+
+
+def lookahead_figures(repeat: int) -> tuple[dict[str, float], dict[str, float]]:
+    """ms per call for 4, 20, 50 robots: the look-ahead's verdict and a plain-Python loop."""
+    from nxtform.config import load_arena
+    from nxtform.control.choice import FormationChooser, candidate_set
+    from nxtform.control.formation import load_formations
+    from nxtform.control.freespace import FreeSpace, target_samples
+    from nxtform.control.reference import WaypointPath
+
+    root = Path(__file__).resolve().parents[1]
+    arena = load_arena(root / "tests/scenario/missions/corridor_arena.yaml")
+    formations = load_formations(root / "configs/formations.yaml")
+    path = WaypointPath([(0.4, 1.5), (3.35, 1.5), (3.35, 2.6)], 0.12)
+    space = FreeSpace(arena, 0.09)
+    ours: dict[str, float] = {}
+    loop: dict[str, float] = {}
+    for n in (4, 20, 50):
+        cs = candidate_set(formations, ["wedge", "column"], n, 0.09, space)
+        chooser = FormationChooser(space, path)
+        v = chooser.verdict(10.0, cs)
+        targets = target_samples(path, 10.0 + chooser.offsets_t)
+        if not np.allclose(np.maximum(v.lasting_m, -5), np.maximum(
+                lookahead_loop(space, targets, cs.offsets), -5)):
+            raise SystemExit("vectorised and loop look-ahead disagree")
+        ours[str(n)] = round(time_it(functools.partial(chooser.verdict, 10.0, cs),
+                                     repeat // 4) / 1e3, 4)
+        loop[str(n)] = round(time_it(functools.partial(lookahead_loop, space, targets,
+                                                       cs.offsets), 3) / 1e3, 2)
+        print(f"{n:4d} robots: look-ahead {ours[str(n)]:8.4f} ms/call ({len(cs.candidates)} "
+              f"candidates x {len(targets)} instants; per tick at 1 call in 6: "
+              f"{ours[str(n)] / 6:.4f} ms), Python loop {loop[str(n)]:8.2f} ms/call")
+    return ours, loop
+
+
 def time_it(fn, repeat: int) -> float:
     """Median of `repeat` calls, microseconds (median: robust to the other core's load)."""
     samples = np.empty(repeat)
@@ -185,8 +244,10 @@ def main() -> None:
         print(f"{n:4d} robots: {us:8.1f} us/tick vectorised, {base:9.1f} us/tick Python loop "
               f"({base / us:5.1f}x)")
     ours, qp = avoidance_figures(args.repeat)
+    look, look_loop = lookahead_figures(args.repeat)
     print(json.dumps({"bench": "control", **result, "avoidance_ms_per_tick": ours,
-                      "qp_baseline_ms_per_tick": qp}))
+                      "qp_baseline_ms_per_tick": qp, "lookahead_ms_per_call": look,
+                      "lookahead_loop_ms_per_call": look_loop}))
 
 
 if __name__ == "__main__":
