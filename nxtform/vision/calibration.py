@@ -123,6 +123,7 @@ class CameraCalibration:
     @staticmethod
     def load(path: str | Path) -> CameraCalibration:
         """Read and validate a calibration file; errors name the file and the key."""
+        check_text_file(path, "a camera calibration (the YAML `nxtform calibrate` writes)")
         sec = read_yaml(path)
         w, h = sec.vector("image_size", 2)
         if w < 1 or h < 1 or w != int(w) or h != int(h):
@@ -136,6 +137,34 @@ class CameraCalibration:
         rms = sec.number("rms_reprojection_px", min=0.0)
         sec.done()
         return CameraCalibration((int(w), int(h)), k, dist, rvec, tvec, rms)
+
+
+# What a file that is not text starts with: a video, an image, an archive. A NUL byte in the
+# first few kilobytes is the common sign; undecodable UTF-8 there is the other.
+_SNIFF_BYTES = 4096
+
+
+def check_text_file(path: str | Path, expected: str) -> None:
+    """ConfigError naming `path` and what was `expected` when the file holds binary data (a
+    video or an image given where a YAML file belongs); a missing file or a folder is left to
+    the reader, whose message says so."""
+    p = Path(path)
+    if not p.is_file():
+        return
+    try:
+        with p.open("rb") as fh:
+            head = fh.read(_SNIFF_BYTES)
+    except OSError:
+        return  # the reader says why it cannot be read
+    binary = b"\0" in head
+    if not binary:
+        try:
+            head.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            binary = exc.start < len(head) - 3  # not a character cut at the end of the read
+    if binary:
+        kind = f" ({p.suffix} file)" if p.suffix.lower() not in (".yaml", ".yml") else ""
+        raise ConfigError(f"{p}: expected {expected}, got binary data{kind}")
 
 
 def _matrix(value: object, shape: tuple[int, ...], where: str) -> Array:

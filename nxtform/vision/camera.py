@@ -55,7 +55,9 @@ def load_device_settings(path: str | Path) -> DeviceSettings:
     """Device settings from a YAML file (keys: index, width, height, fps, exposure, gain,
     focus, fourcc; all optional); errors name the file and the key."""
     from nxtform.config import read_yaml
+    from nxtform.vision.calibration import check_text_file
 
+    check_text_file(path, "camera device settings (YAML: index, width, height, fps, ...)")
     sec = read_yaml(path)
     d = DeviceSettings()
 
