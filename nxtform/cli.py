@@ -11,6 +11,7 @@ import importlib
 import pkgutil
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from nxtform import __version__, commands
 from nxtform.errors import ConfigError, UsageError
@@ -20,8 +21,17 @@ __all__ = ["EXIT_BAD_INPUT", "UsageError", "build_parser", "main"]
 EXIT_BAD_INPUT = 2
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse's parser whose errors are one line (no usage block above it), like every other
+    bad input: `nxtform fly: error: argument --view: expected ... (nxtform fly --help)`. The
+    subcommands' parsers are of the same class (argparse makes them with the parent's)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="nxtform",
         description="Formation control of LEGO NXT robots from an overhead camera.",
     )
@@ -36,8 +46,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; returns its exit code (2 for bad input, the options' too, and 0 for
+    --help: argparse's exits are returned, not raised, so a caller in process sees them)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
     try:
         return int(args.func(args) or 0)
     except (ConfigError, UsageError) as exc:

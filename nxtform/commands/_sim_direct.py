@@ -73,6 +73,7 @@ def build(a: argparse.Namespace, sc: Scenario) -> DirectRun:
         truth=lambda t: world.pose_at(t),
         avoidance=AvoidanceStage(radius, sc.arena, getattr(controller, "k_theta", 3.0))
         if a.avoidance else None,
+        wheel_speed_cap_m_s=a.max_speed,
         events=sc.events,
         on_world_event=lambda ev: act_out(ev, world, sensor, sc.names),
     )

@@ -10,24 +10,34 @@ from __future__ import annotations
 import argparse
 import contextlib
 import time
+from pathlib import Path
 from typing import Any
 
-from nxtform.cli import UsageError
+from nxtform.commands._inputs import HelpFormatter, number
 from nxtform.config import FleetConfig, RobotConfig, load_fleet
 from nxtform.drive.connect import address_connector
 from nxtform.drive.connect_errors import BrickConnectError
 from nxtform.drive.nxt_link import Connector, LinkSet, NxtLink, devfile_connector
 
+EPILOG = """\
+examples:
+  nxtform bricks --dry-run                     the fleet of configs/fleet.yaml on mock bricks
+  nxtform bricks --fleet configs/fleet.yaml --timeout 15
+"""
+MAX_TIMEOUT_S = 600.0
+
 
 def register(subparsers: Any) -> None:
     """Add the `bricks` subcommand."""
     p = subparsers.add_parser("bricks", help="list the bricks, connect, show battery and latency",
-                              description=__doc__.splitlines()[0])
-    p.add_argument("--fleet", default="configs/fleet.yaml",
-                   help="fleet file (default: %(default)s)")
+                              description=__doc__.splitlines()[0], epilog=EPILOG,
+                              formatter_class=HelpFormatter)
+    p.add_argument("--fleet", type=Path, default=Path("configs/fleet.yaml"), metavar="FILE",
+                   help="fleet file: each robot's brick (Bluetooth address, device file, usb)")
     p.add_argument("--dry-run", action="store_true", help="connect to mock bricks on ptys")
-    p.add_argument("--timeout", type=float, default=8.0, metavar="S",
-                   help="seconds to wait for every brick to answer (default: %(default)s)")
+    p.add_argument("--timeout", type=number("seconds", 0.0, MAX_TIMEOUT_S, lo_open=True),
+                   default=8.0, metavar="S",
+                   help="how long to wait for every brick to answer (default: %(default)s s)")
     p.set_defaults(func=run)
 
 
@@ -75,8 +85,6 @@ def _links(fleet: FleetConfig, paths: dict[str, str] | None, timeout: float) -> 
 
 def run(args: argparse.Namespace) -> int:
     """Connect to every brick, wait for a few round trips, print one line per brick."""
-    if not args.timeout > 0:
-        raise UsageError(f"--timeout: expected a number of seconds > 0, got {args.timeout!r}")
     fleet = load_fleet(args.fleet)
     with contextlib.ExitStack() as stack:
         paths = None

@@ -13,25 +13,96 @@ import time
 from pathlib import Path
 from typing import Any
 
+from nxtform.commands._inputs import (
+    HelpFormatter,
+    count,
+    number,
+    output_file,
+    output_folder,
+    port,
+)
 from nxtform.control.reference import PATH_KINDS
 from nxtform.control.tracking import CONTROLLERS
-from nxtform.errors import ConfigError, UsageError
+from nxtform.errors import UsageError
 from nxtform.nominal import V_MAX_M_S
 from nxtform.scenario.resolve import ScenarioOptions, resolve, warn_if_infeasible
 from nxtform.scenario.scenario import Scenario
 from nxtform.simlink.world import ENV_WORLD, WorldLaunch, held_world_args, launch_world
 
+MAX_ROBOTS = 100
+DRY_RUN_ROBOTS = 4
+MAX_DURATION_S = 24 * 3600.0
+# Above the motors' own top speed (about 0.49 m/s for the nominal motor on 2.8 cm wheels) a cap
+# has no effect; a value this far above is a typo (cm/s for m/s, say).
+MAX_SPEED_CAP_M_S = 1.0
+
+
+EPILOG = """\
+examples (the shipped files in configs/):
+  nxtform fly --dry-run                                   4 simulated robots, wedge, circle, 60 s
+  nxtform fly --dry-run --fast --mission configs/missions/loss_recovery.yaml
+  nxtform fly --dry-run --fast --mission configs/missions/obstacles.yaml --video run.mp4
+  nxtform fly --dry-run --formation column --path figure8 --view 8080
+  nxtform fly --max-speed 0.1 --duration 20               a first flight on hardware, slowly
+
+Formations are those of configs/formations.yaml (wedge, column, row, diamond, echelon, ...),
+the arena configs/arena.yaml, the robots configs/fleet.yaml. A run writes runs/<time>/
+(telemetry.csv, summary.json, trajectories.png); a run that fails half-way says where its
+output so far went. Without --dry-run every exit path brakes every motor, and a robot whose
+host dies (or whose Bluetooth drops) stops by itself within about 0.3 s (the brick-side lease).
+"""
+
 
 def register(sub: Any) -> None:
-    p = sub.add_parser("fly", help="fly the team in formation along a path")
-    p.add_argument("--formation", default="wedge", help="formation name from --formations")
-    p.add_argument("--dry-run", action="store_true", help="simulated robots, no hardware")
-    p.add_argument("--robots", type=int, default=4, help="team size (dry run)")
-    p.add_argument("--path", default="circle", help=f"{'|'.join(PATH_KINDS)} or a YAML file")
-    p.add_argument("--duration", type=float, default=60.0, help="seconds to fly")
-    p.add_argument("--seed", type=int, default=1, help="seed of the simulated world")
-    p.add_argument("--rate", type=float, default=30.0, help="control rate, Hz")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<time>)")
+    p = sub.add_parser("fly", help="fly the team in formation along a path",
+                       description=__doc__.splitlines()[0].split(": ", 1)[1],
+                       epilog=EPILOG, formatter_class=HelpFormatter)
+    _what_options(p)
+    _how_options(p)
+    _file_options(p)
+    _sim_options(p)
+    p.set_defaults(func=run, fast=False)
+
+
+def _what_options(p: argparse.ArgumentParser) -> None:
+    """What is flown: the formation, the path, the team, the mission."""
+    p.add_argument("--formation", default="wedge",
+                   help="formation name from --formations")
+    p.add_argument("--path", default="circle",
+                   help=f"reference path: {'|'.join(PATH_KINDS)} around the arena's centre, "
+                        "or a path YAML file")
+    p.add_argument("--robots", type=count("robots", 1, MAX_ROBOTS), default=None, metavar="N",
+                   help=f"team size of a dry run (default: {DRY_RUN_ROBOTS}): the first N "
+                        "robots of --fleet, and mock robots like them beyond it; on hardware "
+                        "the team is the fleet file's robots")
+    p.add_argument("--duration", type=number("seconds", 0.0, MAX_DURATION_S, lo_open=True),
+                   default=60.0, metavar="S", help="how long to fly (default: %(default)s s)")
+    p.add_argument("--mission", type=Path, default=None, metavar="FILE",
+                   help="mission YAML: path, arena, team, formation and a timeline of events "
+                        "(e.g. configs/missions/loss_recovery.yaml); it replaces --formation, "
+                        "--path, --robots and --duration (default: none)")
+    p.add_argument("--seed", type=count("a seed", 0), default=1, metavar="K",
+                   help="seed of the simulated world: start poses, motors, noise")
+
+
+def _how_options(p: argparse.ArgumentParser) -> None:
+    """How it is flown: the controller, its rate, its speed, the run's clock and output."""
+    p.add_argument("--dry-run", action="store_true",
+                   help="simulated robots, camera and bricks (hw_mock), no hardware")
+    p.add_argument("--controller", default="vf", choices=sorted(CONTROLLERS),
+                   help="vf: the paper's vector-field law; pursuit: a baseline")
+    p.add_argument("--rate", type=number("a control rate in Hz", 1.0, 1000.0), default=30.0,
+                   metavar="HZ", help="control rate (default: %(default)s Hz)")
+    p.add_argument("--max-speed", type=number("a speed in m/s", 0.0, MAX_SPEED_CAP_M_S,
+                                              lo_open=True),
+                   default=None, metavar="M_S",
+                   help="cap on every wheel's speed over the floor, and so on each robot's, "
+                        "in m/s: fly a first flight slowly, e.g. --max-speed 0.1 (default: no "
+                        f"cap below the nominal top speed, {V_MAX_M_S:g} m/s forward, and each "
+                        "wheel up to its motor's full power)")
+    p.add_argument("--no-avoidance", dest="avoidance", action="store_false",
+                   help="fly the bare law: no obstacle field, no safety filter (default: "
+                        "avoidance on)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--realtime", dest="fast", action="store_false",
                       help="wall-clock time (the default)")
@@ -39,19 +110,38 @@ def register(sub: Any) -> None:
                       help="dry run on simulated time, as fast as the machine goes: nxtform "
                            "holds the world's clock (the same pipeline, about 3-4x real time "
                            "for 4 robots on 2 cores; the same result every run)")
-    p.set_defaults(fast=False)
-    p.add_argument("--controller", default="vf", choices=sorted(CONTROLLERS))
-    p.add_argument("--fleet", type=Path, default=Path("configs/fleet.yaml"))
-    p.add_argument("--arena", type=Path, default=Path("configs/arena.yaml"))
-    p.add_argument("--formations", type=Path, default=Path("configs/formations.yaml"))
-    p.add_argument("--noise-mm", type=float, default=1.0,
-                   help="--sim direct: pose noise (std)")
-    p.add_argument("--delay-ms", type=float, default=50.0, help="--sim direct: pose delay")
-    p.add_argument("--quiet", action="store_true", help="no live progress")
-    p.add_argument("--mission", type=Path, default=None,
-                   help="mission YAML (path, arena, team, formation, timeline of events)")
-    p.add_argument("--no-avoidance", dest="avoidance", action="store_false",
-                   help="fly the bare law: no obstacle field, no safety filter")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output folder (default: runs/<date>-<time>)")
+    p.add_argument("--quiet", action="store_true", help="no live progress line")
+    p.add_argument("--view", type=port, default=None, metavar="PORT",
+                   help="serve the annotated camera view as MJPEG on 127.0.0.1:PORT, e.g. "
+                        "8080 (default: none)")
+    p.add_argument("--video", type=Path, default=None, metavar="FILE",
+                   help="write the annotated camera view to FILE: .mp4, .avi or .mkv "
+                        "(default: none)")
+
+
+def _file_options(p: argparse.ArgumentParser) -> None:
+    """The configuration and calibration files."""
+    p.add_argument("--fleet", type=Path, default=Path("configs/fleet.yaml"), metavar="FILE",
+                   help="the robots: marker ids and sizes, bricks, wheels")
+    p.add_argument("--arena", type=Path, default=Path("configs/arena.yaml"), metavar="FILE",
+                   help="the arena: size, walls, obstacles, reference markers")
+    p.add_argument("--formations", type=Path, default=Path("configs/formations.yaml"),
+                   metavar="FILE", help="the formations by name")
+    p.add_argument("--camera", type=Path, default=Path("calibration/camera.yaml"),
+                   metavar="FILE", help="camera calibration: intrinsics and floor pose")
+    p.add_argument("--camera-device", type=Path, default=Path("configs/camera_device.yaml"),
+                   metavar="FILE",
+                   help="the camera device: index, size, fps, fixed exposure (hardware runs)")
+    p.add_argument("--motors", type=Path, default=Path("calibration/motors.yaml"),
+                   metavar="FILE",
+                   help="motor calibration from `nxtform calibrate motors` (nominal when "
+                        "missing)")
+
+
+def _sim_options(p: argparse.ArgumentParser) -> None:
+    """The dry run's simulation."""
     p.add_argument(
         "--sim", choices=("direct", "full"), default=None,
         help="dry run: 'full' (the default) runs hw_mock as its own process (camera frames, "
@@ -59,26 +149,28 @@ def register(sub: Any) -> None:
              "world's clock held by nxtform (simulated time); 'direct' reads true poses with "
              "noise and delay and sets motor power in process (the control law alone, fast)",
     )
-    p.add_argument("--camera", type=Path, default=Path("calibration/camera.yaml"),
-                   help="camera calibration (intrinsics and floor pose)")
-    p.add_argument("--camera-device", type=Path, default=Path("configs/camera_device.yaml"),
-                   help="the camera device: index, size, fps, fixed exposure (hardware runs)")
-    p.add_argument("--motors", type=Path, default=Path("calibration/motors.yaml"))
-    p.add_argument("--view", type=int, default=None, metavar="PORT",
-                   help="serve the annotated camera view as MJPEG on 127.0.0.1:PORT")
-    p.add_argument("--video", type=Path, default=None, help="write the annotated view to FILE")
-    p.set_defaults(func=run)
+    p.add_argument("--noise-mm", type=number("a noise in mm", 0.0, 1000.0), default=1.0,
+                   metavar="MM", help="--sim direct: pose noise, std (default: %(default)s mm)")
+    p.add_argument("--delay-ms", type=number("a delay in ms", 0.0, 10_000.0), default=50.0,
+                   metavar="MS", help="--sim direct: pose delay (default: %(default)s ms)")
 
 
 def _check_args(a: argparse.Namespace) -> None:
-    if not 1 <= a.robots <= 100:
-        raise UsageError(f"--robots: expected 1 to 100, got {a.robots}")
-    if not a.duration > 0:
-        raise UsageError(f"--duration: expected seconds > 0, got {a.duration}")
-    if not 1.0 <= a.rate <= 1000.0:
-        raise UsageError(f"--rate: expected 1 to 1000 Hz, got {a.rate}")
-    if a.noise_mm < 0 or a.delay_ms < 0:
-        raise UsageError("--noise-mm and --delay-ms: expected values >= 0")
+    """What the types alone cannot say: options that do not go together, the output paths."""
+    if a.fast and not a.dry_run:
+        raise UsageError("--fast: simulated time needs --dry-run (hardware runs in real time)")
+    if a.sim is not None and not a.dry_run:
+        raise UsageError(f"--sim {a.sim}: the simulation needs --dry-run")
+    if a.sim == "direct" and (a.view is not None or a.video is not None):
+        raise UsageError("--view/--video: the annotated camera view needs camera frames: not "
+                         "with --sim direct (use --sim full)")
+    if a.out is not None:
+        output_folder(a.out, "--out")
+    if a.video is not None:
+        output_file(a.video, "--video")
+    for opt, path in (("--mission", a.mission), ("--camera", a.camera)):
+        if path is not None and path.is_dir():
+            raise UsageError(f"{opt} {path}: expected a file, got a folder")
 
 
 def scenario_options(a: argparse.Namespace) -> ScenarioOptions:
@@ -92,21 +184,31 @@ def run(a: argparse.Namespace) -> int:
     _check_args(a)
     if a.sim is None:
         a.sim = "full"
-    if a.fast and not a.dry_run:
-        raise ConfigError("--fast: simulated time needs --dry-run (hardware runs in real time)")
+    robots_given, a.robots = a.robots, a.robots or DRY_RUN_ROBOTS
     sc = resolve(scenario_options(a))
-    warn_if_infeasible(sc, V_MAX_M_S)
+    if not a.dry_run and robots_given is not None and robots_given != sc.n:
+        raise UsageError(f"--robots {robots_given}: on hardware the team is the robots of "
+                         f"{sc.fleet.source} ({sc.n}): leave --robots out, or give a fleet "
+                         "file of the robots to fly")
+    warn_if_infeasible(sc, V_MAX_M_S if a.max_speed is None else min(V_MAX_M_S, a.max_speed))
     if not a.dry_run or a.sim == "full":
-        launch = _launch_world(a, sc)
+        # Bad input fails first: the calibrations read, the view's port bound and the video
+        # opened before a world is launched or a run folder made.
+        from nxtform.runtime.run_inputs import open_inputs
+
+        inputs = open_inputs(a, sc.names)
+        launch = None
         try:
-            # The whole loop's modules (OpenCV, SciPy, nxt-python, ...) load while the world
-            # process starts up on the other core.
+            launch = _launch_world(a, sc)
+            # The rest of the whole loop's modules (SciPy, nxt-python, ...) load while the
+            # world process starts up on the other core.
             from nxtform.runtime.whole_loop import run_whole_loop
         except BaseException:
+            inputs.close()
             if launch is not None:
                 launch.stop()
             raise
-        return run_whole_loop(a, sc, launch)
+        return run_whole_loop(a, sc, launch, inputs)
     from nxtform.commands._sim_direct import run_direct  # the only place that builds hw_mock
 
     return run_direct(a, sc)

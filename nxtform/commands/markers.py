@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nxtform.commands._inputs import HelpFormatter, count, output_folder
 from nxtform.config import load_arena, load_markers
 from nxtform.vision.markers import (
     BOARD_FIRST_ID,
@@ -29,14 +30,26 @@ INCH = 0.0254
 TOP_NOTE = "TOP EDGE = ROBOT FRONT"
 
 
+EPILOG = """\
+examples:
+  nxtform markers --out markers/                  the fleet's and the arena's markers, 300 dpi
+  nxtform markers --out markers/ --dpi 600 --fleet configs/fleet.yaml --arena configs/arena.yaml
+"""
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `markers` subcommand."""
     p = subparsers.add_parser("markers", help="write printable markers and the ChArUco board",
-                              description=__doc__)
-    p.add_argument("--out", required=True, help="folder to write into")
-    p.add_argument("--fleet", default="configs/fleet.yaml")
-    p.add_argument("--arena", default="configs/arena.yaml")
-    p.add_argument("--dpi", type=int, default=300)
+                              description=__doc__, epilog=EPILOG,
+                              formatter_class=HelpFormatter)
+    p.add_argument("--out", required=True, type=Path, metavar="DIR",
+                   help="folder to write into (made if missing)")
+    p.add_argument("--fleet", type=Path, default=Path("configs/fleet.yaml"), metavar="FILE",
+                   help="the robots' markers: ids, sizes, heights")
+    p.add_argument("--arena", type=Path, default=Path("configs/arena.yaml"), metavar="FILE",
+                   help="the arena's reference markers")
+    p.add_argument("--dpi", type=count("dots per inch", 72, 2400), default=300,
+                   help="print resolution of the PNGs (default: %(default)s dots per inch)")
     p.set_defaults(func=run)
 
 
@@ -74,10 +87,10 @@ def _marker_page(out: Path, stem: str, marker_id: int, size_m: float, dpi: int,
 
 def run(args: argparse.Namespace) -> int:
     """Write every marker and the board; list them in `markers.txt`."""
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(args.out, "--out")
     fleet = load_markers(args.fleet)
     arena = load_arena(args.arena)
+    out.mkdir(parents=True, exist_ok=True)
     listing = [f"dictionary {DICTIONARY_NAME}; sizes are the black square's side; "
                f"each has a white quiet zone of {QUIET_MODULES} module (1/{MODULES} of the side)"]
     for r in fleet.robots:

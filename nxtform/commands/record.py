@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from nxtform.cli import UsageError
+from nxtform.commands._inputs import HelpFormatter, count, number, output_file
 from nxtform.vision.camera import (
     DeviceSettings,
     DeviceSource,
@@ -24,30 +25,56 @@ from nxtform.vision.camera import (
 )
 
 CODECS = ("FFV1", "MJPG")
+# OpenCV reads an index of 100 and above as a backend (CAP_V4L2 + n, say), and a negative one
+# crashes its V4L2 backend: a device index is 0 to 99.
+MAX_CAMERA_INDEX = 99
+
+
+EPILOG = """\
+examples:
+  nxtform record --out clip.mkv --seconds 10                camera 0, FFV1 (lossless)
+  nxtform record --device-config configs/camera_device.yaml --out clip.avi --seconds 5
+  nxtform record --synthetic --out clip.mkv --frames 60      a dry run's camera, no hardware
+"""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `record` subcommand."""
     p = subparsers.add_parser("record", help="record camera frames with timestamps",
-                              description=__doc__)
+                              description=__doc__, epilog=EPILOG,
+                              formatter_class=HelpFormatter)
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--camera-index", type=int, default=0, help="camera device index")
+    src.add_argument("--camera-index", type=count("a camera index", 0, MAX_CAMERA_INDEX),
+                     default=0, metavar="N", help="camera device index (/dev/videoN)")
     src.add_argument("--synthetic", action="store_true",
                      help="record hw_mock's synthetic camera (default fleet at rest)")
-    p.add_argument("--out", required=True, help="video file (.mkv for FFV1, .avi for MJPG)")
-    p.add_argument("--seconds", type=float, default=10.0)
-    p.add_argument("--frames", type=int, default=None, help="stop after this many frames")
-    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--out", required=True, type=Path, metavar="FILE",
+                   help="video file: .mkv for FFV1 (lossless), .avi for MJPG")
+    p.add_argument("--seconds", type=number("seconds", 0.0, 24 * 3600.0, lo_open=True),
+                   default=10.0, metavar="S", help="how long to record (default: %(default)s s)")
+    p.add_argument("--frames", type=count("frames", 1), default=None, metavar="N",
+                   help="stop after this many frames (default: --seconds alone)")
+    p.add_argument("--fps", type=number("frames a second", 0.0, 1000.0, lo_open=True),
+                   default=30.0, help="frame rate asked of the camera and written in the "
+                                      "video (default: %(default)s frames/s)")
     p.add_argument("--codec", choices=CODECS, default=None,
                    help="default: FFV1 for .mkv, MJPG otherwise")
-    p.add_argument("--device-config", default=None,
-                   help="YAML with index, width, height, fps, exposure, gain, focus, fourcc")
-    p.add_argument("--exposure", type=float, default=None, help="fixed exposure (driver units)")
-    p.add_argument("--gain", type=float, default=None)
-    p.add_argument("--focus", type=float, default=None)
-    p.add_argument("--fleet", default="configs/fleet.yaml", help="for --synthetic")
-    p.add_argument("--arena", default="configs/arena.yaml", help="for --synthetic")
-    p.add_argument("--calib", default="calibration/camera.yaml", help="for --synthetic")
+    p.add_argument("--device-config", type=Path, default=None, metavar="FILE",
+                   help="YAML with index, width, height, fps, exposure, gain, focus, fourcc, "
+                        "e.g. configs/camera_device.yaml (default: none, --camera-index and "
+                        "--fps)")
+    p.add_argument("--exposure", type=number("an exposure (driver units)"), default=None,
+                   help="fixed exposure, driver units (V4L2: 100 us steps) (default: auto)")
+    p.add_argument("--gain", type=number("a gain (driver units)"), default=None,
+                   help="fixed gain, driver units (default: the device's)")
+    p.add_argument("--focus", type=number("a focus (driver units)"), default=None,
+                   help="fixed focus, driver units (default: autofocus)")
+    p.add_argument("--fleet", type=Path, default=Path("configs/fleet.yaml"), metavar="FILE",
+                   help="--synthetic: the robots drawn")
+    p.add_argument("--arena", type=Path, default=Path("configs/arena.yaml"), metavar="FILE",
+                   help="--synthetic: the arena drawn")
+    p.add_argument("--calib", type=Path, default=Path("calibration/camera.yaml"),
+                   metavar="FILE", help="--synthetic: the camera calibration it draws with")
     p.set_defaults(func=run)
 
 
@@ -85,7 +112,8 @@ def write_video(source: FrameSource, out: Path, codec: str, fps: float, seconds:
                 writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*codec), fps, (w, h),
                                          isColor=img.ndim == 3)
                 if not writer.isOpened():
-                    raise UsageError(f"{out}: cannot write a {codec} video here")
+                    raise UsageError(f"{out}: cannot write a {codec} video (expected .mkv for "
+                                     "FFV1 or .avi for MJPG, in a folder that can be written)")
             writer.write(img)
             times.append(f"{count},{frame.t_capture:.6f}")
             count += 1
@@ -99,7 +127,7 @@ def write_video(source: FrameSource, out: Path, codec: str, fps: float, seconds:
 
 def run(args: argparse.Namespace) -> int:
     """Record until `--seconds` or `--frames`."""
-    out = Path(args.out)
+    out = output_file(args.out, "--out")
     out.parent.mkdir(parents=True, exist_ok=True)
     codec = args.codec or ("FFV1" if out.suffix.lower() == ".mkv" else "MJPG")
     if args.synthetic:

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from nxtform.cli import UsageError
+from nxtform.commands._inputs import HelpFormatter, number, output_file
 from nxtform.config import load_markers
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.camera import open_recording
@@ -16,22 +17,38 @@ from nxtform.vision.tracker import Tracker
 COLUMNS = ("frame", "t", "name", "marker_id", "x", "y", "theta")
 
 
+EPILOG = """\
+examples:
+  nxtform record --synthetic --out clip.mkv --frames 60   a dry run's camera, 60 frames
+  nxtform track --video clip.mkv --out poses.csv
+  nxtform track --video frames/ --fps 15 --camera calibration/camera.yaml
+"""
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `track` subcommand."""
     p = subparsers.add_parser("track", help="track a recording offline into poses.csv",
-                              description=__doc__)
-    p.add_argument("--video", required=True,
-                   help="video file (with optional <video>.times.csv) or image folder")
-    p.add_argument("--camera", default="calibration/camera.yaml", help="camera calibration")
-    p.add_argument("--fleet", default="configs/fleet.yaml", help="fleet (marker ids, sizes)")
-    p.add_argument("--out", default="poses.csv", help="CSV: " + ",".join(COLUMNS))
-    p.add_argument("--fps", type=float, default=30.0,
-                   help="frame rate for an image folder without times.csv")
+                              description=__doc__, epilog=EPILOG,
+                              formatter_class=HelpFormatter)
+    p.add_argument("--video", required=True, type=Path, metavar="PATH",
+                   help="video file (with optional <video>.times.csv, as `nxtform record` "
+                        "writes) or a folder of images")
+    p.add_argument("--camera", type=Path, default=Path("calibration/camera.yaml"),
+                   metavar="FILE", help="camera calibration")
+    p.add_argument("--fleet", type=Path, default=Path("configs/fleet.yaml"), metavar="FILE",
+                   help="fleet (marker ids, sizes, heights)")
+    p.add_argument("--out", type=Path, default=Path("poses.csv"), metavar="FILE",
+                   help="CSV: " + ",".join(COLUMNS))
+    p.add_argument("--fps", type=number("frames a second", 0.0, 1000.0, lo_open=True),
+                   default=30.0,
+                   help="frame rate of an image folder without times.csv (default: "
+                        "%(default)s frames/s)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Track every frame; one CSV row per robot seen in a frame."""
+    out = output_file(args.out, "--out")
     fleet = load_markers(args.fleet)
     calib = CameraCalibration.load(args.camera)
     source = open_recording(args.video, args.fps)
@@ -41,7 +58,6 @@ def run(args: argparse.Namespace) -> int:
     frames = rows = 0
     counts = [0] * len(names)
     res = None
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     try:
         with out.open("w", newline="") as fh:

@@ -56,6 +56,10 @@ class FlightParts:
     # Ground truth for the metrics, when there is one (dry runs): t -> poses (N, 3).
     truth: Callable[[float], Array] | None = None
     v_max: float | None = V_MAX_M_S
+    # `fly --max-speed`: no wheel faster than this over the floor (m/s), for a first flight at
+    # reduced speed; None leaves each wheel its motor's full power. The saturation step keeps
+    # it (with the curvature), so the robot's own speed is held to it too.
+    wheel_speed_cap_m_s: float | None = None
     # Obstacles and the safety filter; None flies the bare law.
     avoidance: AvoidanceStage | None = None
     # The mission's timeline; `on_world_event` acts out lose/restore/add_obstacle in a dry run.
@@ -86,6 +90,9 @@ class Flight:
         self.recorder = recorder
         self.predictor = CommandPredictor(self.n)
         self.wheel_max = parts.motors.max_wheel_speed_rad_s()
+        if parts.wheel_speed_cap_m_s is not None:
+            self.wheel_max = np.minimum(self.wheel_max,
+                                        parts.wheel_speed_cap_m_s / parts.bases.wheel_radius_m)
         self.last_error: Array = np.zeros(self.n)
         self.last_seen: Array | None = None
         self.limited_ticks = 0

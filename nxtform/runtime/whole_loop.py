@@ -54,10 +54,11 @@ from nxtform.runtime.report import (
     formation_summary,
     percentile_ms,
 )
+from nxtform.runtime.run_inputs import VIEW_FPS, RunInputs, open_inputs, view_every
 from nxtform.runtime.supervisor import Supervisor
 from nxtform.runtime.telemetry import TelemetryWriter
 from nxtform.runtime.truth import truth_recorder
-from nxtform.runtime.view import MjpegServer, VideoSink, ViewAnnotator, ViewFeeder
+from nxtform.runtime.view import ViewAnnotator, ViewFeeder
 from nxtform.scenario.scenario import Scenario
 from nxtform.simlink.client import WorldLinkError
 from nxtform.simlink.events import WorldEventForwarder
@@ -90,18 +91,20 @@ FRAME_WAIT = 0.4
 # measured here, a full-frame detection takes 5.8 ms on one thread and 8.0 ms on two (and
 # 25-38 ms with the world process busy on the other core).
 CV_THREADS = 1
-# The live view and the video: at most this many frames a second.
-VIEW_FPS = 15.0
 
 
-def run_whole_loop(a: argparse.Namespace, sc: Scenario, launch: WorldLaunch | None = None
-                   ) -> int:
+def run_whole_loop(a: argparse.Namespace, sc: Scenario, launch: WorldLaunch | None = None,
+                   inputs: RunInputs | None = None) -> int:
     """Fly `sc` on the whole loop (hardware, or a dry run against a world process: `launch`ed
     already, or started here); returns the exit code. `a` holds the run's options (rate, fast,
-    out, view, ...), not what is flown. A launched world is stopped on every way out."""
+    out, view, ...), not what is flown; `inputs` the files and the view, opened already (read
+    here if not). A launched world is stopped and the inputs closed on every way out."""
     try:
-        session = WholeLoop(a, sc, launch)
+        inputs = inputs or open_inputs(a, sc.names)
+        session = WholeLoop(a, sc, launch, inputs)
     except BaseException:
+        if inputs is not None:
+            inputs.close()
         if launch is not None:
             launch.stop()
         raise
@@ -137,19 +140,17 @@ class WholeLoop:
 
     device_errors = (WorldLinkError,)  # the world process did not answer or refused
 
-    def __init__(self, a: argparse.Namespace, sc: Scenario, launch: WorldLaunch | None = None
-                 ) -> None:
-        self.a, self.sc = a, sc
+    def __init__(self, a: argparse.Namespace, sc: Scenario, launch: WorldLaunch | None,
+                 inputs: RunInputs) -> None:
+        self.a, self.sc, self.inputs = a, sc, inputs
         self.launch = launch  # a world process already starting (`simlink.world.launch_world`)
         if sc.world_events() and not a.dry_run:
             print(f"nxtform fly: {len(sc.world_events())} mission events that act on the world "
                   "(lose, restore, add_obstacle) are for dry runs: on hardware the operator acts "
                   "them out", file=sys.stderr)
         cv2.setNumThreads(CV_THREADS)
-        self.motors, self.motors_from = devices.motor_calibration(a.motors, sc.names)
-        self.calib = CameraCalibration.load(a.camera)
-        self.device = (None if a.dry_run
-                       else devices.camera_device(a.camera_device, self.calib, a.camera))
+        self.motors, self.motors_from = inputs.motors, inputs.motors_from
+        self.calib, self.device = inputs.calib, inputs.device
         self.scheduling = raise_priority()  # before any thread is started: they inherit it
         self.out: Path = a.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
         self.out.mkdir(parents=True, exist_ok=True)
@@ -246,6 +247,7 @@ class WholeLoop:
             link_latency_s=cmd_latency + (warm_ms + 1.0) / 1e3, truth=None,
             avoidance=AvoidanceStage(radius, sc.arena, getattr(controller, "k_theta", 3.0))
             if a.avoidance else None,
+            wheel_speed_cap_m_s=a.max_speed,
             events=sc.events if info is not None else tuple(
                 ev for ev in sc.events if ev.kind == "switch"),
             on_world_event=self._world_event_hook(),
@@ -256,7 +258,7 @@ class WholeLoop:
         if self.source.last is not None:  # a throw-away computation: no first-call costs
             controller.compute(self.source.last.poses.copy(), parts.supervisor.references(0.0))
         held = self.lockstep is not None
-        self.view = open_view(a, self.calib, sc.fleet, held_time=held)
+        self.view = open_view(self.inputs, self.calib, sc.fleet, a.rate, held_time=held)
         # At the camera's rate the loop's period is the world's frame period, the same integer
         # (`timebase.period_ns` of the same rate): from a publication, every deadline is one.
         self.loop = FixedRateLoop(a.rate, self.clock)
@@ -344,6 +346,7 @@ class WholeLoop:
             self.links.close_all()
         if self.view is not None:
             self.view.close()
+        self.inputs.close()  # the view's server and video, if no view took them
         if self.frames is not None:
             self.frames.close()
         self.telemetry.close()
@@ -372,20 +375,17 @@ class WholeLoop:
         return s
 
 
-def open_view(a: argparse.Namespace, calib: CameraCalibration, fleet: Any,
-               held_time: bool = False) -> ViewFeeder | None:
-    """The live view (`--view PORT`: MJPEG on 127.0.0.1, `--video FILE`), or None; on held
-    time one every n ticks (n the loop's rate over VIEW_FPS), so a video plays at true speed."""
-    if a.view is None and a.video is None:
+def open_view(inputs: RunInputs, calib: CameraCalibration, fleet: Any, rate_hz: float,
+              held_time: bool = False) -> ViewFeeder | None:
+    """The live view on the server (`--view PORT`) and the video (`--video FILE`) opened with
+    the inputs, or None; on held time one every n ticks (`run_inputs.view_every`), so a video
+    plays at true speed."""
+    if inputs.server is None and inputs.video is None:
         return None
     heights = np.array([r.marker_height_m for r in fleet.robots])
     annotator = ViewAnnotator(calib, fleet.names(), heights)
-    every = max(1, round(a.rate / VIEW_FPS)) if held_time else 0
-    fps = a.rate / every if held_time else VIEW_FPS
-    server = MjpegServer(port=a.view).start() if a.view is not None else None
-    video = VideoSink(a.video, fps, tuple(calib.image_size)) if a.video is not None else None
-    if server is not None:
-        print(f"nxtform fly: live view at {server.url}", file=sys.stderr)
+    every = view_every(rate_hz, held_time)[0]
+    server, video = inputs.take_view()
     return ViewFeeder(annotator, server, video, max_fps=VIEW_FPS, held_every=every).start()
 
 

@@ -57,7 +57,7 @@ def test_waypoint_path_file(tmp_path):
     [
         (["--formation", "blob"], "--formation: expected one of column, row"),
         (["--path", "spiral"], "--path: expected one of circle, line, figure8 or a YAML file"),
-        (["--robots", "0"], "--robots: expected 1 to 100, got 0"),
+        (["--robots", "0"], "--robots: expected robots, a whole number from 1 to 100, got '0'"),
         (["--duration", "-1"], "--duration: expected seconds > 0"),
     ],
 )

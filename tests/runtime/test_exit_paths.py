@@ -233,10 +233,10 @@ def test_world_outlives_a_killed_controller(world, tmp_path):
 
 
 
-def test_bad_input_after_the_world_was_launched_stops_it(tmp_path):
-    """fly starts a dry run's world before its own start-up; a motors file that does not load
-    is then one line and exit 2, and that world process is gone at once (an orphaned one
-    would linger for 10 s after its parent)."""
+def test_bad_motors_file_fails_before_the_world_is_launched(tmp_path):
+    """fly reads its files (and binds its view) before it launches a dry run's world: a motors
+    file that does not load is one line and exit 2, with no world process started (an
+    orphaned one would linger for 10 s after its parent) and no run folder made."""
     bad = tmp_path / "motors.yaml"
     bad.write_text("motors: [not, closed\n")
     out = tmp_path / "run"
@@ -249,4 +249,4 @@ def test_bad_input_after_the_world_was_launched_stops_it(tmp_path):
     world_pids = [int(line.split()[0]) for line in subprocess.run(
         ["pgrep", "-af", f"hw_mock.*{out}"], capture_output=True, text=True).stdout.splitlines()]
     assert world_pids == []
-    assert (out / "world.log").exists()
+    assert not out.exists()
