@@ -4,6 +4,8 @@ A `Session` is one flight's pieces (the whole loop's devices and world, or the i
 dry run's world); `run` drives it: start, fly, and on every exit path (the end, SIGTERM, Ctrl-C,
 an error, a device that gives up) brake every motor before anything else, release the rest,
 write summary.json, print the closing lines, and say in one line why a run did not complete.
+A run that did not complete ends by saying where its output so far is (its folder and the files
+there): the line of bad input found half-way names it, Ctrl-C and a lost device say it last.
 """
 
 from __future__ import annotations
@@ -13,7 +15,8 @@ import sys
 from pathlib import Path
 from typing import Any, Protocol
 
-from nxtform.runtime.report import print_summary, write_summary
+from nxtform.errors import ConfigError, UsageError
+from nxtform.runtime.report import print_summary, write_summary, written_files
 
 
 class RunEndedError(Exception):
@@ -63,8 +66,11 @@ class Session(Protocol):
 
 def run(session: Session) -> int:
     """Fly `session` through its whole lifecycle; returns the exit code (0: completed or
-    stopped by SIGTERM). Exceptions other than a device's are raised after the summary."""
+    stopped by SIGTERM, 130: Ctrl-C). Bad input found half-way (ConfigError, UsageError) is
+    raised again after the summary, its message saying where the output so far is; other
+    exceptions but a device's are raised after the summary as they are."""
     flying = False
+    bad_input: ConfigError | UsageError | None = None
 
     def on_term(*_: object) -> None:
         if not flying:
@@ -83,10 +89,11 @@ def run(session: Session) -> int:
     except TerminatedError:
         status, code = "stopped by SIGTERM", 0
     except KeyboardInterrupt:
-        status = "interrupted"
-        raise
+        status, code = "interrupted", 130
     except session.device_errors as exc:
         status, device = f"failed: {exc}", True
+    except (ConfigError, UsageError) as exc:
+        status, bad_input = f"failed: {exc}", exc
     except BaseException as exc:
         status = f"failed: {type(exc).__name__}: {exc}"
         raise
@@ -103,8 +110,19 @@ def run(session: Session) -> int:
                     write_summary(session.out / "summary.json", summary)
                 finally:
                     session.end()  # a world process goes even if its figures could not
+    if bad_input is not None:
+        raise type(bad_input)(f"{bad_input}; {output_so_far(session.out)}") from None
     print_summary(summary, session.out)
     if code:
         detail = session.cause() if device else ""
         print(f"nxtform fly: {status}{detail}", file=sys.stderr)
+        print(f"nxtform fly: {output_so_far(session.out)}", file=sys.stderr)
     return code
+
+
+def output_so_far(out: Path) -> str:
+    """Where a run that did not complete left its output: the folder and the files in it."""
+    files = written_files(out)
+    if not files:
+        return f"the run wrote nothing to {out}/"
+    return f"the run's output so far is in {out}/ ({', '.join(files)})"

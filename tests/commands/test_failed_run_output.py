@@ -1,0 +1,113 @@
+"""A fly run that fails half-way says, last, where its output so far went: Ctrl-C, a world that
+dies under it, bad input found once the run's folder exists. The telemetry so far is there."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from support import finish, start_test_world, wait_for
+
+from nxtform.cli import main
+from nxtform.simlink.world import stop_world
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def env_without_world() -> dict[str, str]:
+    return {k: v for k, v in os.environ.items() if k != "NXTFORM_WORLD"}
+
+
+def telemetry_rows(out: Path) -> int:
+    csv = out / "telemetry.csv"
+    return csv.read_text().count("\n") - 1 if csv.exists() else -1
+
+
+def start_fly(out: Path, *extra: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--quiet", "--duration", "60",
+         "--out", str(out), *extra],
+        cwd=ROOT, env=env_without_world(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+
+
+def wait_rows(proc: subprocess.Popen[str], out: Path, rows: int) -> None:
+    """Until the run has written `rows` telemetry rows (bounded), the process still running."""
+    def flying() -> bool:
+        assert proc.poll() is None, proc.communicate()[1][-2000:]
+        return telemetry_rows(out) >= rows
+
+    assert wait_for(flying, timeout=90.0, step=0.05), "the run did not start flying"
+
+
+def test_ctrl_c_says_where_the_telemetry_went(tmp_path):
+    out = tmp_path / "run"
+    proc = start_fly(out, "--sim", "direct")
+    try:
+        wait_rows(proc, out, 4 * 10)
+        proc.send_signal(signal.SIGINT)
+        code, err = finish(proc, 60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    lines = err.strip().splitlines()
+    assert code == 130, err[-2000:]
+    assert lines[-2] == "nxtform fly: interrupted"
+    assert lines[-1] == (f"nxtform fly: the run's output so far is in {out}/ "
+                         "(telemetry.csv, summary.json, trajectories.png)")
+    assert telemetry_rows(out) >= 4 * 10
+    assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
+
+
+@pytest.mark.slow
+def test_a_world_that_dies_under_the_run_says_where_the_telemetry_went(tmp_path):
+    out = tmp_path / "run"
+    proc = start_fly(out, "--fast")
+    try:
+        wait_rows(proc, out, 4 * 30)
+        world_pid = json.loads((out / "world.json").read_text())["pid"]
+        os.kill(world_pid, signal.SIGKILL)
+        code, err = finish(proc, 120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    lines = err.strip().splitlines()
+    assert code == 1, err[-2000:]
+    assert "Traceback" not in err
+    assert lines[-1].startswith(f"nxtform fly: the run's output so far is in {out}/ "
+                                "(telemetry.csv, summary.json"), err[-2000:]
+    assert telemetry_rows(out) >= 4 * 30
+    assert json.loads((out / "summary.json").read_text())["status"] != "completed"
+
+
+@pytest.mark.slow
+def test_bad_input_found_half_way_says_where_the_telemetry_went(tmp_path, capsys,
+                                                                 monkeypatch):
+    """A running world of 2 robots flown with a team of 3: the third's brick is not there,
+    found once the run's folder and telemetry exist; one line says so and where they are."""
+    proc, info = start_test_world(tmp_path / "world", robots=2, seed=1)
+    try:
+        monkeypatch.chdir(ROOT)
+        monkeypatch.setenv("NXTFORM_WORLD", str(tmp_path / "world" / "world.json"))
+        # in process: keep pytest's own thread at its normal priority
+        monkeypatch.setattr("nxtform.runtime.whole_loop.raise_priority", lambda: "normal")
+        monkeypatch.setattr("nxtform.runtime.whole_loop.realtime_thread", lambda: "")
+        out = tmp_path / "run"
+        code = main(["fly", "--dry-run", "--robots", "3", "--duration", "5", "--quiet",
+                     "--out", str(out)])
+    finally:
+        stop_world(proc)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert err[-1] == (
+        "nxtform fly: error: robot r3: the running world has no brick mock:r3 (it has r1, r2); "
+        f"the run's output so far is in {out}/ (telemetry.csv, summary.json)"), err
+    assert (out / "telemetry.csv").read_text().startswith("t,robot,")
+    assert json.loads((out / "summary.json").read_text())["status"].startswith("failed: ")
