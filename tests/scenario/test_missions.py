@@ -52,16 +52,21 @@ def test_lost_robot_team_reforms_and_takes_it_back(tmp_path):
     assert r3[-1][2] == "1"
 
 
-def test_without_avoidance_the_corridor_walls_are_hit(tmp_path):
-    # The same wedge with no corridor switch (its own corridor formation) and no avoidance.
+def test_wedge_allowed_alone_through_the_corridor_is_refused(tmp_path, capsys):
+    # The same wedge with no other formation allowed (its own corridor formation): its outer
+    # slots would be in the corridor's walls for seconds on end, so it is not flown at all.
     mission = tmp_path / "m.yaml"
     mission.write_text(
         Path("configs/missions/corridor.yaml").read_text().replace(
             "corridor_formation: column", "corridor_formation: wedge"
         ).replace("duration_s: 40", "duration_s: 20")
     )
-    s = fly_mission(tmp_path, mission, "--no-avoidance")
-    assert s["obstacle_collisions"] > 0
+    code = main(["fly", "--mission", str(mission), "--dry-run", "--sim", "direct", "--fast",
+                 "--quiet", "--out", str(tmp_path / "run"), "--no-avoidance"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "formations: none of wedge fits" in err and "path arc" in err
+    assert not (tmp_path / "run" / "summary.json").exists()
 
 
 @pytest.mark.parametrize(
