@@ -92,7 +92,7 @@ def test_bad_input_found_half_way_says_where_the_telemetry_went(tmp_path, capsys
                                                                  monkeypatch):
     """A running world of 2 robots flown with a team of 3: the third's brick is not there,
     found once the run's folder and telemetry exist; one line says so and where they are."""
-    proc, info = start_test_world(tmp_path / "world", robots=2, seed=1)
+    proc, _ = start_test_world(tmp_path / "world", robots=2, seed=1)
     try:
         monkeypatch.chdir(ROOT)
         monkeypatch.setenv("NXTFORM_WORLD", str(tmp_path / "world" / "world.json"))
