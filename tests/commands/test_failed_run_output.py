@@ -28,6 +28,16 @@ def telemetry_rows(out: Path) -> int:
     return csv.read_text().count("\n") - 1 if csv.exists() else -1
 
 
+def assert_says_where_output_went(line: str, out: Path, prefix: str = "nxtform fly: ") -> None:
+    """`line` names the run's folder and lists files that are there, telemetry.csv and
+    summary.json among them."""
+    head = f"{prefix}the run's output so far is in {out}/ ("
+    assert line.startswith(head) and line.endswith(")"), line
+    files = line[len(head):-1].split(", ")
+    assert "telemetry.csv" in files and "summary.json" in files, line
+    assert all((out / name).is_file() for name in files), line
+
+
 def start_fly(out: Path, *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--quiet", "--duration", "60",
@@ -59,8 +69,7 @@ def test_ctrl_c_says_where_the_telemetry_went(tmp_path):
     lines = err.strip().splitlines()
     assert code == 130, err[-2000:]
     assert lines[-2] == "nxtform fly: interrupted"
-    assert lines[-1] == (f"nxtform fly: the run's output so far is in {out}/ "
-                         "(telemetry.csv, summary.json, trajectories.png)")
+    assert_says_where_output_went(lines[-1], out)
     assert telemetry_rows(out) >= 4 * 10
     assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
 
@@ -81,8 +90,7 @@ def test_a_world_that_dies_under_the_run_says_where_the_telemetry_went(tmp_path)
     lines = err.strip().splitlines()
     assert code == 1, err[-2000:]
     assert "Traceback" not in err
-    assert lines[-1].startswith(f"nxtform fly: the run's output so far is in {out}/ "
-                                "(telemetry.csv, summary.json"), err[-2000:]
+    assert_says_where_output_went(lines[-1], out)
     assert telemetry_rows(out) >= 4 * 30
     assert json.loads((out / "summary.json").read_text())["status"] != "completed"
 
@@ -106,8 +114,23 @@ def test_bad_input_found_half_way_says_where_the_telemetry_went(tmp_path, capsys
         stop_world(proc)
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
-    assert err[-1] == (
-        "nxtform fly: error: robot r3: the running world has no brick mock:r3 (it has r1, r2); "
-        f"the run's output so far is in {out}/ (telemetry.csv, summary.json)"), err
+    cause = "robot r3: the running world has no brick mock:r3 (it has r1, r2); "
+    assert_says_where_output_went(err[-1], out, f"nxtform fly: error: {cause}")
     assert (out / "telemetry.csv").read_text().startswith("t,robot,")
     assert json.loads((out / "summary.json").read_text())["status"].startswith("failed: ")
+
+
+def test_a_camera_that_is_not_there_says_so_and_where_the_run_went(tmp_path, capsys,
+                                                                   monkeypatch):
+    """On hardware the camera device opens once the run's folder exists: a device index with
+    no camera behind it is one line naming it, exit 2, and where the telemetry's header is."""
+    monkeypatch.chdir(ROOT)
+    monkeypatch.delenv("NXTFORM_WORLD", raising=False)
+    monkeypatch.setenv("NXTFORM_CAMERA_INDEX", "99")
+    monkeypatch.setattr("nxtform.runtime.whole_loop.raise_priority", lambda: "normal")
+    out = tmp_path / "run"
+    code = main(["fly", "--duration", "1", "--quiet", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    cause = "no camera at index 99 (cannot open the device); "
+    assert_says_where_output_went(err[-1], out, f"nxtform fly: error: {cause}")
