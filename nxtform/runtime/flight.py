@@ -71,6 +71,13 @@ class FlightParts:
     reset_law_on_slot_change: bool = False
 
 
+def capped_power(motors: MotorCalibration, wheel_max_rad_s: Array) -> Array:
+    """`(N, 2)` the highest whole power whose wheel speed (by the calibration) is within each
+    robot's `wheel_max_rad_s`: the powers are rounded to the nearest, which may be above."""
+    top = motors.deadband_power + np.rad2deg(wheel_max_rad_s)[:, None] / motors.gain_dps_per_power
+    return np.minimum(np.floor(top), motors.max_power).astype(np.int64)
+
+
 class Flight:
     """Holds the parts and runs one tick at a time; `t0` is mission time zero."""
 
@@ -90,9 +97,11 @@ class Flight:
         self.recorder = recorder
         self.predictor = CommandPredictor(self.n)
         self.wheel_max = parts.motors.max_wheel_speed_rad_s()
+        self.power_cap: Array | None = None
         if parts.wheel_speed_cap_m_s is not None:
-            self.wheel_max = np.minimum(self.wheel_max,
-                                        parts.wheel_speed_cap_m_s / parts.bases.wheel_radius_m)
+            cap = parts.wheel_speed_cap_m_s / parts.bases.wheel_radius_m  # (N,) rad/s
+            self.wheel_max = np.minimum(self.wheel_max, cap)
+            self.power_cap = capped_power(parts.motors, cap)
         self.last_error: Array = np.zeros(self.n)
         self.last_seen: Array | None = None
         self.limited_ticks = 0
@@ -166,6 +175,8 @@ class Flight:
         v = np.where(active, v, 0.0)
         w = np.where(active, w, 0.0)
         powers = p.motors.powers(p.bases.wheel_speeds(v, w))
+        if self.power_cap is not None:  # rounding to a whole power may not pass the cap
+            powers = np.clip(powers, -self.power_cap, self.power_cap)
         p.sink.send(powers, t)
         # What the robots will really do is what the power gives, not what was asked.
         v_eff, w_eff = p.bases.body_velocity(p.motors.wheel_speeds(powers))
