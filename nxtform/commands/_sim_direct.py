@@ -25,6 +25,8 @@ from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.flight import Flight, FlightParts
 from nxtform.runtime.lifecycle import run
 from nxtform.runtime.loop import FixedRateLoop
+from nxtform.runtime.mcap_log import open_run_log, run_meta
+from nxtform.runtime.mcap_scene import arena_scene, obstacle_scenes, path_points
 from nxtform.runtime.progress import Progress
 from nxtform.runtime.report import (
     RunRecorder,
@@ -97,8 +99,12 @@ class DirectFlight:
         self.d = build(a, sc)
         self.telemetry = TelemetryWriter(self.out / "telemetry.csv", sc.names)
         self.recorder = RunRecorder(sc.names)
+        self.mcap = open_run_log(a, self.out, sc.names)  # no camera: no images
         self.flight = Flight(self.d.parts, sc.names, self.d.clock.now(), self.telemetry,
-                             self.recorder)
+                             self.recorder, self.mcap)
+        if self.mcap is not None:
+            self.mcap.begin(self.d.clock.now_ns(), arena_scene(sc.arena, path_points(
+                sc.path, sc.duration_s)), obstacle_scenes(sc.events), run_meta(a, sc))
         self.loop = FixedRateLoop(a.rate, self.d.clock)
 
     def start(self) -> None:
@@ -117,16 +123,23 @@ class DirectFlight:
 
     def release(self) -> None:
         self.telemetry.close()
+        if self.mcap is not None:
+            self.mcap.drain()
 
     def summary(self, status: str) -> dict[str, Any]:
         s = _summary(self.a, self.sc, status, self.d.world, self.flight, self.loop,
                      self.recorder, self.telemetry)
+        if self.mcap is not None:
+            s["mcap"] = self.mcap.stats()
+            self.mcap.write_summary(s)
         draw_trajectories(self.recorder, self.out, f"{self.sc.name}: {self.sc.formation}, "
                           f"{self.sc.n} robots, {self.a.controller}")
         return s
 
     def end(self) -> None:
-        """Nothing outlives the run."""
+        """Nothing outlives the run: run.mcap is finished last."""
+        if self.mcap is not None:
+            self.mcap.close()
 
     def cause(self) -> str:
         return ""

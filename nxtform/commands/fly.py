@@ -113,6 +113,10 @@ def _how_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: runs/<date>-<time>)")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
+    p.add_argument("--no-mcap", dest="mcap", action="store_false",
+                   help="no run.mcap (default: write it beside telemetry.csv, docs/telemetry.md)")
+    p.add_argument("--mcap-images", type=count("a frame count", 0), default=None, metavar="N",
+                   help="run.mcap keeps one camera frame in N as JPEG, 0 for none (default: 3)")
     p.add_argument("--view", type=port, default=None, metavar="PORT",
                    help="serve the annotated camera view as MJPEG on 127.0.0.1:PORT, e.g. "
                         "8080 (default: none)")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -27,6 +27,9 @@ from nxtform.runtime.report import RunRecorder, closest_approach_after
 from nxtform.runtime.supervisor import Supervisor, transition_summary
 from nxtform.runtime.telemetry import TelemetryWriter
 from nxtform.scenario.mission import MissionEvent
+
+if TYPE_CHECKING:
+    from nxtform.runtime.mcap_log import McapRunLog
 
 
 class PoseSource(Protocol):
@@ -88,8 +91,10 @@ class Flight:
         t0: float,
         telemetry: TelemetryWriter | None = None,
         recorder: RunRecorder | None = None,
+        mcap: McapRunLog | None = None,
     ) -> None:
         self.p = parts
+        self.mcap = mcap  # run.mcap: gets the same row as the telemetry, at the same instant
         self.names = names
         self.n = len(names)
         self.t0 = t0
@@ -196,17 +201,21 @@ class Flight:
                 t - self.t0, metric_poses, slot_now, (tgt.x, tgt.y), self.p.supervisor.active,
                 scale, t - reading.t_capture,
             )
-        if self.telemetry is not None:
+        if self.telemetry is not None or self.mcap is not None:
             nan = np.full(self.n, math.nan)
             tp = truth if truth is not None else np.column_stack([nan, nan, nan])
-            self.telemetry.write(
-                t - self.t0,
-                {
+            cols = {
                     "active": active, "x": reading.poses[:, 0], "y": reading.poses[:, 1],
                     "theta": reading.poses[:, 2], "x_true": tp[:, 0], "y_true": tp[:, 1],
                     "theta_true": tp[:, 2], "slot_x": slot_now[:, 0], "slot_y": slot_now[:, 1],
                     "slot_theta": slot_now[:, 2], "v_cmd": v, "w_cmd": w,
                     "power_l": powers[:, 0], "power_r": powers[:, 1], "e_slot": err,
                     "e_l": out.e_l, "e_theta": out.e_theta, "e_y": out.e_y, "saturation": scale,
-                },
-            )
+            }
+            if self.telemetry is not None:
+                self.telemetry.write(t - self.t0, cols)
+            if self.mcap is not None:
+                sup = self.p.supervisor
+                tgt = sup.target(t - self.t0)
+                self.mcap.tick(t, {**cols, "valid": reading.valid}, (tgt.x, tgt.y, tgt.theta),
+                               sup.transitions)

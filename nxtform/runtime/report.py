@@ -173,7 +173,7 @@ def percentile_ms(values: list[float], q: float) -> float | None:
 
 
 # What a run leaves in its folder, in the order a reader wants them named.
-RUN_FILES = ("telemetry.csv", "summary.json", "trajectories.png", "truth.csv",
+RUN_FILES = ("telemetry.csv", "run.mcap", "summary.json", "trajectories.png", "truth.csv",
              "world_summary.json", "scenario.json", "world.log")
 
 

@@ -6,6 +6,7 @@ its tick times in place of the tracker's estimates, and telemetry gets its true-
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,10 +19,12 @@ from nxtform.simlink.world import WorldInfo, world_request
 from nxtform.timebase import s_to_ns
 
 
-def truth_recorder(rec: RunRecorder, info: WorldInfo, out: Path, t_start: float
-                    ) -> tuple[RunRecorder, dict[str, Any]]:
+def truth_recorder(rec: RunRecorder, info: WorldInfo, out: Path, t_start: float,
+                   on_truth: Callable[[Callable[[np.ndarray], np.ndarray]], object] | None = None
+                   ) -> tuple[RunRecorder, dict[str, Any]]:
     """The run's recorder with the world's true poses (interpolated to the tick times) in place
-    of the tracker's, and the world's own figures for the run's time window."""
+    of the tracker's, and the world's own figures for the run's time window. `on_truth` is given
+    the true poses as a function of run-clock times (s), for run.mcap."""
     t_abs = t_start + np.asarray(rec.t)
     world = world_request(info, {"cmd": "truth", "t_from_ns": s_to_ns(float(t_abs[0]) - 0.05),
                                  "t_to_ns": s_to_ns(float(t_abs[-1]) + 0.05),
@@ -29,6 +32,8 @@ def truth_recorder(rec: RunRecorder, info: WorldInfo, out: Path, t_start: float
                           timeout_s=10.0)
     ts, poses = read_truth(out / "truth.csv", rec.names)
     truth = interpolate_poses(ts, poses, t_abs)
+    if on_truth is not None:
+        on_truth(lambda t: interpolate_poses(ts, poses, t))
     if (out / "telemetry.csv").exists():  # the true-pose columns, known only now
         fill_true_poses(out / "telemetry.csv",
                         lambda t: interpolate_poses(ts, poses, t_start + t), rec.names)

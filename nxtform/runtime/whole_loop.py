@@ -45,6 +45,8 @@ from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.flight import Flight, FlightParts
 from nxtform.runtime.lifecycle import run
 from nxtform.runtime.loop import FixedRateLoop
+from nxtform.runtime.mcap_log import McapRunLog, open_run_log, run_meta
+from nxtform.runtime.mcap_scene import arena_scene, obstacle_scenes, path_points
 from nxtform.runtime.pipeline import LinkSink, LoopWatchdog, TrackerPoseSource
 from nxtform.runtime.preload import preload_for_run
 from nxtform.runtime.progress import Progress
@@ -156,6 +158,7 @@ class WholeLoop:
         self.out.mkdir(parents=True, exist_ok=True)
         # First of all, so that a run that fails at start leaves its telemetry's header.
         self.telemetry = TelemetryWriter(self.out / "telemetry.csv", sc.names)
+        self.mcap: McapRunLog | None = open_run_log(a, self.out, sc.names)
         self.world_proc: Any = None
         self.info: Any = None
         self.lockstep: LockstepClock | None = None
@@ -254,7 +257,11 @@ class WholeLoop:
         )
         self.parts = parts
         self.flight = Flight(parts, sc.names, self.t_start, self.telemetry,
-                             RunRecorder(sc.names))
+                             RunRecorder(sc.names), self.mcap)
+        if self.mcap is not None:
+            self.mcap.links = self.links
+            self.mcap.begin(self.t_start_ns, arena_scene(sc.arena, path_points(
+                sc.path, sc.duration_s)), obstacle_scenes(sc.events), run_meta(a, sc))
         if self.source.last is not None:  # a throw-away computation: no first-call costs
             controller.compute(self.source.last.poses.copy(), parts.supervisor.references(0.0))
         held = self.lockstep is not None
@@ -290,6 +297,8 @@ class WholeLoop:
             self.sink.stop_all()
             return False
         keep = fl.tick(t)
+        if self.mcap is not None:
+            self.mcap.image(t, src.last_image, src.frames_used)
         assert self.watchdog is not None
         self.watchdog.beat()
         if self.view is not None and src.last_image is not None and src.last is not None:
@@ -350,8 +359,12 @@ class WholeLoop:
         if self.frames is not None:
             self.frames.close()
         self.telemetry.close()
+        if self.mcap is not None:
+            self.mcap.drain()
 
     def end(self) -> None:
+        if self.mcap is not None:
+            self.mcap.close()  # after the summary went into it; on every way out
         if self.world_proc is not None:
             stop_world(self.world_proc)
         elif self.launch is not None:  # launched, but the run ended before it was connected
@@ -372,6 +385,9 @@ class WholeLoop:
             s["lockstep"] = self.lockstep.stats()
         if self.forwarder is not None:
             s["world_events"] = self.forwarder.stats()
+        if self.mcap is not None:
+            s["mcap"] = self.mcap.stats()
+            self.mcap.write_summary(s)
         return s
 
 
@@ -421,7 +437,8 @@ def _formation_figures(r: WholeLoop, s: dict[str, Any]) -> RunRecorder | None:
     metric_rec, world = rec, None
     if r.info is not None and rec is not None and rec.t:
         try:
-            metric_rec, world = truth_recorder(rec, r.info, r.out, r.t_start)
+            metric_rec, world = truth_recorder(
+                rec, r.info, r.out, r.t_start, r.mcap.write_truth if r.mcap else None)
         except Exception as exc:  # the figures are a convenience; never lose the summary for it
             print(f"nxtform fly: no ground truth from the world: {exc}", file=sys.stderr)
     if metric_rec is not None and metric_rec.t:

@@ -1,0 +1,362 @@
+"""run.mcap: one run's file for Foxglove, written through foxglove-sdk beside telemetry.csv.
+
+Every message has a Foxglove well-known schema (protobuf: FrameTransforms, PosesInFrame,
+PoseInFrame, SceneUpdate, Log, CompressedImage) or a JSON schema of its own (commands, links,
+summary), so the file opens in Foxglove with no plugin. docs/telemetry.md lists the channels.
+
+The loop thread never waits on it: `tick` stacks the tick's columns (the same dict telemetry.csv
+gets, so the two say the same thing at the same instants) into one array and offers it to a
+bounded hand-over (`runtime.handoff`); a writer thread builds the messages and logs them, and
+finishes and flushes a chunk at least every FLUSH_S of wall time, so a killed run keeps a
+readable file up to its last flushed chunk. Camera frames go through a hand-over of their own
+(two deep: a frame that finds it full is dropped, never queued behind) to a thread that encodes
+them as JPEG. Times are the run's one clock in integer ns (`s_to_ns` of the tick's time, which
+the loop made from an integer, so exact); each message's header stamp is its log time.
+
+After the loop: `drain` (the threads finished), then true poses known only now (a whole-loop
+dry run's world) and the summary, then `close` (in the lifecycle's `end`, on every exit path).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import cv2
+import foxglove
+import numpy as np
+from foxglove import Channel, Context
+from foxglove.channels import (
+    CompressedImageChannel,
+    FrameTransformsChannel,
+    LogChannel,
+    PoseInFrameChannel,
+    PosesInFrameChannel,
+    SceneUpdateChannel,
+)
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from foxglove.messages import (
+    CompressedImage,
+    FrameTransform,
+    FrameTransforms,
+    Log,
+    LogLevel,
+    Pose,
+    PoseInFrame,
+    PosesInFrame,
+    Quaternion,
+    SceneUpdate,
+    Timestamp,
+    Vector3,
+)
+
+from nxtform.runtime.handoff import Handoff
+from nxtform.runtime.mcap_scene import FRAME
+from nxtform.timebase import NS_PER_S, s_to_ns
+
+# One camera frame in this many goes into the file (10 Hz at 30 Hz): tools/bench_mcap.py.
+IMAGE_EVERY = 3
+JPEG_QUALITY = 80
+# A chunk is finished and flushed at least this often (wall time): what a killed run can lose.
+FLUSH_S = 1.0
+# The links' state is sampled (by the writer thread) once every this much run time.
+LINKS_EVERY_S = 1.0
+MAX_PENDING_TICKS = 1000
+MAX_PENDING_IMAGES = 2
+
+# The telemetry columns a tick's array holds, in this order (`tick`).
+COLUMNS = ("x", "y", "theta", "x_true", "y_true", "theta_true", "slot_x", "slot_y",
+           "slot_theta", "v_cmd", "w_cmd", "power_l", "power_r", "active", "saturation",
+           "e_slot", "valid")
+_C = {name: k for k, name in enumerate(COLUMNS)}
+
+COMMANDS_SCHEMA = {
+    "title": "nxtform.Commands", "type": "object",
+    "description": "One tick's commands per robot: body speeds (m/s, rad/s), wheel powers "
+                   "(-100..100), the saturation scale, slot error (m), in formation, seen.",
+    "properties": {"robots": {"type": "array", "items": {"type": "object", "properties": {
+        "name": {"type": "string"}, "active": {"type": "boolean"}, "seen": {"type": "boolean"},
+        "v": {"type": "number"}, "w": {"type": "number"}, "power_l": {"type": "number"},
+        "power_r": {"type": "number"}, "saturation": {"type": "number"},
+        "e_slot": {"type": ["number", "null"]}}}}},
+}
+LINKS_SCHEMA = {
+    "title": "nxtform.Links", "type": "object",
+    "description": "Each brick link's statistics (nxt_link.NxtLink.stats): state, battery, "
+                   "round trips (ms), commands sent and dropped.",
+    "properties": {"links": {"type": "object"}},
+}
+SUMMARY_SCHEMA = {"title": "nxtform.Summary", "type": "object",
+                  "description": "summary.json of the run, at its end."}
+
+
+class LinkStats(Protocol):
+    def stats(self) -> dict[str, dict[str, Any]]: ...
+
+
+@dataclass(frozen=True)
+class _Tick:
+    t_ns: int
+    table: np.ndarray  # (N, len(COLUMNS))
+    target: tuple[float, float, float]
+    events: tuple[tuple[str, float, str], ...]
+
+
+def stamp(t_ns: int) -> Timestamp:
+    return Timestamp(sec=t_ns // NS_PER_S, nsec=t_ns % NS_PER_S)
+
+
+def planar_pose(x: float, y: float, theta: float) -> Pose:
+    """A floor pose (x, y, heading) as a 3D pose: on z = 0, turned about z."""
+    return Pose(position=Vector3(x=x, y=y, z=0.0),
+                orientation=Quaternion(z=math.sin(theta / 2), w=math.cos(theta / 2)))
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def jsonable(value: Any) -> Any:
+    """`value` as strict JSON can hold it: NaN and infinities as null, numpy scalars as
+    numbers, anything else unknown as its text."""
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return _finite(float(value))
+    if value is None or isinstance(value, str):
+        return value
+    return str(value)
+
+
+class McapRunLog:
+    """run.mcap of one run: `begin` before the loop, `tick`/`image` from the loop thread,
+    `drain`, then `write_truth`/`write_summary`, then `close`."""
+
+    def __init__(self, path: Path, names: Sequence[str], image_every: int = IMAGE_EVERY,
+                 max_pending: int = MAX_PENDING_TICKS) -> None:
+        self.path = Path(path)
+        self.names = list(names)
+        self.image_every = int(image_every)
+        self.links: LinkStats | None = None
+        self.t0_ns: int | None = None
+        self.ticks_written = 0
+        self.images_written = 0
+        self.images_dropped = 0  # offered while two were waiting (the loop thread's count)
+        self.images_failed = 0  # that JPEG could not encode (the image thread's)
+        self.truth_written = 0
+        self._tick_ns: list[int] = []  # the ticks in the file, for true poses after the run
+        self._events_seen = 0
+        self._frames_at_last_image: int | None = None
+        self._next_links_ns: int | None = None
+        self._last_flush = time.monotonic()
+        self._closed = False
+        self._ctx = Context()
+        self._writer = foxglove.open_mcap(
+            self.path, allow_overwrite=True, context=self._ctx,
+            writer_options=MCAPWriteOptions(compression=MCAPCompression.Zstd,
+                                            compression_threads=0, profile="nxtform"))
+        self._open_channels()
+        self._ticks: Handoff[_Tick] = Handoff("mcap", self._write_ticks, max_pending)
+        self._images: Handoff[tuple[int, np.ndarray]] = Handoff(
+            "mcap-images", self._write_images, MAX_PENDING_IMAGES)
+
+    def _open_channels(self) -> None:
+        ctx = self._ctx
+        self.ch_tf = FrameTransformsChannel("/tf", context=ctx)
+        self.ch_measured = PosesInFrameChannel("/robots/measured", context=ctx)
+        self.ch_true = PosesInFrameChannel("/robots/true", context=ctx)
+        self.ch_slots = PosesInFrameChannel("/formation/slots", context=ctx)
+        self.ch_target = PoseInFrameChannel("/formation/target", context=ctx)
+        self.ch_scene = SceneUpdateChannel("/arena", context=ctx)
+        self.ch_events = LogChannel("/events", context=ctx)
+        self.ch_image = CompressedImageChannel("/camera/image", context=ctx)
+        self.ch_commands = Channel("/commands", schema=COMMANDS_SCHEMA, context=ctx)
+        self.ch_links = Channel("/links", schema=LINKS_SCHEMA, context=ctx)
+        self.ch_summary = Channel("/summary", schema=SUMMARY_SCHEMA, context=ctx)
+
+    # ------------------------------------------------------------------ before the loop
+
+    def begin(self, t0_ns: int, scene: SceneUpdate,
+              later: Sequence[tuple[float, SceneUpdate]] = (),
+              meta: Mapping[str, str] | None = None) -> None:
+        """Mission time zero, the floor's scene (and obstacles put down later, at their
+        mission time), and the run's description as MCAP metadata."""
+        self.t0_ns = int(t0_ns)
+        self._next_links_ns = self.t0_ns
+        self.ch_scene.log(scene, log_time=self.t0_ns)
+        for at_s, update in later:
+            self.ch_scene.log(update, log_time=self.t0_ns + s_to_ns(at_s))
+        info = {"t0_ns": str(self.t0_ns), "robots": ",".join(self.names),
+                "frame": FRAME, **(meta or {})}
+        self._writer.write_metadata("run", info)
+        self._event(self.t0_ns, LogLevel.Info, "run", "start: " + ", ".join(
+            f"{k} {v}" for k, v in info.items() if k not in ("t0_ns", "frame")))
+
+    def _event(self, t_ns: int, level: LogLevel, name: str, message: str) -> None:
+        self.ch_events.log(Log(timestamp=stamp(t_ns), level=level, name=name, message=message),
+                           log_time=t_ns)
+
+    # ------------------------------------------------------------------ the loop thread
+
+    def tick(self, t: float, cols: Mapping[str, Any], target: tuple[float, float, float],
+             transitions: Sequence[Any] = ()) -> None:
+        """One tick (`cols`: the telemetry row's arrays; `transitions`: the supervisor's list,
+        of which those not seen before go into the file as events). Never blocks."""
+        n = len(self.names)
+        table = np.column_stack([np.broadcast_to(np.asarray(cols.get(c, np.nan), dtype=float),
+                                                 (n,)) for c in COLUMNS])
+        events: tuple[tuple[str, float, str], ...] = ()
+        if len(transitions) > self._events_seen:
+            events = tuple((tr.kind, tr.t_start, tr.detail)
+                           for tr in transitions[self._events_seen:])
+            self._events_seen = len(transitions)
+        self._ticks.offer(_Tick(s_to_ns(t), table, target, events))
+
+    def image(self, t: float, image: np.ndarray | None, frames_used: int) -> None:
+        """The camera frame in use this tick; one new frame in `image_every` is kept."""
+        if image is None or self.image_every <= 0:
+            return
+        last = self._frames_at_last_image
+        if last is not None and frames_used - last < self.image_every:
+            return
+        self._frames_at_last_image = frames_used
+        if not self._images.offer((s_to_ns(t), image)):
+            self.images_dropped += 1
+
+    # ------------------------------------------------------------------ the writer threads
+
+    def _write_ticks(self, batch: list[_Tick]) -> None:
+        for tk in batch:
+            self._write_tick(tk)
+        if time.monotonic() - self._last_flush >= FLUSH_S:
+            self._writer.flush()
+            self._last_flush = time.monotonic()
+
+    def _poses(self, ts: Timestamp, table: np.ndarray, k: int) -> PosesInFrame:
+        return PosesInFrame(timestamp=ts, frame_id=FRAME, poses=[
+            planar_pose(*row) for row in table[:, k:k + 3].tolist()])
+
+    def _write_tick(self, tk: _Tick) -> None:
+        t_ns, tab, ts = tk.t_ns, tk.table, stamp(tk.t_ns)
+        xyt = tab[:, 0:3].tolist()
+        self.ch_tf.log(FrameTransforms(transforms=[
+            FrameTransform(timestamp=ts, parent_frame_id=FRAME, child_frame_id=name,
+                           translation=Vector3(x=x, y=y, z=0.0),
+                           rotation=Quaternion(z=math.sin(th / 2), w=math.cos(th / 2)))
+            for name, (x, y, th) in zip(self.names, xyt, strict=True)]), log_time=t_ns)
+        self.ch_measured.log(self._poses(ts, tab, _C["x"]), log_time=t_ns)
+        if np.isfinite(tab[:, _C["x_true"]]).any():
+            self.ch_true.log(self._poses(ts, tab, _C["x_true"]), log_time=t_ns)
+            self.truth_written += 1
+        self.ch_slots.log(self._poses(ts, tab, _C["slot_x"]), log_time=t_ns)
+        self.ch_target.log(PoseInFrame(timestamp=ts, frame_id=FRAME,
+                                       pose=planar_pose(*tk.target)), log_time=t_ns)
+        self.ch_commands.log({"robots": [self._command(name, row) for name, row
+                                         in zip(self.names, tab.tolist(), strict=True)]},
+                             log_time=t_ns)
+        for kind, _t_rel, detail in tk.events:
+            self._event(t_ns, LogLevel.Warning if kind == "recovery" else LogLevel.Info,
+                        "supervisor", f"{kind}: {detail}")
+        if (self.links is not None and self._next_links_ns is not None
+                and t_ns >= self._next_links_ns):
+            self._next_links_ns = t_ns + s_to_ns(LINKS_EVERY_S)
+            self.ch_links.log(json.dumps({"links": jsonable(self.links.stats())}),
+                              log_time=t_ns)
+        self._tick_ns.append(t_ns)
+        self.ticks_written += 1
+
+    @staticmethod
+    def _command(name: str, row: list[float]) -> dict[str, Any]:
+        return {"name": name, "active": bool(row[_C["active"]]),
+                "seen": bool(row[_C["valid"]] == 1.0), "v": row[_C["v_cmd"]],
+                "w": row[_C["w_cmd"]], "power_l": row[_C["power_l"]],
+                "power_r": row[_C["power_r"]], "saturation": row[_C["saturation"]],
+                "e_slot": _finite(row[_C["e_slot"]])}
+
+    def _write_images(self, batch: list[tuple[int, np.ndarray]]) -> None:
+        for t_ns, image in batch:
+            ok, jpeg = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+            if not ok:
+                self.images_failed += 1
+                continue
+            self.ch_image.log(CompressedImage(timestamp=stamp(t_ns), frame_id="camera",
+                                              data=jpeg.tobytes(), format="jpeg"),
+                              log_time=t_ns)
+            self.images_written += 1
+
+    # ------------------------------------------------------------------ after the loop
+
+    def drain(self, timeout_s: float = 5.0) -> None:
+        """Let the writer threads finish what the loop handed over, and end them."""
+        self._ticks.close(timeout_s)
+        self._images.close(timeout_s)
+
+    def write_truth(self, poses_at: Callable[[np.ndarray], np.ndarray]) -> int:
+        """True poses known only after the run: `poses_at(t)` gives (len(t), N, 3) at the
+        ticks' run-clock times (s); logged on /robots/true at those ticks. Returns how many."""
+        if self._ticks.alive or not self._tick_ns or self._closed:
+            return 0
+        t_ns = np.asarray(self._tick_ns, dtype=np.int64)
+        truth = np.asarray(poses_at(t_ns / NS_PER_S), dtype=float)
+        for tn, poses in zip(t_ns.tolist(), truth, strict=True):
+            self.ch_true.log(self._poses(stamp(tn), poses, 0), log_time=tn)
+        self.truth_written += len(t_ns)
+        return len(t_ns)
+
+    def write_summary(self, summary: Mapping[str, Any]) -> None:
+        """The run's summary, as a message at the last tick and as MCAP metadata."""
+        if self._closed:
+            return
+        t_ns = self._tick_ns[-1] if self._tick_ns else (self.t0_ns or 0)
+        clean = jsonable(summary)
+        status = str(clean.get("status", ""))
+        self._event(t_ns, LogLevel.Info if status == "completed" else LogLevel.Error, "run",
+                    f"end: {status}")
+        self.ch_summary.log(json.dumps(clean), log_time=t_ns)
+        self._writer.write_metadata("summary", {k: json.dumps(v) for k, v in clean.items()})
+
+    def close(self) -> None:
+        """Finish the file (summary section, footer): after this it is a complete MCAP."""
+        if self._closed:
+            return
+        self.drain(1.0)
+        self._closed = True
+        self._writer.close()
+
+    def stats(self) -> dict[str, Any]:
+        """For summary.json: what went into the file and what the loop had to drop."""
+        return {"path": self.path.name, "ticks": self.ticks_written,
+                "ticks_dropped": self._ticks.dropped, "images": self.images_written,
+                "image_every": self.image_every, "images_dropped": self.images_dropped,
+                "images_failed": self.images_failed,
+                "true_pose_ticks": self.truth_written,
+                "error": None if self._ticks.error is None else repr(self._ticks.error)}
+
+
+def run_meta(a: Any, sc: Any) -> dict[str, str]:
+    """What was flown and how, for the file's "run" metadata (strings, as MCAP keeps them)."""
+    return {"mission": str(sc.name), "formation": str(sc.formation),
+            "path": str(getattr(a, "path", "")), "controller": str(getattr(a, "controller", "")),
+            "seed": str(sc.seed), "duration_s": f"{sc.duration_s:g}",
+            "rate_hz": f"{getattr(a, 'rate', 0.0):g}",
+            "mode": "fast" if getattr(a, "fast", False) else "realtime"}
+
+
+def open_run_log(a: Any, out: Path, names: Sequence[str]) -> McapRunLog | None:
+    """run.mcap in `out` unless the run's options say `--no-mcap`; `--mcap-images N` keeps one
+    camera frame in N (0: none)."""
+    if not getattr(a, "mcap", True):
+        return None
+    every = getattr(a, "mcap_images", None)
+    return McapRunLog(out / "run.mcap", names, IMAGE_EVERY if every is None else every)
