@@ -213,9 +213,9 @@ class McapRunLog:
              transitions: Sequence[Any] = ()) -> None:
         """One tick (`cols`: the telemetry row's arrays; `transitions`: the supervisor's list,
         of which those not seen before go into the file as events). Never blocks."""
-        n = len(self.names)
-        table = np.column_stack([np.broadcast_to(np.asarray(cols.get(c, np.nan), dtype=float),
-                                                 (n,)) for c in COLUMNS])
+        table = np.empty((len(self.names), len(COLUMNS)))
+        for k, c in enumerate(COLUMNS):  # over the columns: each one a numpy copy of N values
+            table[:, k] = cols.get(c, np.nan)
         events: tuple[tuple[str, float, str], ...] = ()
         if len(transitions) > self._events_seen:
             events = tuple((tr.kind, tr.t_start, tr.detail)
