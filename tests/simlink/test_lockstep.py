@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import finish, start_test_world
+from support import finish, start_test_world, wait_for
 
 from hw_mock.bt_timing import BtTiming
 from hw_mock.clock import WorldClock
@@ -233,8 +233,9 @@ def test_a_world_that_does_not_start_is_named_with_its_log_and_the_run_leaves_wh
     proc = fly(["--duration", "2"], out, extra_env={"NXTFORM_WORLD_CLOCK_START_S": "-1"})
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 1, stderr[-2000:]
-    last = stderr.strip().splitlines()[-1]
+    *_, last, where = stderr.strip().splitlines()  # the failure, then where the output is
     assert last.startswith("nxtform fly: failed: the simulated world did not start: ")
+    assert where.startswith(f"nxtform fly: the run's output so far is in {out}/ ("), where
     assert "--clock-start-s" in last and "expected a time >= 0 s" in last  # the world's log
     # every file the run says it wrote is there, and it wrote what it had
     wrote = [ln for ln in stdout.splitlines() if ln.startswith("wrote ")]
@@ -251,6 +252,8 @@ def test_a_world_that_does_not_start_is_named_with_its_log_and_the_run_leaves_wh
 def test_a_held_world_whose_camera_gives_nothing_ends_the_run_with_one_true_line(
         tmp_path, world):
     info, wfile = world
+    # the ring holds a frame before the camera goes off (a fresh world may not have drawn one)
+    assert wait_for(lambda: world_request(info, {"cmd": "status"})["frames"] >= 1, 10.0)
     world_request(info, {"cmd": "camera", "on": False})
     try:
         out = tmp_path / "run"
@@ -260,11 +263,14 @@ def test_a_held_world_whose_camera_gives_nothing_ends_the_run_with_one_true_line
         world_request(info, {"cmd": "camera", "on": True})
     assert proc.returncode == 1, stderr[-2000:]
     # (the ring still held the frame drawn last before the camera went off: it gave one)
-    assert stderr.strip().splitlines()[-1] == (
-        "nxtform fly: failed: the camera stopped giving frames while starting")
+    *_, last, where = stderr.strip().splitlines()  # the failure, then where the output is
+    assert last == "nxtform fly: failed: the camera stopped giving frames while starting"
+    assert where.startswith(f"nxtform fly: the run's output so far is in {out}/ ("), where
     wrote = next(ln for ln in stdout.splitlines() if ln.startswith("wrote "))
     named = [x.strip() for x in wrote.rsplit("/", 1)[1].split(",")]
-    assert named == ["telemetry.csv", "summary.json"]  # a world started by hand: no log here
+    assert {"telemetry.csv", "summary.json"} <= set(named), named
+    assert all((out / x).exists() for x in named)
+    assert "world.log" not in named  # a world started by hand: its log is not here
     assert all((out / x).exists() for x in named)
     assert not world_request(info, {"cmd": "status"})["lockstep"]  # handed back
 
