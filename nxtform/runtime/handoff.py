@@ -5,6 +5,9 @@ their own. The loop thread only `offer`s an item (`put_nowait`); the writer thre
 item waiting, hands the batch to its handler, and goes back to waiting (with a timeout, so that
 `close` is never stuck behind a silent queue). If the writer falls behind by more than
 `max_pending` items, the loop's items are dropped and counted rather than the loop slowed.
+With `batch_s` the writer thread instead sleeps that long between batches: the loop's offer
+then wakes no thread (a wake-up a tick costs the loop thread tens of microseconds on a busy
+machine, measured with tools/bench_mcap.py), at the price of up to `batch_s` of delay.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import queue
 import threading
+import time
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
@@ -25,8 +29,9 @@ class Handoff(Generic[T]):
     """Items from the loop thread to `handle(batch)` on a daemon thread named `name`."""
 
     def __init__(self, name: str, handle: Callable[[list[T]], None],
-                 max_pending: int = 1000) -> None:
+                 max_pending: int = 1000, batch_s: float = 0.0) -> None:
         self._handle = handle
+        self._batch_s = batch_s
         self._queue: queue.Queue[T | None] = queue.Queue(max_pending)
         self.dropped = 0  # items the loop offered while the queue was full
         self.error: BaseException | None = None  # what stopped the writer thread, if anything
@@ -46,6 +51,8 @@ class Handoff(Generic[T]):
         try:
             done = False
             while not done:
+                if self._batch_s > 0:
+                    time.sleep(self._batch_s)
                 try:
                     got = [self._queue.get(timeout=POLL_S)]
                 except queue.Empty:

@@ -67,6 +67,8 @@ FLUSH_S = 1.0
 # The links' state is sampled (by the writer thread) once every this much run time.
 LINKS_EVERY_S = 1.0
 MAX_PENDING_TICKS = 1000
+# The tick writer takes what is waiting this often, rather than being woken by every tick.
+BATCH_S = 0.1
 MAX_PENDING_IMAGES = 2
 
 # The telemetry columns a tick's array holds, in this order (`tick`).
@@ -167,7 +169,8 @@ class McapRunLog:
             writer_options=MCAPWriteOptions(compression=MCAPCompression.Zstd,
                                             compression_threads=0, profile="nxtform"))
         self._open_channels()
-        self._ticks: Handoff[_Tick] = Handoff("mcap", self._write_ticks, max_pending)
+        self._ticks: Handoff[_Tick] = Handoff("mcap", self._write_ticks, max_pending,
+                                              batch_s=BATCH_S)
         self._images: Handoff[tuple[int, np.ndarray]] = Handoff(
             "mcap-images", self._write_images, MAX_PENDING_IMAGES)
 
