@@ -66,7 +66,8 @@ def build(a: argparse.Namespace, sc: Scenario) -> DirectRun:
     radius = sc.radius
     parts = FlightParts(
         supervisor=Supervisor(sc.path, sc.formations, sc.formation, sc.n, sc.arena,
-                              sc.corridor_formation, float(radius.max())),
+                              sc.corridor_formation, float(radius.max()),
+                              preference=sc.preference),
         controller=controller,
         bases=DriveBases.from_fleet(sc.fleet),
         motors=MotorCalibration.nominal(sc.n),

@@ -243,7 +243,8 @@ class WholeLoop:
         radius = sc.radius
         parts = FlightParts(
             supervisor=Supervisor(sc.path, sc.formations, sc.formation, sc.n, sc.arena,
-                                  sc.corridor_formation, float(radius.max())),
+                                  sc.corridor_formation, float(radius.max()),
+                                  preference=sc.preference),
             controller=controller, bases=DriveBases.from_fleet(sc.fleet), motors=self.motors,
             source=self.source, sink=self.sink,
             # from the tick's start to the motors: the tick's own work, then the link

@@ -107,11 +107,11 @@ def warn_if_infeasible(s: Scenario, v_max: float | None) -> None:
         print(f"nxtform fly: warning: formation {s.formation} on this path needs slot speeds up "
               f"to {fastest:.2f} m/s, the robots are limited to {v:.2f} m/s: expect it to "
               "stretch", file=sys.stderr)
-    if worst_out > 0.0:
-        print(f"nxtform fly: warning: formation {s.formation} on this path puts slots up to "
-              f"{worst_out * 100:.0f} cm past the arena's edge (less a robot's radius, "
-              f"{arena.source}): the walls will hold those robots off their slots",
-              file=sys.stderr)
+    if worst_out > 0.0:  # flyable (check_flyable): some allowed shape or spacing fits there
+        print(f"nxtform fly: note: formation {s.formation} at full spacing on this path puts "
+              f"slots up to {worst_out * 100:.0f} cm past the arena's edge (less a robot's "
+              f"radius, {arena.source}): there the supervisor flies it smaller, or another of "
+              f"{', '.join(s.preference or (s.formation,))}, where one fits", file=sys.stderr)
 
 
 def _past_edge(refs: np.ndarray, arena: ArenaConfig, radius_m: float) -> np.ndarray:

@@ -1,6 +1,7 @@
 """The free-space look-ahead end to end, in the fast dry run (held time, deterministic)."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -66,3 +67,16 @@ def test_formations_list_names_known_formations(tmp_path, capsys):
                  "--quiet", "--out", str(tmp_path / "run")])
     assert code == 2
     assert "formations: expected names from" in capsys.readouterr().err
+
+
+def test_the_missions_formations_list_is_what_the_supervisor_picks_from(tmp_path):
+    # The corridor mission with a diamond allowed and no column: the wedge gives way to the
+    # diamond at the mouth, not to the corridor_formation default (a column).
+    mission = tmp_path / "m.yaml"
+    text = Path("configs/missions/corridor.yaml").read_text(encoding="utf-8")
+    mission.write_text(text.replace("corridor_formation: column", "formations: [wedge, diamond]"))
+    s = fly(tmp_path, "--mission", str(mission))
+    shapes = {part.split("@")[0] for sw in s["formation_switches"]
+              for part in sw["detail"].split(" (")[0].split(" -> ")}
+    assert "diamond" in shapes and shapes <= {"wedge", "diamond"}, s["formation_switches"]
+    assert s["collisions"] == 0 and all(d is not None for d in s["switch_time_s"])
