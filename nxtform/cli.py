@@ -30,25 +30,34 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_names() -> list[str]:
+    """The subcommands: one module each in `nxtform.commands` (`_name`: a command's parts)."""
+    return sorted(m.name for m in pkgutil.iter_modules(commands.__path__)
+                  if not m.name.startswith("_"))
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with `only` a subcommand's name, that subcommand alone (the
+    others' modules are not imported: a run launches its world sooner)."""
     parser = OneLineParser(
         prog="nxtform",
         description="Formation control of LEGO NXT robots from an overhead camera.",
     )
     parser.add_argument("--version", action="version", version=f"nxtform {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):  # a command's own parts, not a command
-            continue
-        module = importlib.import_module(f"nxtform.commands.{info.name}")
-        module.register(sub)
+    names = command_names()
+    for name in [only] if only in names else names:
+        importlib.import_module(f"nxtform.commands.{name}").register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; returns its exit code (2 for bad input, the options' too, and 0 for
     --help: argparse's exits are returned, not raised, so a caller in process sees them)."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # `nxtform COMMAND ...` builds that command's parser alone; anything else (no command,
+    # --help, an unknown name) the whole one, whose messages list every command.
+    parser = build_parser(argv[0] if argv else None)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:
