@@ -1,6 +1,8 @@
 # The robots of the lab. One entry per robot; key names are read by the driver, the tracker and
 # the tools, keep them. Units: metres. Ports A, B, C. motor_direction -1 for motors mounted so
-# that positive power drives the robot backwards.
+# that positive power drives the robot backwards. marker_yaw_deg (optional, default 0): how far
+# the marker is mounted turned from the robot's heading, counter-clockwise, in degrees
+# (`nxtform calibrate motors --check --write-fix` measures and writes it).
 #
 # brick: a Bluetooth address (nxt-python's bluetooth backend), a device file such as
 # /dev/rfcomm0 (devfile backend), "usb" / "usb:<brick name>", or "mock:<name>" for hw_mock.

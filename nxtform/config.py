@@ -233,6 +233,9 @@ class MarkerConfig:
     marker_id: int
     marker_size_m: float
     marker_height_m: float
+    # How far the marker is mounted turned from the robot's heading (deg, counter-clockwise):
+    # the tracker turns the marker's heading back by it. `calibrate motors --check` measures it.
+    marker_yaw_deg: float = field(default=0.0, kw_only=True)
 
 
 @dataclass(frozen=True)
@@ -290,6 +293,7 @@ def _marker(sec: Section) -> MarkerConfig:
         marker_id=sec.integer("marker_id", min=0, max=999),
         marker_size_m=sec.number("marker_size_m", min=0.0, max=1.0, strict_min=True),
         marker_height_m=sec.number("marker_height_m", min=0.0, max=2.0),
+        marker_yaw_deg=sec.number("marker_yaw_deg", 0.0, min=-180.0, max=180.0),
     )
 
 
@@ -314,6 +318,7 @@ def _robot(sec: Section) -> RobotConfig:
     m = _marker(sec)
     return RobotConfig(
         m.name, m.marker_id, m.marker_size_m, m.marker_height_m,
+        marker_yaw_deg=m.marker_yaw_deg,
         brick=brick,
         left_port=left,
         right_port=right,

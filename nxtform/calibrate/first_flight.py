@@ -130,7 +130,7 @@ def run_check(rig: Rig, fleet: FleetConfig, plan: CheckPlan,
         links.stop_all()
     return [Observation(r.name, r.left_port, r.right_port, r.motor_direction, r.track_m,
                         plan.wheel_m(r), _link_error(links, i, up), r.marker_id,
-                        rest["left"][i], rest["right"][i], rest["both"][i])
+                        rest["left"][i], rest["right"][i], rest["both"][i], r.marker_yaw_deg)
             for i, r in enumerate(fleet.robots)]
 
 

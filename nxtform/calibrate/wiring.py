@@ -51,6 +51,7 @@ class Observation:
     left: Motion | None = None  # the left motor alone, forward
     right: Motion | None = None  # the right motor alone, forward
     both: Motion | None = None  # both forward
+    marker_yaw_deg: float = 0.0  # the fleet file's mounting angle (the tracker applied it)
 
 
 @dataclass
@@ -69,10 +70,22 @@ class Verdict:
     no_link: bool = False
     unseen: bool = False
     unclear: bool = False
+    filed: int = 0  # how many of the findings `fleet_fix` mends
 
     @property
     def ok(self) -> bool:
         return not self.findings
+
+    @property
+    def on_robot(self) -> bool:
+        """Something to mend on the robot itself: a finding the fleet file cannot say."""
+        return len(self.findings) > self.filed
+
+    def file_fix(self, finding: str, **keys: object) -> None:
+        """A finding that keys of the fleet file mend."""
+        self.findings.append(finding)
+        self.fleet_fix.update(keys)
+        self.filed += 1
 
     def line(self) -> str:
         """One line: `r2: ok (...)` or `r2: <finding>; <finding>`."""
@@ -227,16 +240,16 @@ def _findings(v: Verdict, r: _Reading, o: Observation, phi_known: bool) -> None:
     if (r.by_left is not None and r.by_left[0] == RIGHT) or (
             r.by_right is not None and r.by_right[0] == LEFT):
         v.swapped = True
-        v.fleet_fix.update(left_port=o.right_port, right_port=o.left_port)
-        v.findings.append(f"ports swapped: the left wheel's motor is on port {o.right_port}, the "
-                          f"right wheel's on port {o.left_port} (fix: left_port: "
-                          f"{o.right_port}, right_port: {o.left_port})")
+        v.file_fix(f"ports swapped: the left wheel's motor is on port {o.right_port}, the "
+                   f"right wheel's on port {o.left_port} (fix: left_port: {o.right_port}, "
+                   f"right_port: {o.left_port})", left_port=o.right_port,
+                   right_port=o.left_port)
     v.reversed_left = wheels.get(LEFT, 1) < 0
     v.reversed_right = wheels.get(RIGHT, 1) < 0
     if v.reversed_left and v.reversed_right:
-        v.fleet_fix["motor_direction"] = -o.motor_direction
-        v.findings.append(f"both motors reversed: positive power drives the robot backwards "
-                          f"(fix: motor_direction: {-o.motor_direction})")
+        v.file_fix(f"both motors reversed: positive power drives the robot backwards "
+                   f"(fix: motor_direction: {-o.motor_direction})",
+                   motor_direction=-o.motor_direction)
     elif v.reversed_left or v.reversed_right:
         side = LEFT if v.reversed_left else RIGHT
         v.findings.append(f"{side} motor reversed: positive power turns the {side} wheel "
@@ -245,15 +258,18 @@ def _findings(v: Verdict, r: _Reading, o: Observation, phi_known: bool) -> None:
     if phi_known:
         deg = math.degrees(_wrap(r.phi))
         v.marker_yaw_deg = deg
-        if abs(deg) > 180 - MARKER_TOL_DEG:
-            v.findings.append(f"marker mounted turned round (measured {abs(deg):.0f} deg): turn "
-                              "it half a turn (its printed top edge toward the robot's front)")
-        elif abs(deg) > MARKER_TOL_DEG:
-            turn = "clockwise" if deg > 0 else "counter-clockwise"
-            v.findings.append(f"marker mounted turned {abs(deg):.0f} deg "
-                              f"{'counter-clockwise' if deg > 0 else 'clockwise'} from the "
-                              f"robot's heading: turn it {abs(deg):.0f} deg {turn} (its printed "
-                              "top edge toward the robot's front)")
+        if abs(deg) > MARKER_TOL_DEG:
+            # the tracker already turned the heading back by the file's angle: add this to it
+            total = round(math.degrees(_wrap(math.radians(o.marker_yaw_deg + deg))), 1)
+            fix = (f"fix: marker_yaw_deg: {total:g}, or turn the marker back, its printed top "
+                   "edge toward the robot's front")
+            if abs(deg) > 180 - MARKER_TOL_DEG:
+                finding = f"marker mounted turned round (measured {abs(deg):.0f} deg; {fix})"
+            else:
+                side = "counter-clockwise" if deg > 0 else "clockwise"
+                finding = (f"marker mounted turned {abs(deg):.0f} deg {side} from the robot's "
+                           f"heading ({fix})")
+            v.file_fix(finding, marker_yaw_deg=total)
     _check_both(v, r, o)
 
 

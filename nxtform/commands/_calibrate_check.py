@@ -38,8 +38,7 @@ def _write_fix(path: Path, verdicts: list[Verdict]) -> list[str]:
         for name, fix in fixes.items():
             keys = ", ".join(f"{k}: {val}" for k, val in fix.items())
             lines.append(f"wrote {path}: {name} {keys} (the old file is {backup})")
-    left = [v.name for v in verdicts if not v.ok and not v.fleet_fix]
-    left += [v.name for v in verdicts if v.fleet_fix and len(v.findings) > 1]
+    left = [v.name for v in verdicts if v.on_robot]
     if left:
         lines.append(f"not in any file, to fix on the robot: {', '.join(dict.fromkeys(left))} "
                      "(see above)")

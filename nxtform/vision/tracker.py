@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nxtform.config import FleetConfig
+from nxtform.config import MarkerFleet
 from nxtform.geometry import Array, wrap
 from nxtform.vision.aruco import (
     Detections,
@@ -71,7 +71,7 @@ class TrackResult:
 class Tracker:
     """Tracks the fleet's markers in frames; call `update` per frame, `predict` any time."""
 
-    def __init__(self, fleet: FleetConfig, calib: CameraCalibration,
+    def __init__(self, fleet: MarkerFleet, calib: CameraCalibration,
                  params: TrackerParams | None = None,
                  detector: MarkerDetector | None = None,
                  net_detector: MarkerDetector | None = None) -> None:
@@ -83,6 +83,9 @@ class Tracker:
         self.ids = np.array([r.marker_id for r in fleet.robots])
         self.sizes = np.array([r.marker_size_m for r in fleet.robots])
         self.heights = np.array([r.marker_height_m for r in fleet.robots])
+        # Each marker's mounting angle on its robot: poses inside are the markers', reported
+        # ones the robots' (heading = the marker's less its mounting angle).
+        self.mount_yaw = np.radians([r.marker_yaw_deg for r in fleet.robots])
         self._index = {int(m): i for i, m in enumerate(self.ids)}
         n = len(self.ids)
         self.filter = ConstantVelocityFilter(n)
@@ -339,7 +342,7 @@ class Tracker:
         poses = self.filter.predicted(t)
         # A pose measured in this very frame is reported as filtered at that time.
         vel = self.filter.v.copy()
-        poses[:, 2] = wrap(poses[:, 2])
+        poses[:, 2] = wrap(poses[:, 2] - self.mount_yaw)
         return TrackResult(
             t=t,
             poses=poses,

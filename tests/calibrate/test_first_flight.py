@@ -49,6 +49,8 @@ def test_each_injected_mistake_is_named_and_the_motors_stop_after():
     assert len(v["r3"].findings) == 1 and v["r3"].fleet_fix == {}
     assert abs(v["r4"].marker_yaw_deg - 90) < 5 and len(v["r4"].findings) == 1
     assert "turned 9" in v["r4"].findings[0] and "counter-clockwise from" in v["r4"].findings[0]
+    assert set(v["r4"].fleet_fix) == {"marker_yaw_deg"}
+    assert abs(v["r4"].fleet_fix["marker_yaw_deg"] - 90) < 5 and not v["r4"].on_robot
     assert v["r5"].no_link and len(v["r5"].findings) == 1
     assert v["r6"].reversed_left and v["r6"].reversed_right and not v["r6"].swapped
     assert v["r6"].fleet_fix == {"motor_direction": -1} and len(v["r6"].findings) == 1
@@ -81,6 +83,23 @@ def test_a_fleet_built_right_is_ok_and_write_fix_writes_the_fleet_file(tmp_path,
     assert f"wrote {fleet}: r6 motor_direction: -1" in out
     assert "not in any file, to fix on the robot: r3" in out
     assert "r3: right motor reversed" in out
+
+
+def test_a_turned_marker_is_written_as_its_angle_and_then_checks_ok(tmp_path, capsys):
+    fleet = tmp_path / "fleet.yaml"
+    shutil.copy(FLEET, fleet)
+    turned = ["--fleet", str(fleet), "--robots", "r4", "--inject-wiring", "r4=marker-rot-90"]
+    assert check(*turned, "--write-fix") == 1
+    out = capsys.readouterr().out
+    yaw = yaml.safe_load(fleet.read_text())["robots"][3]["marker_yaw_deg"]
+    assert abs(yaw - 90) < 5 and f"wrote {fleet}: r4 marker_yaw_deg: {yaw:g}" in out, out
+    assert "not in any file" not in out
+    # The tracker turns r4's heading back by it: the same robot now checks ok.
+    assert check(*turned) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    assert line.startswith("r4: ok") and "marker" in line, line
+    measured = float(line.split("marker ")[1].split(" deg")[0])
+    assert abs(measured) < 2.0, line
 
 
 @pytest.mark.parametrize(("args", "message"), [

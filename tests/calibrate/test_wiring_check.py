@@ -5,6 +5,7 @@ classifier gets."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -87,7 +88,10 @@ def test_a_turned_marker_is_named_with_its_angle(yaw):
     v = classify(observe(yaw_deg=yaw, noise=0.002))
     err = (v.marker_yaw_deg - yaw + 180) % 360 - 180
     assert abs(err) < 3, v.marker_yaw_deg
-    assert not (v.swapped or v.reversed_left or v.reversed_right) and v.fleet_fix == {}
+    assert not (v.swapped or v.reversed_left or v.reversed_right)
+    assert set(v.fleet_fix) == {"marker_yaw_deg"} and not v.on_robot
+    fixed = float(v.fleet_fix["marker_yaw_deg"])  # type: ignore[arg-type]
+    assert abs((fixed - yaw + 180) % 360 - 180) < 3 and -180 <= fixed <= 180
     assert len(v.findings) == 1
     if yaw == 180:
         assert v.findings[0].startswith("marker mounted turned round")
@@ -128,3 +132,11 @@ def test_a_wheel_dragged_along_is_unclear_not_a_verdict():
     ahead = Motion(o.left.start, drive(o.left.start, WHEEL, WHEEL))
     v = classify(Observation("r1", "B", "C", 1, TRACK, WHEEL, None, 1, ahead, o.right, o.both))
     assert v.unclear and any(f.startswith("unclear") for f in v.findings)
+
+
+def test_a_marker_angle_already_in_the_file_is_added_to():
+    # The file says 30 deg and the tracker turned the heading back by it: 60 more are seen.
+    o = dataclasses.replace(observe(yaw_deg=60, noise=0.002), marker_yaw_deg=30.0)
+    v = classify(o)
+    assert abs(float(v.fleet_fix["marker_yaw_deg"]) - 90) < 3, v.fleet_fix  # type: ignore[arg-type]
+    assert "fix: marker_yaw_deg: 9" in v.findings[0]

@@ -348,3 +348,25 @@ def test_line_corners_are_where_the_edge_lines_meet() -> None:
     t = np.linspace(0.2, 0.8, 10)[:, None]
     pts = np.stack([quad[0, k] + t * (quad[0, (k + 1) % 4] - quad[0, k]) for k in range(4)])
     assert np.allclose(line_corners(pts[None]), quad, atol=1e-9)
+
+
+def test_a_markers_mounting_angle_is_taken_off_its_heading(cam: SyntheticCamera) -> None:
+    # The camera draws each marker turned by its robot's angle; the fleet file says so.
+    yaws = np.array([90.0, -45.0, 180.0, 0.0, 12.5, -90.0, 30.0, 0.0, 135.0, -170.0])
+    fleet = dataclasses.replace(cam.fleet, robots=tuple(
+        dataclasses.replace(r, marker_yaw_deg=float(y)) for r, y in zip(cam.fleet.robots, yaws,
+                                                                       strict=True)))
+    scene = CircleScene.grid(10, (1.0, 3.0), (1.1, 1.9), seed=1, speed_mps=0.2)
+    plain, mounted = Tracker(cam.fleet, cam.calib), Tracker(fleet, cam.calib)
+    for f in range(6):
+        t = f / FPS
+        robots = scene.poses(t)
+        img, truth = cam.render(robots + np.column_stack([np.zeros((10, 2)), np.radians(yaws)]),
+                                t, scene.velocities())
+        a, b = plain.update(img, t), mounted.update(img, t)
+    ok = a.seen & b.seen & truth.visible
+    assert ok.sum() >= 8
+    assert np.allclose(a.poses[ok, :2], b.poses[ok, :2])  # the same markers, the same places
+    # the robots' headings, not the markers': within the tracker's accuracy of the truth
+    assert np.degrees(np.abs(wrap(b.poses[ok, 2] - robots[ok, 2]))).max() < 1.0
+    assert np.degrees(np.abs(wrap(a.poses[ok, 2] - robots[ok, 2])))[np.abs(yaws[ok]) > 5].min() > 10
