@@ -29,6 +29,8 @@ _ToTexel = Callable[..., tuple[float, float]]  # world (x, y) -> floor texture (
 _MODULE_TEX = 8  # texels per marker module in robot textures
 _MAP_ROWS = 32  # output rows interpolated at a time (stays in cache)
 NOISE_IMAGES = 3  # noise images a camera keeps; each frame crops one at a random offset
+OCCLUDER_STREAM = 7  # the occluders' generator: seeded (seed, this)
+Box = tuple[int, int, int, int]  # pixels y0, y1, x0, x1 (ends excluded)
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,18 @@ class CameraEffects:
     occlusion_prob: float = 0.0  # chance per robot per frame of a random occluder
     clutter: int = 60  # tape, scraps and stains on the floor
     distractors: int = 16  # black squares and square-ish shapes of marker size on the floor
+
+
+@dataclass
+class FramePrep:
+    """A frame's part that no pose changes, drawn ahead (`SyntheticCamera.prepare`)."""
+
+    t: float  # mid-exposure time
+    occluded: Array  # (N,) bool: covered by chance (`CameraEffects.occlusion_prob`)
+    gain: float  # brightness drift and flicker
+    clean: Array  # the floor at this gain (uint8); the robots are drawn into it
+    noisy: Array  # the same with the sensor noise (`clean` itself when there is none)
+    noise: tuple[Array, Array] | None  # the noise's frame-sized (positive, negative) crops
 
 
 @dataclass
@@ -230,6 +244,7 @@ class SyntheticCamera:
         self.arena = arena
         self.effects = effects or CameraEffects()
         self.rng = np.random.default_rng(seed)
+        self._occluder_rng = np.random.default_rng([seed, OCCLUDER_STREAM])
         self._seed = seed
         self.width, self.height = calib.image_size
         self._R = calib.rotation
@@ -456,34 +471,65 @@ class SyntheticCamera:
         `velocities` (N, 2) of (v, w) smear each marker along its arc during the exposure;
         robots with `visible` False are hidden under an occluder.
         """
+        return self.compose(self.prepare(t), poses, velocities, exposure_s, visible)
+
+    def prepare(self, t: float) -> FramePrep:
+        """The part of the frame at `t` that no pose changes: its random draws (occlusions,
+        flicker, where the noise is cropped), the floor at its gain and that floor with the
+        sensor noise on it. A world draws it for the next frame while the controller
+        computes (`hw_mock.process`); frames are drawn from the camera's generator in order."""
+        fx, n = self.effects, len(self.fleet.robots)
+        occluded = np.zeros(n, bool)
+        if fx.occlusion_prob > 0:
+            occluded = self.rng.random(n) < fx.occlusion_prob
+        gain = 1.0 + fx.brightness_amp * np.sin(2 * np.pi * t / fx.brightness_period_s)
+        gain = float(gain + fx.flicker * self.rng.standard_normal())
+        lut = np.clip(np.arange(256) * gain + 0.5, 0, 255).astype(np.uint8)
+        clean = cv2.LUT(self._background_u8, lut)
+        if fx.noise_std <= 0:
+            return FramePrep(t, occluded, gain, clean, clean, None)
+        pos, neg = self._noise[int(self.rng.integers(len(self._noise)))]
+        oy, ox = self.rng.integers(0, 32, 2)
+        sl = (slice(oy, oy + self.height), slice(ox, ox + self.width))
+        noise = (pos[sl], neg[sl])
+        noisy = cv2.add(clean, noise[0])
+        cv2.subtract(noisy, noise[1], dst=noisy)
+        return FramePrep(t, occluded, gain, clean, noisy, noise)
+
+    def compose(
+        self,
+        prep: FramePrep,
+        poses: Array,
+        velocities: Array | None = None,
+        exposure_s: float = 0.004,
+        visible: Array | None = None,
+    ) -> tuple[Array, FrameTruth]:
+        """The frame `prep` began, with the robots at `poses` drawn in (as `render`); `prep`
+        is used up. The robots go onto the floor without noise, then the noise goes onto
+        the pixels they cover: the same pixels as noise put on the whole finished frame."""
         poses = np.asarray(poses, float).reshape(-1, 3)
         n = len(self.fleet.robots)
         if len(poses) != n:
             raise ValueError(f"expected {n} poses (one per robot), got {len(poses)}")
         vel = np.zeros((n, 2)) if velocities is None else np.asarray(velocities, float)
-        vis = np.ones(n, bool) if visible is None else np.asarray(visible, bool).copy()
-        fx = self.effects
-        occluded = ~vis
-        if fx.occlusion_prob > 0:
-            occluded |= self.rng.random(n) < fx.occlusion_prob
-        gain = 1.0 + fx.brightness_amp * np.sin(2 * np.pi * t / fx.brightness_period_s)
-        gain = float(gain + fx.flicker * self.rng.standard_normal())
-        lut = np.clip(np.arange(256) * gain + 0.5, 0, 255).astype(np.uint8)
-        frame = cv2.LUT(self._background_u8, lut)
-        for i, sprite in enumerate(self._sprites):
-            self._draw_robot(frame, sprite, poses[i], vel[i], exposure_s, gain)
-        for i in np.flatnonzero(occluded):
-            self._draw_occluder(frame, poses[i], self._sprites[i])
-        img = frame
-        if fx.noise_std > 0:
-            pos, neg = self._noise[int(self.rng.integers(len(self._noise)))]
-            oy, ox = self.rng.integers(0, 32, 2)
-            sl = (slice(oy, oy + self.height), slice(ox, ox + self.width))
-            cv2.add(img, pos[sl], dst=img)
-            cv2.subtract(img, neg[sl], dst=img)
+        vis = np.ones(n, bool) if visible is None else np.asarray(visible, bool)
+        occluded = ~vis | prep.occluded
+        frame = prep.clean
+        drawn = [self._draw_robot(frame, sprite, poses[i], vel[i], exposure_s, prep.gain)
+                 for i, sprite in enumerate(self._sprites)]
+        drawn += [self._draw_occluder(frame, poses[i], self._sprites[i])
+                  for i in np.flatnonzero(occluded)]
+        img = prep.noisy
+        if prep.noise is not None:
+            pos, neg = prep.noise
+            for box in drawn:
+                if box is not None:
+                    y0, y1, x0, x1 = box
+                    roi = cv2.add(frame[y0:y1, x0:x1], pos[y0:y1, x0:x1])
+                    img[y0:y1, x0:x1] = cv2.subtract(roi, neg[y0:y1, x0:x1])
         calib, robots, at = self.calib, self.fleet.robots, poses.copy()
         truth = FrameTruth(
-            t=t,
+            t=prep.t,
             names=self.fleet.names(),
             marker_ids=np.array([r.marker_id for r in self.fleet.robots]),
             poses=np.column_stack([poses[:, :2], wrap(poses[:, 2])]),
@@ -494,8 +540,9 @@ class SyntheticCamera:
         return img, truth
 
     def _draw_robot(self, frame: Array, sp: _RobotSprite, pose: Array, vel: Array,
-                    exposure_s: float, gain: float) -> None:
-        """Composite one robot's top plate into `frame`, averaged over sub-exposure poses."""
+                    exposure_s: float, gain: float) -> Box | None:
+        """Composite one robot's top plate into `frame`, averaged over sub-exposure poses;
+        returns the pixels it may have changed (None: none)."""
         blur_px = (abs(vel[0]) + abs(vel[1]) * sp.side_m / 2) * exposure_s * sp.px_per_m
         k = int(min(12, 1 + np.ceil(blur_px * 2.0)))
         if k > 1:
@@ -513,14 +560,14 @@ class SyntheticCamera:
         pts = np.stack([wx.ravel(), wy.ravel(), np.full(wx.size, sp.height_m)], axis=1)
         uv = self.calib.project(pts)
         if not np.all(np.isfinite(uv)):
-            return
+            return None
         m = 2
         x0 = max(int(uv[:, 0].min()) - m, 0)
         y0 = max(int(uv[:, 1].min()) - m, 0)
         x1 = min(int(uv[:, 0].max()) + m + 2, self.width)
         y1 = min(int(uv[:, 1].max()) + m + 2, self.height)
         if x1 - x0 < 2 or y1 - y0 < 2:
-            return
+            return None
         ss = self.ss
         nm = self._nmap[y0 * ss:y1 * ss, x0 * ss:x1 * ss]
         acc = None
@@ -543,17 +590,23 @@ class SyntheticCamera:
         val = small[..., 0] * (self._vignette[y0:y1, x0:x1] * gain)
         comp = roi * (1.0 - small[..., 1]) + val
         roi[...] = np.clip(comp + 0.5, 0, 255).astype(np.uint8)
+        return (y0, y1, x0, x1)
 
-    def _draw_occluder(self, frame: Array, pose: Array, sp: _RobotSprite) -> None:
-        """Something (a hand, a cable) between camera and marker: a dark blob over it."""
+    def _draw_occluder(self, frame: Array, pose: Array, sp: _RobotSprite) -> Box | None:
+        """Something (a hand, a cable) between camera and marker: a dark blob over it; returns
+        the pixels it may have changed. Its angle comes from a generator of its own, so a
+        robot covered by a mission does not shift the frames' random draws."""
         uv = self.calib.project(np.array([[pose[0], pose[1], sp.height_m]]))[0]
         if not np.all(np.isfinite(uv)):
-            return
+            return None
         f = float(self.calib.camera_matrix[0, 0])
         r = int(sp.marker_size_m * 0.9 * f / (self.calib.centre[2] - sp.height_m))
-        ang = float(self.rng.uniform(0, 180))
-        cv2.ellipse(frame, (int(uv[0]), int(uv[1])), (r, int(r * 0.7)), ang, 0, 360, 70.0, -1)
-
+        ang = float(self._occluder_rng.uniform(0, 180))
+        cx, cy = int(uv[0]), int(uv[1])
+        cv2.ellipse(frame, (cx, cy), (r, int(r * 0.7)), ang, 0, 360, 70.0, -1)
+        y0, y1 = max(cy - r - 2, 0), min(cy + r + 3, self.height)
+        x0, x1 = max(cx - r - 2, 0), min(cx + r + 3, self.width)
+        return (y0, y1, x0, x1) if y1 > y0 and x1 > x0 else None
 
 
 # ---------------------------------------------------------------------- test and bench scenes

@@ -44,6 +44,7 @@ from hw_mock.camera import SyntheticCamera
 from hw_mock.clock import WorldClock
 from hw_mock.control_server import ControlServer
 from hw_mock.firmware import SETOUTPUTSTATE
+from hw_mock.frame_prep import FramePrepper
 from hw_mock.lockstep import RENDER_MODEL_NS
 from hw_mock.schedule import Grid
 from hw_mock.truth import contact_summary
@@ -99,6 +100,7 @@ class WorldProcess:
         calib = CameraCalibration.load(o.camera)
         arena = sc.arena
         self.camera = SyntheticCamera(calib, self.fleet, arena, seed=sc.seed)
+        self.prepper = FramePrepper(self.camera)  # the next frame begun while the controller works
         self.timing = BtTiming()
         self.clock = WorldClock(o.clock_start_ns, held=o.held)
         t0_ns = self.clock.now_ns()
@@ -164,6 +166,7 @@ class WorldProcess:
         for th in self._threads:
             th.join(2.0)
         self.control.close()
+        self.prepper.close()
         self.farm.close()
         self.bus.close()
 
@@ -248,9 +251,10 @@ class WorldProcess:
         poses = self.world.pose_at(t_k)
         poses[:, 2] += self.marker_yaw
         v, w = self.world.velocities()
-        img, _ = self.camera.render(poses, t_k, np.column_stack([v, w]),
-                                    exposure_s=self.o.exposure_s, visible=~self.hidden)
+        img, _ = self.camera.compose(self.prepper.take(k, t_k), poses, np.column_stack([v, w]),
+                                     exposure_s=self.o.exposure_s, visible=~self.hidden)
         self.bus.write(img, t_k_ns, k)
+        self.prepper.begin(k + 1, ns_to_s(self.frame_grid.at(k + 1)))
         self.render_ms.append((time.perf_counter() - w0) * 1e3)
         self.publish_ms.append((self.clock.now_ns() - t_k_ns) / 1e6)
 

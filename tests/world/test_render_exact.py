@@ -48,6 +48,7 @@ def cam() -> SyntheticCamera:
 
 def _render_all(cam: SyntheticCamera, cases: list[tuple]) -> list[tuple]:
     cam.rng = np.random.default_rng(5)
+    cam._occluder_rng = np.random.default_rng(6)
     return [cam.render(p, t, v, exposure_s=e, visible=vis) for p, t, v, e, vis in cases]
 
 
@@ -62,6 +63,28 @@ def test_frames_are_byte_identical_to_the_plain_remap(cam: SyntheticCamera,
         assert a.dtype == b.dtype == np.uint8 and a.tobytes() == b.tobytes()
         drawn += int((a != cam._background_u8).any())
     assert drawn == len(cases)
+
+
+def test_noise_on_the_drawn_pixels_is_noise_on_the_whole_finished_frame(
+        cam: SyntheticCamera) -> None:
+    """compose puts the noise on the pixels robots and occluders cover; the reference draws
+    them on the clean floor and puts the noise on the whole frame afterwards."""
+    cases = _cases(5, 40)
+    for k, (poses, t, vel, exposure, visible) in enumerate(cases):
+        if k % 5 == 0:  # two robots on top of each other: their boxes overlap
+            poses[1] = poses[0] + [0.03, 0.02, 0.5]
+        prep = cam.prepare(t)
+        assert prep.noise is not None
+        ref = prep.clean.copy()
+        occluder_state = cam._occluder_rng.bit_generator.state
+        for i, sp in enumerate(cam._sprites):
+            cam._draw_robot(ref, sp, poses[i], vel[i], exposure, prep.gain)
+        for i in np.flatnonzero(~visible | prep.occluded):
+            cam._draw_occluder(ref, poses[i], cam._sprites[i])
+        ref = cv2.subtract(cv2.add(ref, prep.noise[0]), prep.noise[1])
+        cam._occluder_rng.bit_generator.state = occluder_state
+        img, _ = cam.compose(prep, poses, vel, exposure, visible)
+        assert img.tobytes() == ref.tobytes()
 
 
 def test_sampling_alone_is_bit_identical(cam: SyntheticCamera) -> None:
