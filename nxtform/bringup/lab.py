@@ -7,7 +7,6 @@ everything else that is wrong is a row that says what to do.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,9 +15,8 @@ from typing import Any
 from nxtform.bringup import bluetooth, calibration_files, camera, reach, realtime, usb
 from nxtform.bringup.rows import OverranError, Row, System, started, todo
 from nxtform.config import load_arena, load_fleet
-from nxtform.errors import ConfigError
-from nxtform.runtime.devices import ENV_CAMERA_INDEX
-from nxtform.vision.camera import DeviceSettings, load_device_settings
+from nxtform.runtime.devices import read_device_settings
+from nxtform.vision.camera import DeviceSettings
 
 
 @dataclass(frozen=True)
@@ -45,16 +43,8 @@ class Probes:
 
 
 def device_settings(path: Path, system: System) -> DeviceSettings:
-    """The camera device as a flight reads it: the file (defaults when missing) and
-    NXTFORM_CAMERA_INDEX over its index."""
-    settings = load_device_settings(path) if path.exists() else DeviceSettings()
-    index = system.environ.get(ENV_CAMERA_INDEX)
-    if index is not None:
-        if not index.isdigit():
-            raise ConfigError(f"{ENV_CAMERA_INDEX}: expected a device index (0, 1, ...), "
-                              f"got {index!r}")
-        settings = dataclasses.replace(settings, index=int(index))
-    return settings
+    """The camera device as a flight reads it, with this system's environment."""
+    return read_device_settings(path, system.environ)
 
 
 def lab_rows(o: DoctorOptions, system: System, probes: Probes | None = None) -> list[Row]:

@@ -13,7 +13,7 @@ import dataclasses
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -102,17 +102,25 @@ def open_frames(info: Any, device: DeviceSettings | None) -> FrameSource:
     return DeviceSource(device or DeviceSettings())
 
 
-def camera_device(path: Path, calib: CameraCalibration, calib_from: Path) -> DeviceSettings:
-    """The camera device's settings (`--camera-device`, defaults when the file is missing;
-    `NXTFORM_CAMERA_INDEX` overrides the index), checked against the calibration's image size:
-    poses from a camera calibrated at another size would be wrong everywhere."""
+def read_device_settings(path: Path, environ: Mapping[str, str] = os.environ
+                         ) -> DeviceSettings:
+    """The camera device as a flight reads it: the file (`--camera-device`; defaults when it is
+    missing), `NXTFORM_CAMERA_INDEX` over its index."""
     settings = load_device_settings(path) if path.exists() else DeviceSettings()
-    index = os.environ.get(ENV_CAMERA_INDEX)
+    index = environ.get(ENV_CAMERA_INDEX)
     if index is not None:
         if not index.isdigit():
             raise ConfigError(f"{ENV_CAMERA_INDEX}: expected a device index (0, 1, ...), "
                               f"got {index!r}")
         settings = dataclasses.replace(settings, index=int(index))
+    return settings
+
+
+def camera_device(path: Path, calib: CameraCalibration, calib_from: Path) -> DeviceSettings:
+    """The camera device's settings (`read_device_settings`), checked against the
+    calibration's image size: poses from a camera calibrated at another size would be wrong
+    everywhere."""
+    settings = read_device_settings(path)
     w, h = calib.image_size
     if (settings.width, settings.height) != (w, h):
         raise ConfigError(
