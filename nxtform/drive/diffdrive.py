@@ -136,6 +136,23 @@ class MotorCalibration:
         Path(path).write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
 
     @staticmethod
+    def load_or_nominal(path: str | Path, names: list[str]
+                        ) -> tuple[MotorCalibration, list[str]]:
+        """The entries of `names` that the file has, the nominal motor for the others (a dry
+        run's simulated robots beyond the fleet file's), and the names of those others."""
+        top = read_yaml(path)
+        motors = top.section("motors")
+        missing = [name for name in names if not motors.has(name)]
+        have = [name for name in names if name not in missing]
+        out = MotorCalibration.nominal(len(names))
+        if have:
+            loaded = MotorCalibration.load(path, have)
+            rows = [names.index(name) for name in have]
+            out.gain_dps_per_power[rows] = loaded.gain_dps_per_power
+            out.deadband_power[rows] = loaded.deadband_power
+        return out, missing
+
+    @staticmethod
     def load(path: str | Path, names: list[str]) -> MotorCalibration:
         """Read calibration/motors.yaml; a robot missing from it is an error naming it."""
         if not names:

@@ -50,7 +50,20 @@ def world_log_tail(out: Path, lines: int = 5) -> str:
         return ""
     return f"; the end of {log}: " + " | ".join(text[-lines:]) if text else ""
 
-def motor_calibration(path: Path, names: list[str]) -> tuple[MotorCalibration, str]:
+def motor_calibration(path: Path, names: list[str], dry_run: bool = False
+                      ) -> tuple[MotorCalibration, str]:
+    """The motors' calibration for the team `names`, and where it came from. A robot missing
+    from the file is an error naming it, but in a dry run, whose robots beyond the fleet
+    file's are simulated ones no calibration can know: those fly with the nominal motor."""
+    if path.exists() and dry_run:
+        calib, missing = MotorCalibration.load_or_nominal(path, names)
+        if missing:
+            m = NOMINAL_MOTOR
+            print(f"nxtform fly: {path} has no entry for {', '.join(missing)}: the nominal "
+                  f"motor for {'it' if len(missing) == 1 else 'them'} (gain "
+                  f"{m.gain_dps_per_power:g} deg/s per power, deadband "
+                  f"{m.deadband_power:g})", file=sys.stderr)
+        return calib, str(path)
     if path.exists():
         return MotorCalibration.load(path, names), str(path)
     m = NOMINAL_MOTOR

@@ -66,7 +66,7 @@ def open_inputs(a: argparse.Namespace, names: list[str]) -> RunInputs:
     """Read the calibrations and the device's settings, bind the view's port, open the video
     (`a`: the fly command's options; `names`: the team's robots)."""
     calib = CameraCalibration.load(a.camera)
-    motors, motors_from = devices.motor_calibration(a.motors, names)
+    motors, motors_from = devices.motor_calibration(a.motors, names, a.dry_run)
     device = (None if a.dry_run
               else devices.camera_device(a.camera_device, calib, a.camera))
     inputs = RunInputs(calib, motors, motors_from, device)

@@ -99,3 +99,16 @@ def test_too_tight_formation_is_refused(tmp_path, capsys):
     formations.write_text("formations:\n  wedge: {kind: wedge, spacing_m: 0.05}\n")
     code, _ = fly(tmp_path, "--formations", str(formations))
     assert code == 2 and "slots 0.07 m apart, expected at least 0.18 m" in capsys.readouterr().err
+
+
+def test_a_dry_run_beyond_the_fleet_file_flies_the_extra_robots_on_the_nominal_motor(
+        tmp_path, capsys):
+    # configs/fleet.yaml has 6 robots and calibration/motors.yaml their motors: a 7th robot is a
+    # simulated one, which no calibration knows.
+    out = tmp_path / "run"
+    code = main(["fly", "--dry-run", "--fast", "--robots", "7", "--duration", "1", "--quiet",
+                 "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "calibration/motors.yaml has no entry for r7: the nominal motor for it" in err
+    assert json.loads((out / "summary.json").read_text())["robots"] == 7
