@@ -102,13 +102,15 @@ def test_too_tight_formation_is_refused(tmp_path, capsys):
 
 
 def test_a_dry_run_beyond_the_fleet_file_flies_the_extra_robots_on_the_nominal_motor(
-        tmp_path, capsys):
+        tmp_path):
     # configs/fleet.yaml has 6 robots and calibration/motors.yaml their motors: a 7th robot is a
     # simulated one, which no calibration knows.
+    # A process of its own, as a user runs it: the whole loop raises its threads' priority.
     out = tmp_path / "run"
-    code = main(["fly", "--dry-run", "--fast", "--robots", "7", "--duration", "1", "--quiet",
-                 "--out", str(out)])
-    err = capsys.readouterr().err
-    assert code == 0, err
+    proc = subprocess.run([sys.executable, "-m", "nxtform", "fly", "--dry-run", "--fast",
+                           "--robots", "7", "--duration", "1", "--quiet", "--out", str(out)],
+                          capture_output=True, text=True, timeout=120)
+    err = proc.stderr
+    assert proc.returncode == 0, err
     assert "calibration/motors.yaml has no entry for r7: the nominal motor for it" in err
     assert json.loads((out / "summary.json").read_text())["robots"] == 7
