@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from nxtform.control.formation import slot_states
 from nxtform.control.predict import CommandPredictor
 from nxtform.control.tracking import Controller
 from nxtform.drive.diffdrive import DriveBases, MotorCalibration
@@ -192,30 +193,29 @@ class Flight:
     def _log(self, t, reading, out, v, w, powers, scale, active) -> None:
         truth = self.p.truth(t) if self.p.truth is not None else None
         metric_poses = truth if truth is not None else self.last_seen
-        slot_now = self.p.supervisor.references(t - self.t0)
+        sup = self.p.supervisor
+        tgt = sup.target(t - self.t0)  # the path once: the slots, the recorder and run.mcap
+        slot_now = slot_states(tgt, sup.offsets)
         err = np.hypot(metric_poses[:, 0] - slot_now[:, 0], metric_poses[:, 1] - slot_now[:, 1])
         self.last_error = err
         if self.recorder is not None:
-            tgt = self.p.supervisor.target(t - self.t0)
             self.recorder.add(
-                t - self.t0, metric_poses, slot_now, (tgt.x, tgt.y), self.p.supervisor.active,
+                t - self.t0, metric_poses, slot_now, (tgt.x, tgt.y), sup.active,
                 scale, t - reading.t_capture,
             )
         if self.telemetry is not None or self.mcap is not None:
             nan = np.full(self.n, math.nan)
             tp = truth if truth is not None else np.column_stack([nan, nan, nan])
             cols = {
-                    "active": active, "x": reading.poses[:, 0], "y": reading.poses[:, 1],
-                    "theta": reading.poses[:, 2], "x_true": tp[:, 0], "y_true": tp[:, 1],
-                    "theta_true": tp[:, 2], "slot_x": slot_now[:, 0], "slot_y": slot_now[:, 1],
-                    "slot_theta": slot_now[:, 2], "v_cmd": v, "w_cmd": w,
-                    "power_l": powers[:, 0], "power_r": powers[:, 1], "e_slot": err,
-                    "e_l": out.e_l, "e_theta": out.e_theta, "e_y": out.e_y, "saturation": scale,
+                "active": active, "x": reading.poses[:, 0], "y": reading.poses[:, 1],
+                "theta": reading.poses[:, 2], "x_true": tp[:, 0], "y_true": tp[:, 1],
+                "theta_true": tp[:, 2], "slot_x": slot_now[:, 0], "slot_y": slot_now[:, 1],
+                "slot_theta": slot_now[:, 2], "v_cmd": v, "w_cmd": w,
+                "power_l": powers[:, 0], "power_r": powers[:, 1], "e_slot": err,
+                "e_l": out.e_l, "e_theta": out.e_theta, "e_y": out.e_y, "saturation": scale,
             }
             if self.telemetry is not None:
                 self.telemetry.write(t - self.t0, cols)
             if self.mcap is not None:
-                sup = self.p.supervisor
-                tgt = sup.target(t - self.t0)
                 self.mcap.tick(t, {**cols, "valid": reading.valid}, (tgt.x, tgt.y, tgt.theta),
                                sup.transitions)

@@ -7,8 +7,8 @@ is in force and at what spacing (the free-space look-ahead, `nxtform.control.fre
 slots fit the stretch of path ahead, scaled down to a floor before the next is tried; the
 operator's `switch` puts a formation first), and which robot takes which slot (an optimal
 assignment on squared travel, made again at every change). Each change is a transition whose
-completion time (every robot within `settle_tol_m` of its slot) the summary reports, and each
-switch of formation or spacing an event with its reason (`switch_events`).
+completion time (every robot within `settle_tol_m` of its slot) the summary reports; a switch
+of formation or of spacing is one, its detail naming the reason.
 """
 
 from __future__ import annotations
@@ -75,7 +75,6 @@ class Supervisor:
         self.present = np.ones(n, dtype=bool)
         self.offsets = formations[formation].slots_for(n).copy()
         self.transitions: list[Transition] = []
-        self.switch_events: list[dict[str, object]] = []
         self._unseen_since = np.full(n, np.nan)
         self._seen_since = np.zeros(n)
         self._last_poses: Array | None = None
@@ -143,7 +142,7 @@ class Supervisor:
         k = int(self.present.sum())
         if self._chooser is None or k == 0:
             want = None if self.planned == self.current else Candidate(self.planned, 1.0, 0)
-            return self._apply(t, want, "operator") if want is not None else None
+            return self._apply(want, "operator") if want is not None else None
         if not (forced or roster_changed or t >= self._next_look):
             return None
         assert self._space is not None
@@ -156,22 +155,14 @@ class Supervisor:
             want = Candidate(self.planned, 1.0, 0)  # nothing fits: the operator's word holds
         if want is None:
             return None
-        return self._apply(t, want, "operator" if forced else "look-ahead")
+        return self._apply(want, "operator" if forced else "look-ahead")
 
-    def _apply(self, t: float, want: Candidate, reason: str) -> str | None:
+    def _apply(self, want: Candidate, reason: str) -> str | None:
+        """Take `want` as the shape in force; its description, or None when it is the same."""
         if want.formation == self.current and abs(want.scale - self.scale) < 1e-9:
             return None
         detail = (f"{self.current}@{self.scale:.2f} -> {want.formation}@{want.scale:.2f} "
                   f"({reason})")
-        verdict = self._chooser.last if self._chooser is not None else None
-        worst = None
-        if verdict is not None and 0 <= want.rank < len(verdict.worst_m):
-            worst = round(float(verdict.worst_m[want.rank]), 3)
-        self.switch_events.append({
-            "t_s": round(t, 3), "from": self.current, "to": want.formation,
-            "scale_from": round(self.scale, 3), "scale": round(want.scale, 3),
-            "reason": reason, "worst_intrusion_m": worst,
-        })
         self.current, self.scale = want.formation, want.scale
         return detail
 
@@ -204,20 +195,10 @@ class Supervisor:
             for tr in pending:
                 tr.t_done = t
 
-    def formation_width(self, name: str) -> float:
-        """Lateral extent of a formation for the present team, with the robots' size."""
-        k = max(1, int(self.present.sum()))
-        lat = self.formations[name].slots_for(k)[:, 1]
-        return float(lat.max() - lat.min()) + 2 * self.robot_radius + 0.1
-
 
 def allowed_order(first: str, rest: Sequence[str]) -> list[str]:
     """The order of preference: `first`, then the others in their order, each once."""
-    out = [first]
-    for name in rest:
-        if name not in out:
-            out.append(name)
-    return out
+    return list(dict.fromkeys((first, *rest)))
 
 
 def transition_summary(transitions: list[Transition]) -> dict[str, list]:
