@@ -140,37 +140,37 @@ class MotorCalibration:
                         ) -> tuple[MotorCalibration, list[str]]:
         """The entries of `names` that the file has, the nominal motor for the others (a dry
         run's simulated robots beyond the fleet file's), and the names of those others."""
-        top = read_yaml(path)
-        motors = top.section("motors")
-        missing = [name for name in names if not motors.has(name)]
-        have = [name for name in names if name not in missing]
-        out = MotorCalibration.nominal(len(names))
-        if have:
-            loaded = MotorCalibration.load(path, have)
-            rows = [names.index(name) for name in have]
-            out.gain_dps_per_power[rows] = loaded.gain_dps_per_power
-            out.deadband_power[rows] = loaded.deadband_power
-        return out, missing
+        return MotorCalibration._read(path, names, missing_ok=True)
 
     @staticmethod
     def load(path: str | Path, names: list[str]) -> MotorCalibration:
         """Read calibration/motors.yaml; a robot missing from it is an error naming it."""
+        return MotorCalibration._read(path, names, missing_ok=False)[0]
+
+    @staticmethod
+    def _read(path: str | Path, names: list[str], missing_ok: bool
+              ) -> tuple[MotorCalibration, list[str]]:
         if not names:
             raise ConfigError(f"{path}: no robots to read a calibration for")
         top = read_yaml(path)
         motors = top.section("motors")
         top.done()
-        gain = np.zeros((len(names), 2))
-        dead = np.zeros((len(names), 2))
+        out = MotorCalibration.nominal(len(names))
+        missing = []
         for i, name in enumerate(names):
             if not motors.has(name):
-                raise motors.fail(name, f"an entry for robot {name!r} (nxtform calibrate motors)")
+                if not missing_ok:
+                    raise motors.fail(name, f"an entry for robot {name!r} (nxtform calibrate "
+                                            "motors)")
+                missing.append(name)
+                continue
             robot = motors.section(name)
             for j, side in enumerate(("left", "right")):
                 m: Section = robot.section(side)
-                gain[i, j] = m.number("gain_dps_per_power", min=0.0, strict_min=True)
-                dead[i, j] = m.number("deadband_power", min=0.0, max=99.0)
+                out.gain_dps_per_power[i, j] = m.number("gain_dps_per_power", min=0.0,
+                                                        strict_min=True)
+                out.deadband_power[i, j] = m.number("deadband_power", min=0.0, max=99.0)
                 m.done()
             robot.done()
         motors.done_reading_all()  # entries for robots not in this run are allowed
-        return MotorCalibration(gain, dead)
+        return out, missing
