@@ -53,6 +53,13 @@ from hw_mock.world import PORTS, MotorModel, RobotBody, World, WorldParams
 from hw_mock.world_events import apply_world_event
 from nxtform.rt import raise_priority, realtime_thread
 from nxtform.scenario.wire import WorldInfo, WorldScenario
+from nxtform.scenario.world_file_cameras import (
+    RINGS_FILE,
+    CameraRing,
+    WorldCamera,
+    read_world_cameras,
+    write_camera_rings,
+)
 from nxtform.timebase import NS_PER_S, ns_to_s, period_ns, s_to_ns
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.frame_bus import FrameBusWriter
@@ -82,6 +89,21 @@ class WorldOptions:
     held: bool = False
     # Wiring mistakes built into robots, by name (`hw_mock.wiring`, `--wiring`).
     wiring: dict[str, RobotWiring] = field(default_factory=dict)
+    # A floor seen by several cameras, each its own calibration, all on the one frame grid
+    # (`nxtform.scenario.world_file_cameras`); empty: those of the run folder's cameras.json,
+    # and without one the single camera of `camera`, as ever.
+    cameras: tuple[WorldCamera, ...] = ()
+
+
+@dataclass
+class ExtraCamera:
+    """A second (third, ...) camera of the floor: its drawing, its next frame begun, its ring."""
+
+    name: str
+    calibration: Path
+    camera: SyntheticCamera
+    prepper: FramePrepper
+    bus: FrameBusWriter
 
 
 class WorldProcess:
@@ -97,7 +119,9 @@ class WorldProcess:
                   for r, w in zip(self.fleet.robots, self.wiring, strict=True)]
         # A marker mounted turned: the camera draws it turned by this much (rad) on the robot.
         self.marker_yaw = np.array([w.marker_yaw_rad for w in self.wiring])
-        calib = CameraCalibration.load(o.camera)
+        cams = o.cameras or read_world_cameras(o.run_dir)
+        self.camera_files = [c.calibration for c in cams] or [o.camera]
+        calib = CameraCalibration.load(self.camera_files[0])
         arena = sc.arena
         self.camera = SyntheticCamera(calib, self.fleet, arena, seed=sc.seed)
         self.prepper = FramePrepper(self.camera)  # the next frame begun while the controller works
@@ -120,6 +144,10 @@ class WorldProcess:
         self.host_delay_s = o.host_delay_s
         w, h = calib.image_size
         self.bus = FrameBusWriter(w, h, 1, slots=4)
+        self.camera_names = [c.name for c in cams]
+        self.extra_cameras = [self._extra_camera(c) for c in cams[1:]]
+        if self.extra_cameras:  # the one-camera world's frames stay exactly as they were
+            self.publish_frame = self._publish_every_camera  # type: ignore[method-assign]
         self.camera_on = threading.Event()
         self.camera_on.set()
         # Markers covered (a robot lost by a mission event); the camera draws an occluder.
@@ -134,7 +162,24 @@ class WorldProcess:
         self._threads: list[threading.Thread] = []
         self.scheduling = raise_priority()  # before the threads start: they inherit it
 
+    def _extra_camera(self, c: WorldCamera) -> ExtraCamera:
+        """Another camera over the same floor (the same seed: the same floor and clutter)."""
+        calib = CameraCalibration.load(c.calibration)
+        cam = SyntheticCamera(calib, self.fleet, self.o.scenario.arena, seed=self.o.scenario.seed)
+        w, h = calib.image_size
+        return ExtraCamera(c.name, c.calibration, cam, FramePrepper(cam),
+                           FrameBusWriter(w, h, 1, slots=4))
+
+    def camera_rings(self) -> list[CameraRing]:
+        """Every camera's ring, the first one's being world.json's `shm`."""
+        first = CameraRing(self.camera_names[0], self.bus.name, (self.bus.width, self.bus.height),
+                           self.camera_files[0])
+        return [first] + [CameraRing(c.name, c.bus.name, (c.bus.width, c.bus.height),
+                                     c.calibration) for c in self.extra_cameras]
+
     def start(self) -> WorldProcess:
+        if self.extra_cameras:  # before world.json: whoever finds that finds the rings too
+            write_camera_rings(self.o.run_dir, self.camera_rings())
         self.farm.start()
         for server, w in zip(self.farm.servers, self.wiring, strict=True):
             if w.off:  # switched off before anyone connects: no device, no answer
@@ -169,6 +214,11 @@ class WorldProcess:
         self.prepper.close()
         self.farm.close()
         self.bus.close()
+        for c in self.extra_cameras:
+            c.prepper.close()
+            c.bus.close()
+        if self.extra_cameras:
+            (self.o.run_dir / RINGS_FILE).unlink(missing_ok=True)
 
     # -------------------------------------------------------------------- threads
 
@@ -258,6 +308,24 @@ class WorldProcess:
         self.render_ms.append((time.perf_counter() - w0) * 1e3)
         self.publish_ms.append((self.clock.now_ns() - t_k_ns) / 1e6)
 
+    def _publish_every_camera(self, k: int) -> None:
+        """Frame k of every camera (a floor seen by several): the first camera's as a one-camera
+        world draws it, then each other's from the same poses at the same capture time."""
+        WorldProcess.publish_frame(self, k)
+        if not self.camera_on.is_set():
+            return
+        t_k_ns = self.frame_grid.at(k)
+        t_k = ns_to_s(t_k_ns)
+        poses = self.world.pose_at(t_k)
+        poses[:, 2] += self.marker_yaw
+        v, w = self.world.velocities()
+        vel, t_next = np.column_stack([v, w]), ns_to_s(self.frame_grid.at(k + 1))
+        for c in self.extra_cameras:
+            img, _ = c.prepper.compose(k, t_k, poses, vel, exposure_s=self.o.exposure_s,
+                                       visible=~self.hidden)
+            c.bus.write(img, t_k_ns, k)
+            c.prepper.begin(k + 1, t_next)
+
     def status(self) -> dict[str, Any]:
         """Motor states now (after bringing the world to now) and the bricks' last commands."""
         now_ns = self.clock.now_ns()
@@ -293,6 +361,8 @@ class WorldProcess:
             "publish_lag_ms_p50": float(np.median(pm)) if pm else None,
             "publish_lag_ms_p99": float(np.percentile(pm, 99)) if pm else None,
             "collisions_total": w.collisions, "obstacle_collisions_total": w.obstacle_collisions,
+            **({"cameras": {r.name: r.shm for r in self.camera_rings()}}
+               if self.extra_cameras else {}),
         }
 
     def pending(self) -> dict[str, int]:
