@@ -61,7 +61,7 @@ class HostsConfig:
         return {r: a for a, robots in self.agents.items() for r in robots}
 
 
-def _name(sec: Section, key: str) -> str:
+def parse_name(sec: Section, key: str) -> str:
     value = sec.string(key)
     if not NAME.match(value):
         raise sec.fail(key, "a name of letters, digits, '_' or '-' (at most 64)", value)
@@ -103,8 +103,8 @@ def load_key(path: Path) -> bytes:
     return key
 
 
-def _link(sec: Section, base: Path) -> Link:
-    fleet, controller = _name(sec, "fleet"), _name(sec, "controller")
+def parse_link(sec: Section, base: Path) -> Link:
+    fleet, controller = parse_name(sec, "fleet"), parse_name(sec, "controller")
     key_file = Path(sec.string("key_file"))
     key_file = key_file if key_file.is_absolute() else base / key_file
     max_age = sec.integer("max_age_ms", DEFAULT_MAX_AGE_MS, min=1, max=10_000)
@@ -117,8 +117,8 @@ def load_agent(path: str | Path) -> AgentConfig:
     max_age_ms) and `robots:` as in a fleet file."""
     top = read_yaml(path)
     sec = top.section("agent")
-    name = _name(sec, "name")
-    net = _link(sec, Path(path).parent)
+    name = parse_name(sec, "name")
+    net = parse_link(sec, Path(path).parent)
     sec.done()
     rest = Section({k: v for k, v in top.data.items() if k != "agent"}, top.source)
     fleet = parse_fleet(rest)
@@ -130,7 +130,7 @@ def load_agent(path: str | Path) -> AgentConfig:
 def load_hosts(path: str | Path, fleet: FleetConfig) -> HostsConfig:
     """The controller's hosts file, its robots checked against the fleet flown."""
     top = read_yaml(path)
-    net = _link(top, Path(path).parent)
+    net = parse_link(top, Path(path).parent)
     agents_sec = top.section("agents")
     agents: dict[str, tuple[str, ...]] = {}
     owner: dict[str, str] = {}

@@ -1,11 +1,16 @@
-"""`nxtform agent`: a brick agent (the links of some robots, commanded over Zenoh), or its key.
+"""`nxtform agent`: a brick agent (the links of some robots, commanded over Zenoh), a camera
+agent (one camera's poses published over Zenoh), or the fleet's key.
 
 `nxtform agent bricks --fleet part.yaml` holds the links of the part file's robots exactly as
 `nxtform fly` holds its own (lease, heartbeats, reconnect), takes their commands from the one
 controller its `agent:` section names (signed with the fleet's key) and publishes their state.
 With `--dry-run` the fleet's `mock:` bricks are the running world's (NXTFORM_WORLD names its
 world.json). SIGTERM, Ctrl-C, the end of `--duration` or (for an agent `fly` started) the end of
-its parent brake every motor; a SIGKILL leaves the lease to stop them. docs/agents.md.
+its parent brake every motor; a SIGKILL leaves the lease to stop them.
+
+`nxtform agent camera --fleet part.yaml --camera CALIB --device DEV` tracks the part file's
+markers in one camera's frames (a device index, a frame ring `shm:NAME`, or the dry run's world's
+camera `world:NAME`) and publishes each frame's poses on the shared floor frame. docs/agents.md.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ examples:
   nxtform agent key configs/lab.key                make the fleet's shared key (mode 600)
   nxtform agent bricks --fleet part-a.yaml         hold part-a.yaml's robots for its controller
   NXTFORM_WORLD=runs/world-.../world.json nxtform agent bricks --fleet part.yaml --dry-run
+  nxtform agent camera --fleet cam-a.yaml --camera calibration/cam-a.yaml --device 0
 """
 
 
@@ -47,6 +53,21 @@ def register(sub: Any) -> None:
                    default=None, metavar="S", help="end after S seconds (default: run until "
                    "SIGTERM or Ctrl-C)")
     b.set_defaults(func=run_bricks)
+    c = kinds.add_parser("camera", help="track one camera and publish its poses",
+                         formatter_class=HelpFormatter)
+    c.add_argument("--fleet", type=Path, required=True, metavar="FILE",
+                   help="part file: an `agent:` section and the robots whose markers it tracks")
+    c.add_argument("--camera", type=Path, required=True, metavar="CALIB",
+                   help="this camera's calibration, its pose on the floor frame every camera "
+                        "of the fleet shares")
+    c.add_argument("--device", required=True, metavar="DEV",
+                   help="INDEX: a camera device (0, 1, ...); shm:NAME: a frame ring; "
+                        "world:CAMERA: that camera of the running dry-run world "
+                        "(NXTFORM_WORLD=<world.json>)")
+    c.add_argument("--duration", type=number("seconds", 0.0, None, lo_open=True),
+                   default=None, metavar="S", help="end after S seconds (default: run until "
+                   "SIGTERM or Ctrl-C)")
+    c.set_defaults(func=run_camera)
     k = kinds.add_parser("key", help="write a new random fleet key (hex, mode 600)",
                          formatter_class=HelpFormatter)
     k.add_argument("file", type=Path, metavar="FILE", help="where to write it (not an existing "
@@ -109,6 +130,81 @@ def run_bricks(a: argparse.Namespace) -> int:
         agent.close()  # every motor braked first
     print(f"nxtform agent {cfg.name}: {why}; motors braked", file=sys.stderr, flush=True)
     return 0
+
+
+def _camera_frames(device: str, size: tuple[int, int]) -> Any:
+    """The frames of `--device` (checked against the calibration's image size)."""
+    if device.isdigit():
+        from nxtform.vision.camera import DeviceSettings, DeviceSource
+
+        return DeviceSource(DeviceSettings(index=int(device), width=size[0], height=size[1]))
+    kind, _, name = device.partition(":")
+    if kind == "world" and name:
+        from nxtform.scenario.world_file_cameras import read_camera_rings
+        from nxtform.simlink.world import ENV_WORLD
+
+        path = os.environ.get(ENV_WORLD)
+        if not path:
+            raise UsageError(f"--device {device}: expected {ENV_WORLD}=<the world.json of a "
+                             "running world with cameras>")
+        rings = read_camera_rings(Path(path).parent if Path(path).is_file() else Path(path))
+        if name not in rings:
+            raise UsageError(f"--device {device}: expected one of the world's cameras "
+                             f"({', '.join(rings)})")
+        kind, name = "shm", rings[name].shm
+    if kind != "shm" or not name:
+        raise UsageError(f"--device {device!r}: expected a device index, shm:NAME or "
+                         "world:CAMERA")
+    from nxtform.vision.frame_bus import FrameBusReader
+
+    try:
+        ring = FrameBusReader(name)
+    except (FileNotFoundError, ValueError) as exc:
+        raise UsageError(f"--device {device}: expected a frame ring ({exc})") from None
+    if (ring.width, ring.height) != tuple(size):
+        ring.close()
+        raise UsageError(f"--device {device}: its frames are {ring.width}x{ring.height}, the "
+                         f"calibration's {size[0]}x{size[1]}: expected the same")
+    return ring
+
+
+def run_camera(a: argparse.Namespace) -> int:
+    from nxtform.agents.poses import load_camera_agent
+    from nxtform.agents.session import open_session
+    from nxtform.runtime.camera_agent import CameraAgent
+    from nxtform.vision.calibration import CameraCalibration
+
+    cfg = load_camera_agent(a.fleet)
+    calib = CameraCalibration.load(a.camera)
+    parent = _parent()
+    frames = _camera_frames(a.device, calib.image_size)
+    try:
+        session = open_session(cfg.net.listen, cfg.net.connect, f"{a.fleet}: camera agent")
+    except BaseException:
+        frames.close()
+        raise
+    agent = CameraAgent(cfg, calib, frames, session, a.device)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    if parent is not None:  # end with the process that started it
+        threading.Thread(target=_watch_parent, args=(parent, stop), daemon=True).start()
+    try:
+        agent.start()
+        print(f"nxtform {agent.accepts()}", file=sys.stderr, flush=True)
+        t_end = None if a.duration is None else time.monotonic() + a.duration
+        why = agent.serve(stop, t_end)
+    finally:
+        agent.close()
+    print(f"nxtform agent {cfg.name}: {why}; {agent.published} frames published",
+          file=sys.stderr, flush=True)
+    return 0
+
+
+def _watch_parent(parent: int, stop: threading.Event) -> None:
+    while not stop.wait(0.2):
+        if os.getppid() != parent:
+            stop.set()
 
 
 def _parent() -> int | None:

@@ -1,0 +1,166 @@
+"""The flight's pose source when camera agents see the floor: their frames fused, one track a
+robot whichever camera sees it.
+
+`FusedPoseSource` subscribes to every camera agent of the fleet (`nxtform.agents.poses`),
+checks each message as the brick agents' are (the fleet's key, newer, fresh) and keeps each
+camera's newest sighting of each robot. A read gives, per robot, the blend
+(`vision.fusion.fuse`: inverse variance, the variance growing towards the image's edge) of its
+sightings of the newest capture time any camera has of it, and those within `sync_ns` before it
+(cameras on one frame grid have the same capture time; free-running ones are a fraction of a
+period apart); older sightings are dropped, so a camera that lost the robot does not hold it
+back: the freshest wins. The robot's track is its name, not a camera's: a robot that crosses
+from one view to the next is measured by both in the overlap and keeps its pose, and it is valid
+while some camera saw it within `coast_s`. Zenoh's callback only files what came (a lock, no
+work); a read's wait is bounded.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+from typing import Any
+
+import numpy as np
+
+from nxtform.agents import wire
+from nxtform.agents.hosts import Link
+from nxtform.agents.poses import PoseFrame, Sighting, camera_alive_key, poses_key
+from nxtform.reading import PoseReading
+from nxtform.timebase import NS_PER_S, ns_to_s
+from nxtform.vision.fusion import fuse
+
+KEEP_FRAMES = 64  # capture times kept for `at_capture` (about 2 s at 30 fps)
+
+
+class FusedPoseSource:
+    """Poses of `names` from the camera agents `cameras` of `net`'s fleet, fused."""
+
+    def __init__(self, net: Link, cameras: list[str], names: list[str], session: Any,
+                 coast_s: float = 0.5, sync_ns: int = NS_PER_S // 60) -> None:
+        self.net, self.cameras, self.names, self.session = net, list(cameras), list(names), session
+        self.coast_s, self.sync_ns = coast_s, int(sync_ns)
+        self.index = {n: i for i, n in enumerate(self.names)}
+        self.guards = {c: wire.Guard(net.key, net.max_age_ms * NS_PER_S // 1000) for c in cameras}
+        self.alive: dict[str, bool] = dict.fromkeys(cameras, False)
+        self.last_frame: dict[str, int] = dict.fromkeys(cameras, -1)
+        # robot -> camera -> (capture ns, sighting): each camera's newest of each robot
+        self._latest: list[dict[str, tuple[int, Sighting]]] = [{} for _ in self.names]
+        self._frames: OrderedDict[int, dict[str, PoseFrame]] = OrderedDict()
+        self.unknown_robots = 0  # sightings of robots not flown (counted, not used)
+        self._cond = threading.Condition()
+        self._subs: list[Any] = []
+
+    def start(self) -> FusedPoseSource:
+        fleet = self.net.fleet
+        self._subs.append(self.session.declare_subscriber(poses_key(fleet, "*"), self._on_poses))
+        self._subs.append(self.session.liveliness().declare_subscriber(
+            camera_alive_key(fleet, "*"), self._on_alive, history=True))
+        return self
+
+    def _camera_of(self, key_expr: str) -> str | None:
+        parts = key_expr.split("/")
+        return parts[3] if len(parts) == 5 and parts[3] in self.guards else None
+
+    def _on_alive(self, sample: Any) -> None:
+        cam = self._camera_of(str(sample.key_expr))
+        if cam is not None:
+            import zenoh
+
+            with self._cond:
+                self.alive[cam] = sample.kind == zenoh.SampleKind.PUT
+                self._cond.notify_all()
+
+    def _on_poses(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        cam = self._camera_of(key)
+        if cam is None:
+            return
+        att = sample.attachment
+        with self._cond:
+            g = self.guards[cam]
+            body = g.open(key, sample.payload.to_bytes(), att.to_bytes() if att else None)
+            pf = PoseFrame.parse(body) if body is not None else None
+            if body is None:
+                return
+            if pf is None or pf.camera != cam:
+                g.foreign()
+                return
+            if g.fresh(pf.seq) is None:
+                return
+            self.file(pf)
+
+    def file(self, pf: PoseFrame) -> None:
+        """Keep one camera's frame (under the lock): its sightings, its index."""
+        for name, s in pf.robots.items():
+            i = self.index.get(name)
+            if i is None:
+                self.unknown_robots += 1
+                continue
+            self._latest[i][pf.camera] = (pf.t_capture_ns, s)
+        self._frames.setdefault(pf.t_capture_ns, {})[pf.camera] = pf
+        while len(self._frames) > KEEP_FRAMES:
+            self._frames.popitem(last=False)
+        self.last_frame[pf.camera] = max(self.last_frame[pf.camera], pf.frame)
+        self._cond.notify_all()
+
+    def wait_frame(self, k: int, timeout_s: float, cameras: list[str] | None = None) -> bool:
+        """Wait (bounded) until each of `cameras` (default: every one alive) has reported
+        frame `k` or a later one; on held time, what the world's next step waits for."""
+        t_end = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                want = cameras if cameras is not None else [c for c in self.cameras
+                                                            if self.alive[c]]
+                if want and all(self.last_frame[c] >= k for c in want):
+                    return True
+                left = t_end - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+
+    def sightings_at(self, t_ns: int) -> dict[str, dict[str, Sighting]]:
+        """Camera -> robot -> its sighting, of the frames of exactly capture time `t_ns`."""
+        with self._cond:
+            return {c: dict(pf.robots) for c, pf in sorted(self._frames.get(t_ns, {}).items())}
+
+    def at_capture(self, t_ns: int) -> dict[str, tuple[Sighting, tuple[str, ...]]]:
+        """Each robot's blend of the sightings of exactly capture time `t_ns`, with the
+        cameras that saw it (a frame of the shared grid, as the tests look at it)."""
+        frames = self.sightings_at(t_ns)
+        out = {}
+        for name in self.names:
+            seen = [(c, robots[name]) for c, robots in frames.items() if name in robots]
+            f = fuse((s.x, s.y, s.theta, s.sigma_m) for _, s in seen)
+            if f is not None:
+                out[name] = (Sighting(*f), tuple(c for c, _ in seen))
+        return out
+
+    def read(self, t: float) -> PoseReading:
+        """Every robot's freshest blend; valid while seen within `coast_s` of `t` (seconds on
+        the capture times' clock)."""
+        n = len(self.names)
+        poses, valid = np.zeros((n, 3)), np.zeros(n, bool)
+        newest_all = None
+        with self._cond:
+            latest = [list(d.values()) for d in self._latest]
+        for i, got in enumerate(latest):
+            if not got:
+                continue
+            newest = max(tn for tn, _ in got)
+            f = fuse((s.x, s.y, s.theta, s.sigma_m) for tn, s in got
+                     if tn >= newest - self.sync_ns)
+            assert f is not None
+            poses[i] = f[:3]
+            valid[i] = t - ns_to_s(newest) <= self.coast_s
+            newest_all = newest if newest_all is None else max(newest_all, newest)
+        return PoseReading(poses, t if newest_all is None else ns_to_s(newest_all), valid)
+
+    def rejected(self) -> dict[str, dict[str, int]]:
+        return {c: dict(g.rejected) for c, g in self.guards.items()}
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self._subs = []
+        self.session.close()
