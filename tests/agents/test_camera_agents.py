@@ -77,11 +77,14 @@ def start_agents(tmp_path: Path, endpoint: str) -> tuple[list[subprocess.Popen],
     key_file = tmp_path / "floor.key"
     write_key(key_file)
     rings = read_camera_rings(tmp_path)
-    env = {**os.environ, "NXTFORM_AGENT_PARENT": str(os.getpid()), "NXTFORM_NO_PRIORITY": "1"}
+    env = {**os.environ, "NXTFORM_AGENT_PARENT": str(os.getpid()), "NXTFORM_NO_PRIORITY": "1",
+           "NXTFORM_WORLD": str(tmp_path)}
+    # camera a found by its name in the world's camera_rings.json, b by its ring's name
+    devices = {"a": "world:a", "b": f"shm:{rings['b'].shm}"}
     procs = [subprocess.Popen(
         [sys.executable, "-m", "nxtform", "agent", "camera",
          "--fleet", str(part_file(tmp_path / f"cam-{n}.yaml", n, key_file, endpoint)),
-         "--camera", str(tmp_path / f"camera-{n}.yaml"), "--device", f"shm:{rings[n].shm}"],
+         "--camera", str(tmp_path / f"camera-{n}.yaml"), "--device", devices[n]],
         cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE, text=True) for n in ("a", "b")]
     net = Link("floor", "ctl", load_key(key_file), key_file, (endpoint,), (), 10_000)
