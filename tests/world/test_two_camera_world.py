@@ -114,3 +114,36 @@ def test_a_bad_cameras_file_is_one_line_naming_it(tmp_path, doc):
     (tmp_path / "cameras.json").write_text(json.dumps(doc))
     with pytest.raises(ConfigError, match=r"cameras\.json"):
         read_world_cameras(tmp_path)
+
+
+def test_a_world_process_started_on_a_folder_with_cameras_json_draws_both(tmp_path):
+    """The world as nxtform starts it (`python -m hw_mock`, free-running): cameras.json in its
+    run folder is enough; both rings fill, on the same frame indices and capture times."""
+    from nxtform.simlink.world import start_world, stop_world, world_request
+
+    wp_cams = []
+    for name, calib in zip(("a", "b"), row_of_cameras(FLOOR, 2), strict=True):
+        calib.save(tmp_path / f"camera-{name}.yaml")
+        wp_cams.append(WorldCamera(name, tmp_path / f"camera-{name}.yaml"))
+    write_world_cameras(tmp_path, wp_cams)
+    sc = WorldScenario("two cameras", mock_fleet(3), FLOOR, STARTS, seed=3)
+    proc, info = start_world(sc, tmp_path, tmp_path / "camera-a.yaml", linger_s=2.0)
+    try:
+        rings = read_camera_rings(tmp_path)
+        assert info.shm == rings["a"].shm and world_request(info, {"cmd": "status"})[
+            "cameras"] == {n: r.shm for n, r in rings.items()}
+        readers = [FrameBusReader(rings[n].shm) for n in ("a", "b")]
+        fa = readers[0].read(5.0)
+        assert fa is not None
+        fb = readers[1].read(5.0)
+        while fb is not None and fb.index < fa.index:
+            fb = readers[1].read(1.0)
+        assert fb is not None and fb.index >= fa.index
+        if fb.index == fa.index:
+            assert fb.t_capture == fa.t_capture
+        assert (fb.t_capture - fa.t_capture) * info.fps == pytest.approx(fb.index - fa.index)
+        for rd in readers:
+            rd.close()
+    finally:
+        stop_world(proc)
+    assert not (tmp_path / RINGS_FILE).exists()
