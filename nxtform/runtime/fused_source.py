@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -37,7 +38,8 @@ class FusedPoseSource:
     """Poses of `names` from the camera agents `cameras` of `net`'s fleet, fused."""
 
     def __init__(self, net: Link, cameras: list[str], names: list[str], session: Any,
-                 coast_s: float = 0.5, sync_ns: int = NS_PER_S // 60) -> None:
+                 coast_s: float = 0.5, sync_ns: int = NS_PER_S // 60,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self.net, self.cameras, self.names, self.session = net, list(cameras), list(names), session
         self.coast_s, self.sync_ns = coast_s, int(sync_ns)
         self.index = {n: i for i, n in enumerate(self.names)}
@@ -48,6 +50,10 @@ class FusedPoseSource:
         self._latest: list[dict[str, tuple[int, Sighting]]] = [{} for _ in self.names]
         self._frames: OrderedDict[int, dict[str, PoseFrame]] = OrderedDict()
         self.unknown_robots = 0  # sightings of robots not flown (counted, not used)
+        # The capture times' clock (the loop's: a dry run's world clock, else monotonic), and
+        # each camera's pose age when its messages were filed: capture -> here (ms).
+        self.clock_ns = clock_ns
+        self.age_ms: dict[str, deque[float]] = {c: deque(maxlen=4096) for c in cameras}
         self._cond = threading.Condition()
         self._subs: list[Any] = []
 
@@ -102,6 +108,7 @@ class FusedPoseSource:
         while len(self._frames) > KEEP_FRAMES:
             self._frames.popitem(last=False)
         self.last_frame[pf.camera] = max(self.last_frame[pf.camera], pf.frame)
+        self.age_ms[pf.camera].append((self.clock_ns() - pf.t_capture_ns) / 1e6)
         self._cond.notify_all()
 
     def wait_frame(self, k: int, timeout_s: float, cameras: list[str] | None = None) -> bool:
@@ -155,6 +162,13 @@ class FusedPoseSource:
             valid[i] = t - ns_to_s(newest) <= self.coast_s
             newest_all = newest if newest_all is None else max(newest_all, newest)
         return PoseReading(poses, t if newest_all is None else ns_to_s(newest_all), valid)
+
+    def ages(self) -> dict[str, dict[str, float | int | None]]:
+        """Each camera's pose age (capture -> filed here, ms): count, p50, p99."""
+        with self._cond:
+            got = {c: list(d) for c, d in self.age_ms.items()}
+        return {c: {"n": len(a), "p50": float(np.percentile(a, 50)) if a else None,
+                    "p99": float(np.percentile(a, 99)) if a else None} for c, a in got.items()}
 
     def rejected(self) -> dict[str, dict[str, int]]:
         return {c: dict(g.rejected) for c, g in self.guards.items()}

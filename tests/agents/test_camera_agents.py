@@ -124,17 +124,22 @@ def test_a_robot_crossing_from_one_view_to_the_next_is_measured_in_every_frame(f
     wp, tmp_path = floor
     endpoint = free_tcp_endpoint()
     procs, net = start_agents(tmp_path, endpoint)
-    src = FusedPoseSource(net, ["a", "b"], FLEET.names(), open_session((endpoint,), (), "test"))
+    src = FusedPoseSource(net, ["a", "b"], FLEET.names(), open_session((endpoint,), (), "test"),
+                          clock_ns=wp.clock.now_ns)  # capture times are on the world's clock
     src.start()
     try:
         assert wait_for(lambda: all(src.alive.values()), 30.0), "camera agents not up"
         rows, sightings = drive_across(wp, src)
+        ages = src.ages()
     finally:
         src.close()
         for p in procs:
             p.terminate()
         errs = [finish(p, 10.0) for p in procs]
     assert [rc for rc, _ in errs] == [0, 0], errs
+    # held time stands while the agents track: every pose is as old as the frame's publication
+    lag_ms = wp.publish_lag_ns / 1e6
+    assert all(a["n"] >= len(rows) and a["p50"] == a["p99"] == lag_ms for a in ages.values())
     assert all("publishes each frame's poses" in e for _, e in errs)
     assert rows[-1][4][0] > X_END, "r1 did not reach camera b's side"
     frames = [r[0] for r in rows]
