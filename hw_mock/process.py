@@ -8,7 +8,9 @@ scenario and starts it) runs, until SIGINT/SIGTERM:
 - the synthetic camera, rendering at `--fps` into a shared-memory frame ring
   (`nxtform.vision.frame_bus`), frame k stamped with the world's clock (`hw_mock.clock`, integer
   ns) at mid-exposure on the grid t0 + k / fps (`hw_mock.schedule`) and published once its
-  exposure has ended and it is drawn (about 1 + 3 to 6 ms after that time);
+  exposure has ended and it is drawn (about 1 + 3 to 6 ms after that time); a floor seen by
+  several cameras (`cameras.json` in the run folder) has one camera and ring each, every frame
+  of every camera drawn at the same grid time (`camera_rings.json` says where);
 - a control socket (`hw_mock.control_server`) for what a lab has but the robots' controller
   does not: ground truth, motor states as the bricks applied them, faults (camera off), mission
   events acted out (a robot lost or back, an obstacle put down: `hw_mock.world_events`), and
@@ -66,6 +68,9 @@ from nxtform.vision.frame_bus import FrameBusWriter
 
 PHYSICS_PERIOD_S = 0.002
 TRUTH_HZ = 100.0
+# While a controller holds the clock the free-running threads sleep on its release (this
+# long at a time, so that a world stopping is noticed).
+HELD_WAIT_S = 0.1
 TRUTH_KEEP_S = 900.0
 
 
@@ -227,6 +232,8 @@ class WorldProcess:
         Idle while a controller holds the clock (its stepper does both)."""
         realtime_thread()  # keeps time; the bricks' threads (tty I/O) stay at nice -20
         while not self._stop.wait(PHYSICS_PERIOD_S):
+            if not self.clock.wait_free(HELD_WAIT_S):
+                continue
             with self.clock.mutex:
                 if self.clock.held:
                     continue
@@ -272,7 +279,7 @@ class WorldProcess:
         self.next_frame = grid.first_after(self.clock.now_ns())
         while not self._stop.is_set():
             if self.clock.held:
-                self._stop.wait(0.01)
+                self.clock.wait_free(HELD_WAIT_S)
                 continue
             k = self.next_frame
             delay_ns = grid.at(k) + half - self.clock.now_ns()
