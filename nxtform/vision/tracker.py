@@ -48,6 +48,11 @@ class TrackerParams:
     refine: bool = True  # edge-based sub-pixel fit on the plane (else ArUco corners only)
     follow: bool = True  # measure robots seen last frame from their prediction (verify.py)
     net: bool = True  # search a window that found nothing again with OpenCV's defaults
+    # Following failed for this many robots at once (or more): a few of them (`shift_probes`)
+    # are found in their windows first and the others followed again from their predictions
+    # moved as the probes' were (a team turning together, a tracker's second frame).
+    shift_min: int = 4
+    shift_probes: int = 2
     # An idle scan (every robot measured: it can only count unknown ids) searches a copy of
     # its strip on a worker thread, its count taken at the next frame: never a slow frame.
     idle_on_thread: bool = True
@@ -74,6 +79,10 @@ class TrackResult:
     # parameters found there (a blind spot of the tuned ones), and that they did not either.
     net_rescues: int = 0
     net_misses: int = 0
+    # This frame: robots followed again from a probe's shift, and robots looked for in their
+    # search windows (probes included): the expensive part of a frame where following failed.
+    shift_followed: int = 0
+    window_searched: int = 0
 
 
 class Tracker:
@@ -113,6 +122,7 @@ class Tracker:
         self.rejected_size = 0
         self.net_rescues = 0
         self.net_misses = 0
+        self._frame_counts = [0, 0]  # this frame's shift_followed, window_searched
         self._idle_worker: ThreadPoolExecutor | None = None
         self._idle_scan: Future[Detections] | None = None  # the last idle scan, under way
         self.idle_scan_cpu_s = 0.0  # the worker's CPU time on idle scans (not in `update`'s)
@@ -131,6 +141,7 @@ class Tracker:
             raise ValueError(f"frame is {w}x{h} but the camera calibration is for {cw}x{ch}")
         p = self.params
         self._count_idle_scan()
+        self._frame_counts = [0, 0]
         valid = self._valid(t_capture)
         self._frames += 1
         self._since_scan += 1
@@ -143,9 +154,12 @@ class Tracker:
         seen = np.zeros(len(self.ids), bool)
         search = valid.copy()
         if p.follow and p.refine:
-            seen = self._follow(gray, t_capture, valid & self._seen_last)
+            tried = valid & self._seen_last
+            seen = self._follow(gray, t_capture, tried)
+            seen |= self._follow_shifted(gray, t_capture, tried & ~seen)
             search &= ~seen
         wins = self._windows(t_capture, search)
+        self._frame_counts[1] += len(wins)
         if wins:
             det = self.detector.detect_windows(gray, [w for _, w in wins])
             seen |= self._ingest(gray, det, t_capture, exclude=seen)
@@ -293,13 +307,56 @@ class Tracker:
         self.net_misses += int(np.count_nonzero(robots & ~found))
         return found
 
-    def _follow(self, gray: Array, t: float, which: Array) -> Array:
-        """Measure robots `which` from their predicted poses, verified by their pattern."""
+    def _follow_shifted(self, gray: Array, t: float, lost: Array) -> Array:
+        """Robots whose following failed, when at least `shift_min` did at once: following
+        fails when the prediction is off by more than half a module, and when many are, they
+        mostly are by the same (a team that turned or stopped together, a knocked camera, the
+        tracker's second frame with no velocity yet). So `shift_probes` of them, spread over
+        the fleet, are found in their windows, and the others followed again from their
+        predictions moved by each probe's shift (pose measured less pose predicted) in turn;
+        a pattern check still decides. Those still not found are left to their windows: a few
+        windows and one more following instead of a window for each."""
+        seen = np.zeros(len(self.ids), bool)
+        idx = np.flatnonzero(lost)
+        p = self.params
+        if len(idx) < max(p.shift_min, 1) or p.shift_probes < 1:
+            return seen
+        probes = np.unique(idx[np.linspace(0, len(idx) - 1, p.shift_probes).round().astype(int)])
+        pred = self.filter.predicted(t)
+        dt = np.clip(t - self.last_seen[probes], 0.0, p.coast_s)
+        wins = self.windows_at(pred[probes], probes, dt)
+        self._frame_counts[1] += len(wins)
+        if not wins:
+            return seen
+        seen = self._ingest(gray, self.detector.detect_windows(gray, [w for _, w in wins]), t)
+        shifts: list[Array] = []
+        for i, gap in zip(probes, dt, strict=True):
+            d = self.filter.x[i] - pred[i]
+            d[2] = wrap(d[2])
+            measured = seen[i] and self.filter.t[i] == t  # not refused as a jump
+            within = np.hypot(d[0], d[1]) <= p.jump_m + p.max_speed_mps * gap
+            if measured and within and all(np.abs(d - q).max() > 1e-3 for q in shifts):
+                shifts.append(d)
+        for d in shifts:
+            rest = lost & ~seen
+            if not np.any(rest):
+                break
+            got = self._follow(gray, t, rest, d)
+            self._frame_counts[0] += int(np.count_nonzero(got))
+            seen |= got
+        return seen
+
+    def _follow(self, gray: Array, t: float, which: Array, shift: Array | None = None) -> Array:
+        """Measure robots `which` from their predicted poses (moved by `shift` (3,) if given),
+        verified by their pattern."""
         seen = np.zeros(len(self.ids), bool)
         idx = np.flatnonzero(which)
         if len(idx) == 0:
             return seen
         pred = self.filter.predicted(t)[idx]
+        if shift is not None:
+            pred = pred + shift
+            pred[:, 2] = wrap(pred[:, 2])
         poses, side, ok = follow(gray, self.calib, pred, self.ids[idx], self.sizes[idx],
                                  self.heights[idx])
         ok &= np.abs(side / self.sizes[idx] - 1) <= self.params.size_tolerance
@@ -417,6 +474,8 @@ class Tracker:
             idle_scan=idle,
             net_rescues=self.net_rescues,
             net_misses=self.net_misses,
+            shift_followed=self._frame_counts[0],
+            window_searched=self._frame_counts[1],
         )
 
 
