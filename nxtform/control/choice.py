@@ -4,15 +4,20 @@ The candidates are the allowed formations in the mission's order of preference, 
 spacings from 1 down to its floor (`freespace.scales_for`): rank 0 is the preferred formation
 at full spacing. The rule (docs/control.md, "Free space decides"):
 
-- down (a less preferred candidate, or a smaller spacing) at once, when the flying candidate
-  will not fit the stretch ahead (`horizon_s`) and another does, unless the flying one is
+- away at once, when the flying candidate will not fit the stretch ahead (`horizon_s`: it
+  intrudes by more than `keep_m`, the hysteresis) and another does, unless the flying one is
   recovering (its worst intrusion is the present one: it only gets better ahead, as when the
   team forms up at the start of a path whose first metres leave the slots outside). The one
   taken is the first that fits `lasting` horizons ahead if one does (else the first that fits
-  one): the choice lasts rather than shrinking a step each time the stretch moves on;
-- up (back to a more preferred candidate) only once that one has fitted `lasting` horizons
-  ahead for `hold_s` without a break: it then fits for a horizon at least, with the geometry
-  fixed, so the choice cannot chatter faster than that; and only once no robot of the team is
+  one), more preferred or not: the choice lasts rather than shrinking a step each time the
+  stretch moves on (a wedge that no longer fits went to a column that fitted only 10 s
+  instead of the smaller wedge that lasted, and back 5 s later);
+- up (back to a more preferred candidate) only once the team has settled the last change
+  (every robot on its slot: a switch costs a reshuffle, and one begun before the last one
+  ended made the edge missions flap from shape to shape, never settled) and that candidate
+  has fitted `lasting` horizons ahead for `hold_s` since, without a break: it then fits for
+  a horizon at least, with the geometry fixed, so the choice cannot chatter faster than
+  that; and only once no robot of the team is
   still in a passage the wider candidate would not fit through (closer to a wall or a
   corridor's flank than its half-width): the slots may fit ahead while the tail of a column is
   still between the walls;
@@ -94,10 +99,11 @@ class FormationChooser:
 
     def decide(self, t: float, cs: CandidateSet, current: Candidate | None,
                lost: Array | None = None, force: bool = False,
-               robots: Array | None = None) -> Candidate | None:
+               robots: Array | None = None, settled: bool = True) -> Candidate | None:
         """The candidate to switch to now, or None to keep `current` (None: not a candidate,
         as after the roster or the preference changed). `force`: no hold (the operator);
-        `robots` `(k, 2)`: where the team's robots are (for the rule on passages)."""
+        `robots` `(k, 2)`: where the team's robots are (for the rule on passages); `settled`:
+        whether the team has finished the last change (no switch up before it has)."""
         v = self.verdict(t, cs, lost)
         want = v.first_fit()
         cur = len(cs.candidates) if current is None else cs.rank_of(current.formation,
@@ -105,20 +111,21 @@ class FormationChooser:
         if want is None or want.rank == cur:
             self._better_since = None
             return None
-        flying_fits = cur < len(cs.candidates) and bool(v.fits[cur])
+        known = cur < len(cs.candidates)
+        # Hysteresis: the flying candidate is kept while it intrudes by no more than keep_m.
+        flying_fits = known and bool(v.worst_m[cur] <= self.space.params.keep_m)
         lasting = v.first_lasting()
-        if want.rank > cur:  # the flying candidate will not fit: down at once, unless recovering
-            self._better_since = None
-            recovering = v.worst_m[cur] <= v.now_m[cur] + 1e-9
-            if recovering and not force:
-                return None
-            return lasting if lasting is not None and lasting.rank >= want.rank else want
-        if not flying_fits or force:
+        if force:
             self._better_since = None
             return lasting if lasting is not None and lasting.rank < cur else want
-        if lasting is None or lasting.rank >= cur:  # better only over the short stretch: wait
+        if not flying_fits:  # it will not fit: change at once, unless recovering
             self._better_since = None
-            return None
+            if known and v.worst_m[cur] <= v.now_m[cur] + 1e-9:
+                return None
+            return lasting if lasting is not None else want
+        if want.rank > cur or lasting is None or lasting.rank >= cur or not settled:
+            self._better_since = None  # nothing better, better only briefly, or the team is
+            return None  # still re-forming: wait
         if self._better_since is None:
             self._better_since = t
         if robots is not None and self.space.in_narrows(robots, cs.half_width(lasting.rank)):

@@ -49,7 +49,14 @@ class FreeSpaceParams:
     margin_m: float = 0.05  # clearance beyond a robot's radius (the avoidance field's margin)
     scale_floor: float = 0.5  # smallest fraction of a formation's spacing tried
     scale_steps: int = 5  # spacings tried per formation, 1 down to the floor
-    pair_clearance_m: float = 0.03  # scaled slots stay two radii plus this apart
+    # Scaled slots stay two radii plus this apart: beyond the robot field's orbit (two radii
+    # + 0.05) with room for tracking error. At the safety filter's own 0.03 two robots on
+    # their slots sat at its limit and were held off them (the edge missions' shrunken
+    # shapes: 24-37 s held each, never settled).
+    pair_clearance_m: float = 0.07
+    # The formation flown is kept while it intrudes by no more than this (m): a candidate on
+    # the edge of fitting does not flip between fitting and not with each sample.
+    keep_m: float = 0.01
     hold_s: float = 1.5  # a more preferred candidate must fit this long before switching up
     period_s: float = 0.2  # the look-ahead runs at most this often (the stretch moves ~2 cm)
     refuse_after_s: float = 3.0  # a mission with nothing fitting for longer is refused

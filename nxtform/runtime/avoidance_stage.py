@@ -92,7 +92,13 @@ class AvoidanceStage:
                 self._field_key = key
             assert self._field is not None
             self._break_deadlocks(out.e_l, active)
-            theta, weight = self._field.blend(poses, theta_d)
+            # The field bends the way a robot travels: for one reversing (parking at the end
+            # of a path, backwards because it faces away) that is its heading + pi. Bent as
+            # if it drove forwards, a robot backing away from a wall was turned along it and
+            # parked 8 cm off its slot for good (a corridor's last slot, scenario 133).
+            flip = np.where(np.asarray(out.v) < 0.0, np.pi, 0.0)
+            theta, weight = self._field.blend(poses, theta_d + flip)
+            theta = theta - flip
         if self.neighbours is not None and len(theta_d) > 1:
             theta, weight = self.neighbours.blend(poses, theta, weight, out.v, active)
         if weight.max() <= 0.0:

@@ -41,6 +41,7 @@ from nxtform.control.deadlock import (
 from nxtform.control.formation import FormationSpec, slot_states
 from nxtform.control.freespace import Candidate, FreeSpace, FreeSpaceParams, target_samples
 from nxtform.control.reference import ReferencePath, TargetState
+from nxtform.control.route import WallRoutes
 from nxtform.geometry import Array
 
 
@@ -113,6 +114,7 @@ class Supervisor:
         preference: Sequence[str] = (),
         freespace: FreeSpaceParams | None = None,
         deadlock: DeadlockParams | None = DeadlockParams(),  # noqa: B008 (frozen)
+        route_speed_m_s: float = 0.2,
     ) -> None:
         self.path = path
         self.formations = formations
@@ -145,6 +147,13 @@ class Supervisor:
         self._cands_key: tuple[int, tuple[str, ...]] | None = None
         self._next_look = -np.inf
         self._forced = False
+        # A robot with a wall between it and its reference heads for the first corner of the
+        # way round (`control.route`), at `route_speed_m_s`.
+        self._routes = (WallRoutes(arena.walls_array(), np.array(
+            [arena.x_min, arena.y_min, arena.x_max, arena.y_max]), robot_radius)
+            if arena is not None and len(arena.walls) else None)
+        self.route_speed_m_s = route_speed_m_s
+        self.routed = np.zeros(n, dtype=bool)  # robots heading for a corner at the last call
         # None turns the deadlock rule off (comparisons).
         self.deadlock = (DeadlockWatch(n, arena, robot_radius, deadlock)
                          if deadlock is not None else None)
@@ -168,12 +177,30 @@ class Supervisor:
         last slot. A Python loop over held-back robots only (the path is sampled one time at
         a time); usually there are none."""
         refs = slot_states(self.path.state(t), self.offsets)
-        if self.deadlock is None:
+        if self.deadlock is not None:
+            lag = self.deadlock.lag(t)
+            for i in np.nonzero(lag > 0.0)[0]:
+                refs[i] = slot_states(self.path.state(max(t - lag[i], 0.0)),
+                                      self.offsets[i:i + 1])[0]
+                refs[i, 3:5] *= 1.0 + self.deadlock.params.catch_up
+        return self._round_walls(refs)
+
+    def _round_walls(self, refs: Array) -> Array:
+        """A robot with a wall between it and its reference is given the first corner of the
+        shortest way round instead (heading from the robot to it, at `route_speed_m_s`): the
+        law would hold it at the wall's face. A loop over such robots only."""
+        routes, poses = self._routes, self._last_poses
+        if routes is None or poses is None:
             return refs
-        lag = self.deadlock.lag(t)
-        for i in np.nonzero(lag > 0.0)[0]:
-            refs[i] = slot_states(self.path.state(max(t - lag[i], 0.0)), self.offsets[i:i + 1])[0]
-            refs[i, 3:5] *= 1.0 + self.deadlock.params.catch_up
+        xy = poses[:, :2]
+        self.routed = self.present & routes.blocked(xy, refs[:, :2])
+        for i in np.nonzero(self.routed)[0]:
+            corner = routes.first_corner(xy[i], refs[i, :2])
+            if corner is None:
+                self.routed[i] = False
+                continue
+            heading = math.atan2(corner[1] - xy[i, 1], corner[0] - xy[i, 0])
+            refs[i] = (corner[0], corner[1], heading, self.route_speed_m_s, 0.0)
         return refs
 
     @property
@@ -315,8 +342,11 @@ class Supervisor:
         self._next_look = t + self._space.params.period_s
         cs = self._candidate_set(k)
         lost = poses[~self.present, :2] if k < self.n else None
+        settled = all(tr.t_done is not None for tr in self.transitions
+                       if tr.kind != "deadlock")
         want = self._chooser.decide(t, cs, Candidate(self.current, self.scale, -1), lost,
-                                    force=forced, robots=poses[self.present, :2])
+                                    force=forced, robots=poses[self.present, :2],
+                                    settled=settled)
         if want is None and forced and self.current != self.planned:
             want = Candidate(self.planned, 1.0, 0)  # nothing fits: the operator's word holds
         if want is None:
@@ -379,20 +409,21 @@ def allowed_order(first: str, rest: Sequence[str]) -> list[str]:
 def transition_summary(transitions: list[Transition]) -> dict[str, list]:
     """Durations by kind, for summary.json (None where the team never settled); a switch is
     one of formation or of spacing (the look-ahead's or the operator's), listed with its time
-    and reason in `formation_switches`; each deadlock resolution is a line of `deadlocks`."""
+    and reason in `formation_switches`; recoveries and re-joins likewise in `recoveries` and
+    `rejoins` (item i of each list is the start of item i of its `*_time_s`); each deadlock
+    resolution is a line of `deadlocks`."""
     out: dict[str, list] = {"switch_time_s": [], "recovery_time_s": [], "rejoin_time_s": [],
-                            "formation_switches": [], "deadlocks": []}
+                            "formation_switches": [], "recoveries": [], "rejoins": [],
+                            "deadlocks": []}
+    times = {"switch": "switch_time_s", "recovery": "recovery_time_s", "rejoin": "rejoin_time_s"}
+    starts = {"switch": "formation_switches", "recovery": "recoveries", "rejoin": "rejoins"}
     for tr in transitions:
-        key = "switch_time_s" if tr.kind == "switch" else "recovery_time_s"
+        line = {"t_s": round(tr.t_start, 3), "detail": tr.detail}
         if tr.kind == "deadlock":
-            out["deadlocks"].append({"t_s": round(tr.t_start, 3), "detail": tr.detail})
-        if tr.kind == "rejoin":  # a robot taken back: until the whole team was on its slots
-            out["rejoin_time_s"].append(None if tr.duration is None else round(tr.duration, 3))
-        if tr.kind in ("rejoin", "deadlock"):
+            out["deadlocks"].append(line)
             continue
-        out[key].append(None if tr.duration is None else round(tr.duration, 3))
-        if tr.kind == "switch":
-            out["formation_switches"].append({"t_s": round(tr.t_start, 3), "detail": tr.detail})
+        out[times[tr.kind]].append(None if tr.duration is None else round(tr.duration, 3))
+        out[starts[tr.kind]].append(line)
     return out
 
 

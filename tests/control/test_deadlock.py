@@ -117,7 +117,12 @@ def test_supervisor_rejoins_a_robot_behind_a_wall_along_its_route():
     assert np.allclose(ref[0], slot[0])  # the other robot's reference is its slot
     # Robot 1's is a point of its own route it can reach in a straight line: above the wall.
     assert ref[1, 1] > 1.2 + 0.09 and np.hypot(*(ref[1, :2] - slot[1, :2])) > 0.5
-    assert ref[1, 3] == pytest.approx(0.12 * (1 + P.catch_up))
+    # It runs to it at the catch-up pace, or, when the rejoin point's line grazes the wall's
+    # corner, to the corner of the way round it (`control.route`) first, at the route speed.
+    if sup.routed[1]:
+        assert ref[1, 3] == sup.route_speed_m_s and ref[1, 0] < 2.0 - 0.09
+    else:
+        assert ref[1, 3] == pytest.approx(0.12 * (1 + P.catch_up))
     summary = transition_summary(sup.transitions)
     assert summary["deadlocks"] and summary["recovery_time_s"] == []
 

@@ -73,7 +73,9 @@ def test_lost_robot_counts_like_a_post():
 def test_scale_floor_keeps_slots_two_radii_apart():
     params = FreeSpaceParams(scale_floor=0.1)
     scales = scales_for(FORMATIONS["column"].slots_for(4), 0.09, params)
-    assert scales[0] == 1.0 and np.isclose(scales[-1] * 0.3, 0.21)
+    # two radii plus the pair clearance: beyond the robot field's orbit (2 r + 0.05)
+    assert scales[0] == 1.0 and np.isclose(scales[-1] * 0.3, 0.18 + params.pair_clearance_m)
+    assert 0.18 + params.pair_clearance_m > 0.18 + 0.05
     assert len(scales_for(FORMATIONS["column"].slots_for(1), 0.09, params)) == params.scale_steps
 
 
