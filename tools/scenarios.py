@@ -3,7 +3,10 @@
 Each scenario draws a team (3-5 robots), a path (circle, figure-eight or a looped waypoint
 path), a formation, 1-3 posts near the path, one or two formation switches and, in every
 other scenario, a robot lost for a while and brought back. A run is stuck when its robots never
-come within 5 cm of their slots after its last event.
+come within 5 cm of their slots after its last event. A switch, recovery or re-join that never
+settled (every robot within 2 cm of its slot) counts as unsettled when it began 20 s or more
+before the run's end (OPEN_WINDOW_S); one begun later and still settling at the end is counted
+apart, as open at the end (`switches_open_at_end`, ...), and its line says OPEN-AT-END.
 
 `--hard-every N` makes every N-th scenario one of the hard family (nxtform.scenario.random:
 3-8 robots, a corridor with posts at its mouth, a wide formation whose slots would leave the
@@ -12,7 +15,7 @@ product would refuse before take-off are drawn again and counted (`hard_redrawn_
 The other scenarios are the same missions as without it, so old figures stay comparable.
 
     python tools/scenarios.py --count 50 [--seed 0] [--duration 60] [--keep DIR] [--sim full]
-                              [--jobs N] [--hard-every N]
+                              [--jobs N] [--hard-every N] [--only K[,K...]]
 
 `--jobs N` (default: every core) flies N missions at a time, each in a worker process; lines
 and figures come in mission order, the same as with `--jobs 1`. A mission that fails (an
@@ -56,6 +59,32 @@ from nxtform.scenario.random import make_mission as random_mission
 FORMATION_SPECS = load_formations("configs/formations.yaml")
 V_MAX = FlightParts.v_max or 0.35
 STUCK_M = 0.05
+# A switch, recovery or re-join still settling when the run ends is "unsettled" only if it
+# began at least this long before the end; one begun later is "open at the end" and counted
+# on its own (`*_open_at_end`): the run ended before it could finish, which is not the same
+# failure (most settle in 3-20 s; the ones that never do are the ones that matter).
+OPEN_WINDOW_S = 20.0
+KINDS = (("switch_time_s", "formation_switches"), ("recovery_time_s", "recoveries"),
+         ("rejoin_time_s", "rejoins"))
+
+
+def open_flags(s: dict[str, Any], key: str, starts: str) -> list[bool]:
+    """Per transition of one kind: whether it is still settling when the run ended and began
+    less than OPEN_WINDOW_S before that (a summary without start times: none is)."""
+    times = s.get(key, [])
+    begun = [x["t_s"] for x in s.get(starts, [])]
+    if len(begun) != len(times):
+        return [False] * len(times)
+    end = float(s["duration_s"])
+    return [d is None and t > end - OPEN_WINDOW_S for d, t in zip(times, begun, strict=True)]
+
+
+def unsettled_count(s: dict[str, Any], key: str, starts: str) -> tuple[int, int]:
+    """(unsettled, open at the end) of one kind of transition in one run's summary."""
+    times = s.get(key, [])
+    opened = open_flags(s, key, starts)
+    late = sum(opened)
+    return sum(d is None for d in times) - late, late
 
 
 def make_mission(k: int, seed: int, duration: float) -> dict[str, Any]:
@@ -114,6 +143,22 @@ def _median(values: list[float]) -> float | None:
     return round(statistics.median(values), 3) if values else None
 
 
+def _quantile(values: list[float], q: float) -> float | None:
+    return round(float(statistics.quantiles(values, n=10)[int(q * 10) - 1]), 3) if len(
+        values) >= 2 else None
+
+
+def unsettled_figures(summaries: list[dict[str, Any]]) -> dict[str, int]:
+    """Per kind: transitions never settled though begun OPEN_WINDOW_S or more before the end,
+    and those begun later and still settling when the run ended."""
+    out: dict[str, int] = {}
+    for (key, starts), name in zip(KINDS, ("switches", "recoveries", "rejoins"), strict=True):
+        pairs = [unsettled_count(s, key, starts) for s in summaries]
+        out[f"{name}_unsettled"] = sum(u for u, _ in pairs)
+        out[f"{name}_open_at_end"] = sum(o for _, o in pairs)
+    return out
+
+
 def mission_line(k: int, name: str, outcome: dict[str, Any]) -> tuple[str, bool]:
     """The table's line for one mission, and whether its robots were stuck."""
     if "error" in outcome:
@@ -122,8 +167,9 @@ def mission_line(k: int, name: str, outcome: dict[str, Any]) -> tuple[str, bool]
     closest = s["closest_to_slots_after_last_event_m"]
     stuck = closest is None or closest > STUCK_M
     clearance = s["min_obstacle_clearance_m"]
-    settles = s["switch_time_s"] + s["recovery_time_s"] + s.get("rejoin_time_s", [])
-    unsettled = "  UNSETTLED" if None in settles else ""
+    counts = [unsettled_count(s, key, starts) for key, starts in KINDS]
+    unsettled = ("  UNSETTLED" if any(u for u, _ in counts) else "") + (
+        "  OPEN-AT-END" if any(o for _, o in counts) else "")
     line = (
         f"{k:3d} {s['mission']:>12} robots {s['robots']} {s['formation']:>8} collisions "
         f"{s['collisions']} min pair {s['min_pair_distance_m']:.3f} m clearance "
@@ -140,6 +186,7 @@ def figures(rows: list[tuple[dict[str, Any], bool]], errors: int, hard: int,
     summaries = [s for s, _ in rows]
     switches = [x for s in summaries for x in s["switch_time_s"] if x is not None]
     recoveries = [x for s in summaries for x in s["recovery_time_s"] if x is not None]
+    rejoins = [x for s in summaries for x in s.get("rejoin_time_s", []) if x is not None]
     clearances = [s["min_obstacle_clearance_m"] for s in summaries
                   if s["min_obstacle_clearance_m"] is not None]
     pairs = [s["min_pair_distance_m"] for s in summaries]
@@ -153,10 +200,12 @@ def figures(rows: list[tuple[dict[str, Any], bool]], errors: int, hard: int,
         "formation_rms_m_median": _median([s["formation_rms_m"] for s in summaries
                                            if s["formation_rms_m"] is not None]),
         "switch_time_s_median": _median(switches),
-        "switches_unsettled": sum(x is None for s in summaries for x in s["switch_time_s"]),
+        "switch_time_s_p90": _quantile(switches, 0.9),
+        "switch_time_s_max": round(max(switches), 3) if switches else None,
         "recovery_time_s_median": _median(recoveries),
-        "recoveries_unsettled": sum(x is None for s in summaries for x in s["recovery_time_s"]),
-        "rejoins_unsettled": sum(x is None for s in summaries for x in s.get("rejoin_time_s", [])),
+        "rejoin_time_s_median": _median(rejoins),
+        "rejoin_time_s_max": round(max(rejoins), 3) if rejoins else None,
+        **unsettled_figures(summaries),
         "errors": errors,
         "hard": hard,
         "hard_redrawn_refused": redrawn.refused,
@@ -177,6 +226,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     help="missions flown at a time, each in a worker process (default: cores)")
     ap.add_argument("--hard-every", type=int, default=0, metavar="N",
                     help="every N-th scenario from the hard family (default 0: none)")
+    ap.add_argument("--only", type=lambda s: [int(k) for k in s.split(",")], default=None,
+                    metavar="K[,K...]",
+                    help="fly only these scenarios of the sweep (same draws as in the whole "
+                         "sweep of --count, --seed and --hard-every: to reproduce one)")
     return ap.parse_args(argv)
 
 
@@ -184,14 +237,16 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     root = args.keep or Path(tempfile.mkdtemp(prefix="nxtform-scenarios-"))
     t0 = time.perf_counter()
-    jobs, redrawn, names = [], Redrawn(), []
+    jobs, redrawn, names = [], Redrawn(), {}
     for k in range(args.count):
+        if args.only is not None and k not in args.only:
+            continue
         mission, r = draw_mission(k, args.seed, args.duration, FORMATION_SPECS, V_MAX,
                                   args.hard_every)
         redrawn.refused += r.refused
         redrawn.too_fast += r.too_fast
         redrawn.start_off_arena += r.start_off_arena
-        names.append(mission["name"])
+        names[k] = mission["name"]
         jobs.append((k, mission, root / f"{k:03d}", args.seed + k, args.sim))
     rows, errors = [], 0
     for outcome in outcomes(jobs, args.jobs):
@@ -202,7 +257,7 @@ def main(argv: list[str] | None = None) -> None:
             errors += 1
         else:
             rows.append((outcome["summary"], stuck))
-    hard = sum(name.startswith("hard-") for name in names)
+    hard = sum(name.startswith("hard-") for name in names.values())
     result = figures(rows, errors, hard, redrawn)
     result["wall_s"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(result))

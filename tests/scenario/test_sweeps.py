@@ -98,3 +98,24 @@ def test_refusal_says_why_a_mission_cannot_be_flown():
          "arena": {"bounds": {"min": [0.0, 0.0], "max": [4.0, 3.0]}}, "events": []}
     assert "none of line_abreast fits" in (refusal(m, SPECS) or "")
     assert refusal(make_mission(0, 0, 60.0, SPECS, 0.35), SPECS) is None
+
+
+def test_unsettled_counts_only_what_had_time_to_settle(monkeypatch):
+    # A transition still settling at the end is unsettled only if it began 20 s (the window)
+    # or more before the end; one begun later is open at the end, counted apart.
+    monkeypatch.syspath_prepend(str(TOOL.parent))
+    import scenarios
+
+    s = {"duration_s": 60.0,
+         "switch_time_s": [5.0, None, None], "formation_switches": [
+             {"t_s": 3.0}, {"t_s": 30.0}, {"t_s": 45.0}],
+         "recovery_time_s": [None], "recoveries": [{"t_s": 39.9}],
+         "rejoin_time_s": [None, 2.0], "rejoins": [{"t_s": 50.0}, {"t_s": 55.0}]}
+    assert scenarios.OPEN_WINDOW_S == 20.0
+    assert scenarios.unsettled_figures([s]) == {
+        "switches_unsettled": 1, "switches_open_at_end": 1,
+        "recoveries_unsettled": 1, "recoveries_open_at_end": 0,
+        "rejoins_unsettled": 0, "rejoins_open_at_end": 1}
+    # a summary without start times (older runs): every None is unsettled
+    old = {"duration_s": 60.0, "switch_time_s": [None], "recovery_time_s": []}
+    assert scenarios.unsettled_figures([old])["switches_unsettled"] == 1
