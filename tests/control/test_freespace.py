@@ -3,12 +3,13 @@
 import numpy as np
 
 from nxtform.config import ArenaConfig, CircleObstacle, RectObstacle
-from nxtform.control.choice import FormationChooser, candidate_set
+from nxtform.control.choice import CandidateSet, FormationChooser, candidate_set
 from nxtform.control.formation import FormationSpec
 from nxtform.control.freespace import (
     Candidate,
     FreeSpace,
     FreeSpaceParams,
+    Verdict,
     corridor_flanks,
     scales_for,
 )
@@ -114,3 +115,53 @@ def test_longest_unfit_finds_the_longest_stretch_with_no_candidate():
                      [1, -1, -1, 1, 1, 1, 1, 1, -1, 1]], dtype=float)
     assert longest_unfit(intr, times) == (3, 7)
     assert longest_unfit(-np.abs(intr), times) is None
+
+
+def test_chooser_waits_for_the_team_to_settle_before_going_up():
+    # Past the corridor the row fits again, but the team is still re-forming: no switch up
+    # (a switch begun before the last one ended made edge missions flap, never settled).
+    space = FreeSpace(CORRIDOR, 0.09)
+    path = WaypointPath([(0.4, 1.5), (3.6, 1.5)], 0.12)
+    chooser = FormationChooser(space, path)
+    cs = candidate_set(FORMATIONS, ["row", "column"], 5, 0.09, space)
+    col, clear = Candidate("column", 1.0, -1), np.array([[3.5, 1.5]])
+    for t in np.arange(40.0, 50.0, 0.2):
+        assert chooser.decide(float(t), cs, col, robots=clear, settled=False) is None
+    assert chooser.decide(50.0, cs, col, robots=clear) is None  # the hold starts now
+    up = chooser.decide(50.0 + space.params.hold_s, cs, col, robots=clear)
+    assert up is not None and up.formation == "row"
+
+
+def _fixed_verdict(chooser, cs, worst, lasting, now=None):
+    """The chooser's look-ahead replaced by a verdict of given intrusions (m), per rank."""
+    worst, lasting = np.array(worst, float), np.array(lasting, float)
+    now = worst - 1.0 if now is None else np.array(now, float)
+    chooser.verdict = lambda *a, **k: Verdict(cs.candidates, worst, now, lasting)
+
+
+def test_chooser_leaves_a_shape_that_no_longer_fits_for_the_one_that_lasts():
+    # Flying B@1 (rank 1), which will not fit; A@1 (rank 0, more preferred) fits only the next
+    # horizon, B@0.8 (rank 2) both: B@0.8 is taken. Before, A was (a wedge went to a column
+    # that fitted 10 s, and came back 5 s later).
+    space = FreeSpace(ARENA, 0.09)
+    chooser = FormationChooser(space, WaypointPath([(0.4, 1.5), (3.6, 1.5)], 0.12))
+    cands = (Candidate("A", 1.0, 0), Candidate("B", 1.0, 1), Candidate("B", 0.8, 2))
+    cs = CandidateSet(cands, np.zeros((3, 1, 2)))
+    _fixed_verdict(chooser, cs, worst=[-0.1, 0.05, -0.1], lasting=[0.2, 0.1, -0.05])
+    got = chooser.decide(10.0, cs, cands[1])
+    assert got == cands[2]
+    # with nothing lasting, the first that fits the horizon
+    _fixed_verdict(chooser, cs, worst=[-0.1, 0.05, -0.1], lasting=[0.2, 0.1, 0.05])
+    assert chooser.decide(10.2, cs, cands[1]) == cands[0]
+
+
+def test_chooser_keeps_a_shape_within_the_hysteresis():
+    space = FreeSpace(ARENA, 0.09)
+    chooser = FormationChooser(space, WaypointPath([(0.4, 1.5), (3.6, 1.5)], 0.12))
+    cands = (Candidate("B", 1.0, 0), Candidate("B", 0.8, 1))
+    cs = CandidateSet(cands, np.zeros((2, 1, 2)))
+    keep = space.params.keep_m
+    _fixed_verdict(chooser, cs, worst=[keep / 2, -0.1], lasting=[keep / 2, -0.1])
+    assert chooser.decide(10.0, cs, cands[0]) is None
+    _fixed_verdict(chooser, cs, worst=[2 * keep, -0.1], lasting=[2 * keep, -0.1])
+    assert chooser.decide(10.2, cs, cands[0]) == cands[1]
