@@ -35,6 +35,11 @@ class WorldClock:
         # Held by whoever moves the world: the free-running threads while they advance it, the
         # lockstep stepper while it steps; `hold` and `release` take it to switch cleanly.
         self.mutex = threading.RLock()
+        # Set while the clock runs free: the free-running threads wait on it while it is held
+        # rather than wake every few ms for nothing (each wake takes the GIL from the stepper).
+        self._free = threading.Event()
+        if self._held_ns is None:
+            self._free.set()
 
     def now_ns(self) -> int:
         held = self._held_ns
@@ -48,11 +53,16 @@ class WorldClock:
         """True while a controller holds the clock (lockstep)."""
         return self._held_ns is not None
 
+    def wait_free(self, timeout_s: float) -> bool:
+        """Wait (at most `timeout_s`) until the clock runs free; True if it does."""
+        return self._free.wait(timeout_s)
+
     def hold(self) -> int:
         """Stop time where it is (the controller takes the clock); returns that time (ns)."""
         with self.mutex:
             if self._held_ns is None:
                 self._held_ns = time.monotonic_ns() + self._offset_ns
+            self._free.clear()
             return self._held_ns
 
     def set_ns(self, t_ns: int) -> None:
@@ -68,4 +78,5 @@ class WorldClock:
             if self._held_ns is not None:
                 self._offset_ns = self._held_ns - time.monotonic_ns()
                 self._held_ns = None
+            self._free.set()
             return self.now_ns()
