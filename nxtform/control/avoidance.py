@@ -244,11 +244,17 @@ class ObstacleField:
         self.cluster_side[robots] *= -1.0
         self._hold[robots] = hold
 
-    def blend(self, poses: Array, theta_d: Array) -> tuple[Array, Array]:
+    def blend(self, poses: Array, theta_d: Array, reach: Array | None = None,
+              reach_band_m: float = 0.05) -> tuple[Array, Array]:
         """Desired headings bent around the obstacles, and each robot's blend weight in [0, 1].
 
         `poses` (N, 3), `theta_d` (N,) the path field's headings. Updates the per-pair side.
         Headings come back in [-pi, pi]; where the weight is 0 they are theta_d's (to rounding).
+        `reach` (N,), each robot's distance to its reference: an obstacle is left out (its
+        weight fading to 0 over `reach_band_m`) for a robot whose reference is so near that no
+        point of the straight way to it comes inside the orbit (surface distance less reach
+        >= orbit). Bent anyway, a robot parking on a slot 0.2 m from a wall, or the arena's
+        edge, was turned along it and stood 3-8 cm off its slot for good.
         """
         theta_d = np.asarray(theta_d, dtype=float)
         n = len(theta_d)
@@ -264,6 +270,9 @@ class ObstacleField:
         weight = _smoothstep(1.0 - e * (1.0 / self.influence_m)) * _smoothstep(
             z.real * (1.0 / self.release_band)
         )
+        if reach is not None:
+            clear = (e - np.asarray(reach, dtype=float)[:, None]) * (1.0 / reach_band_m)
+            weight = weight * (1.0 - _smoothstep(clear))
         big = weight.max(axis=1)
         if big.max() <= 0.0:
             self.side[:] = 0.0

@@ -97,7 +97,7 @@ class AvoidanceStage:
             # if it drove forwards, a robot backing away from a wall was turned along it and
             # parked 8 cm off its slot for good (a corridor's last slot, scenario 133).
             flip = np.where(np.asarray(out.v) < 0.0, np.pi, 0.0)
-            theta, weight = self._field.blend(poses, theta_d + flip)
+            theta, weight = self._field.blend(poses, theta_d + flip, reach=out.e_l)
             theta = theta - flip
         if self.neighbours is not None and len(theta_d) > 1:
             theta, weight = self.neighbours.blend(poses, theta, weight, out.v, active)

@@ -445,3 +445,19 @@ def test_formation_passes_an_obstacle_through_field_and_filter(kind, n, offset_y
     assert closest >= D_MIN - 1e-9
     assert clearance - R >= MARGIN - 1e-9  # the filter's hard margin (the field's may give)
     assert max(e_l[-250:]) < 0.02  # every robot back on its slot for the last 5 s
+
+
+def test_field_leaves_out_a_wall_the_way_to_a_near_reference_stays_clear_of():
+    # A robot parking 3 cm from its slot, 0.23 m from the arena's edge (a wall), heading for
+    # the slot toward the wall: the straight way stays outside the orbit (r + margin = 0.14),
+    # so the wall does not bend it (bent, it stood 3 cm off its slot to the end, scenario 15).
+    wall = np.array([[4.0, 0.0, 5.0, 3.0]])
+    f = ObstacleField(None, wall, np.array([0.09]))
+    pose = np.array([[3.77, 1.5, 0.0]])
+    _, bent = f.blend(pose, np.array([0.0]))
+    assert bent[0] > 0.5
+    _, near = f.blend(pose, np.array([0.0]), reach=np.array([0.03]))
+    assert near[0] == 0.0
+    # a reference 0.2 m on, past the orbit: the wall bends the way there as before
+    _, far = f.blend(pose, np.array([0.0]), reach=np.array([0.2]))
+    assert far[0] == pytest.approx(bent[0])
