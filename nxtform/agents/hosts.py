@@ -55,6 +55,8 @@ class HostsConfig:
     net: Link
     agents: dict[str, tuple[str, ...]]
     source: str
+    # Camera agents whose poses the controller fuses (`nxtform.agents.poses`), by name.
+    cameras: tuple[str, ...] = ()
 
     def remote(self) -> dict[str, str]:
         """Robot name -> the agent that holds it."""
@@ -149,10 +151,22 @@ def load_hosts(path: str | Path, fleet: FleetConfig) -> HostsConfig:
                                              f"{owner[r]}'s)", r)
             owner[r] = agent
         agents[agent] = tuple(robots)
+    cameras = _cameras(top)
     top.done()
     if not agents:
         raise top.fail("agents", "at least one agent with its robots")
-    return HostsConfig(net, agents, str(path))
+    return HostsConfig(net, agents, str(path), cameras)
+
+
+def _cameras(top: Section) -> tuple[str, ...]:
+    """The hosts file's optional `cameras:`, a list of camera agents' names."""
+    value = top.raw("cameras", [])
+    if (not isinstance(value, list) or not all(isinstance(c, str) and NAME.match(c)
+                                               for c in value)
+            or len(set(value)) != len(value)):
+        raise top.fail("cameras", "a list of distinct camera agent names (letters, digits, "
+                                  "'_' or '-')", value)
+    return tuple(value)
 
 
 # ------------------------------------------------------------------------------ writing
@@ -193,7 +207,10 @@ def write_part_file(path: Path, name: str, net: Link, robots: list[RobotConfig])
 
 def write_hosts_file(path: Path, hosts: HostsConfig) -> None:
     """A controller's hosts file (`load_hosts` reads it back)."""
-    doc = {**link_entry(hosts.net), "agents": {a: list(r) for a, r in hosts.agents.items()}}
+    doc: dict[str, Any] = {**link_entry(hosts.net),
+                           "agents": {a: list(r) for a, r in hosts.agents.items()}}
+    if hosts.cameras:
+        doc["cameras"] = list(hosts.cameras)
     path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
 
 

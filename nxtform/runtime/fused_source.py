@@ -126,6 +126,11 @@ class FusedPoseSource:
                     return False
                 self._cond.wait(left)
 
+    def capture_times(self) -> list[int]:
+        """The capture times of the frames kept (oldest first)."""
+        with self._cond:
+            return list(self._frames)
+
     def sightings_at(self, t_ns: int) -> dict[str, dict[str, Sighting]]:
         """Camera -> robot -> its sighting, of the frames of exactly capture time `t_ns`."""
         with self._cond:

@@ -10,6 +10,7 @@ no frame is lost to a busy machine: what is tested is the views and the fusion, 
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import subprocess
@@ -25,13 +26,15 @@ from support import finish, wait_for
 from hw_mock.lockstep import Stepper
 from hw_mock.process import WorldOptions, WorldProcess
 from nxtform.agents import wire
-from nxtform.agents.hosts import Link, load_key, robot_entry, write_key
+from nxtform.agents.hosts import Link, load_hosts, load_key, robot_entry, write_key
+from nxtform.agents.launch import DryRunAgents
 from nxtform.agents.poses import PoseFrame, Sighting, poses_key
 from nxtform.agents.session import free_tcp_endpoint, open_session
 from nxtform.config import ArenaConfig, mock_fleet
 from nxtform.runtime.fused_source import FusedPoseSource
 from nxtform.scenario.wire import WorldScenario
 from nxtform.scenario.world_file_cameras import WorldCamera, read_camera_rings, write_world_cameras
+from nxtform.simlink.world import start_world, stop_world
 from nxtform.vision.fusion import SIGMA0_M, fuse
 from nxtform.vision.fusion_floor import row_of_cameras
 
@@ -229,3 +232,48 @@ def test_bad_device_is_one_line_and_exit_2(tmp_path, device, expected):
                         "--camera", str(ROOT / "calibration/camera.yaml"), "--device", device],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and expected in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_dry_run_starts_a_camera_agent_for_each_camera_of_the_world(tmp_path):
+    """`DryRunAgents` with cameras: a brick agent and one camera agent per camera of a world
+    process (free-running, as `fly --dry-run` starts it), on loopback; the controller's side
+    hears both cameras, sees each robot where the views say, and every agent ends cleanly."""
+    fleet = mock_fleet(3)
+    starts = np.array([[1.5, 1.5, 0.0], [4.0, 1.2, 1.0], [6.5, 1.8, -2.0]])  # a, both, b
+    calibs = {}
+    for name, calib in zip(("a", "b"), row_of_cameras(FLOOR, 2), strict=True):
+        calib.save(tmp_path / f"camera-{name}.yaml")
+        calibs[name] = tmp_path / f"camera-{name}.yaml"
+    write_world_cameras(tmp_path, [WorldCamera(n, p) for n, p in calibs.items()])
+    proc, _ = start_world(WorldScenario("dry", fleet, FLOOR, starts, 2), tmp_path,
+                          calibs["a"], linger_s=2.0)
+    da = DryRunAgents.prepare(tmp_path, fleet, 1, cameras=calibs)
+    assert load_hosts(tmp_path / "hosts.yaml", fleet).cameras == ("a", "b")
+    src = FusedPoseSource(da.hosts.net, list(da.hosts.cameras), fleet.names(),
+                          open_session(da.hosts.net.listen, (), "test")).start()
+    try:
+        da.start(tmp_path / "world.json")
+        listed = json.loads((tmp_path / "agents.json").read_text())["agents"]
+        assert [a["name"] for a in listed] == ["agent-1", "a", "b"]
+
+        def both_saw_r2() -> bool:
+            return any(src.at_capture(t).get("r2", (None, ()))[1] == ("a", "b")
+                       for t in src.capture_times())
+
+        assert wait_for(both_saw_r2, 60.0, 0.05), src.rejected()
+        t = max(t for t in src.capture_times() if len(src.sightings_at(t)) == 2)
+        fused = src.at_capture(t)
+        assert {n: c for n, (_, c) in fused.items()} == {"r1": ("a",), "r2": ("a", "b"),
+                                                         "r3": ("b",)}
+        for i, name in enumerate(fleet.names()):
+            assert math.hypot(fused[name][0].x - starts[i, 0],
+                              fused[name][0].y - starts[i, 1]) < 0.01
+        assert src.read(t / 1e9).valid.all()
+        # the brick agent is up too (stopped while still starting, it would die of the signal)
+        log = tmp_path / "agent-1.log"
+        assert wait_for(lambda: "every link up" in log.read_text(), 60.0, 0.05), log.read_text()
+    finally:
+        src.close()
+        da.stop()
+        stop_world(proc)
+    assert da.exits() == {"agent-1": 0, "a": 0, "b": 0}
