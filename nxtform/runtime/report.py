@@ -41,6 +41,8 @@ class RunRecorder:
     active: list[Array] = field(default_factory=list)
     saturation: list[Array] = field(default_factory=list)
     latency_s: list[float] = field(default_factory=list)
+    # Per tick, the robots holding their slots (`Supervisor.holding`), when the loop gives it.
+    holding: list[Array] = field(default_factory=list)
 
     def add(
         self,
@@ -51,7 +53,10 @@ class RunRecorder:
         active: Array,
         saturation: Array,
         latency_s: float = math.nan,
+        holding: Array | None = None,
     ) -> None:
+        if holding is not None:
+            self.holding.append(np.asarray(holding, dtype=bool).copy())
         self.t.append(t)
         self.poses.append(poses[:, :3].copy())
         self.slots.append(slots[:, :2].copy())
@@ -96,12 +101,30 @@ def formation_summary(rec: RunRecorder) -> dict[str, Any]:
     e = e[~np.isnan(e)]
     sat = np.stack(rec.saturation)
     return {
+        **holding_rms(rec, err, window),
         "formation_rms_m": float(np.sqrt(np.mean(e**2))) if e.size else None,
         "formation_max_m": float(e.max()) if e.size else None,
         "settle_time_s": None if ts is None else ts - float(t[0]),
         "settled": ts is not None,
         "saturated_fraction": float(np.mean(sat < 0.999)),
     }
+
+
+def holding_rms(rec: RunRecorder, err: Array, window: Array) -> dict[str, Any]:
+    """Formation RMS over the window `(T,)` split by state (docs/telemetry.md): robots holding
+    their slots, and the others in the formation (re-joining, pinned, routed round a wall);
+    empty when the loop did not record the state on every tick."""
+    if len(rec.holding) != len(rec.t) or not rec.t:
+        return {}
+    hold = np.stack(rec.holding)[window]
+    e = err[window]
+    flown = ~np.isnan(e)
+
+    def rms(mask: Array) -> float | None:
+        x = e[mask & flown]
+        return float(np.sqrt(np.mean(x**2))) if x.size else None
+
+    return {"formation_rms_holding_m": rms(hold), "formation_rms_off_slot_m": rms(~hold)}
 
 
 def closest_approach_after(rec: RunRecorder, t_from: float) -> float | None:

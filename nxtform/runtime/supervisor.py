@@ -154,6 +154,8 @@ class Supervisor:
             if arena is not None and len(arena.walls) else None)
         self.route_speed_m_s = route_speed_m_s
         self.routed = np.zeros(n, dtype=bool)  # robots heading for a corner at the last call
+        self._rejoining = np.zeros(n, dtype=bool)  # taken back, the team not settled since
+        self._pinned_now = np.zeros(n, dtype=bool)  # reference pinned by the arena this tick
         # None turns the deadlock rule off (comparisons).
         self.deadlock = (DeadlockWatch(n, arena, robot_radius, deadlock)
                          if deadlock is not None else None)
@@ -204,6 +206,14 @@ class Supervisor:
         return refs
 
     @property
+    def holding(self) -> Array:
+        """Robots holding their slots `(N,)`, for the summary's formation RMS over them: in the
+        formation, and not re-joining (taken back, the team not settled since), pinned (the
+        reference within a robot's radius of the arena) or routed round a wall. A state, not
+        an error threshold: a robot holding its slot badly still counts."""
+        return self.present & ~self._rejoining & ~self._pinned_now & ~self.routed
+
+    @property
     def priority(self) -> Array | None:
         """The passing order `(N,)` for the safety filter (larger goes first): each robot's
         slot offset along the path less how far its reference is held back. In a column the
@@ -239,6 +249,7 @@ class Supervisor:
             changes.append(("recovery", "lost " + ",".join(map(str, np.nonzero(lost)[0]))))
         if back.any():
             self.present |= back
+            self._rejoining |= back
             changes.append(("rejoin", "back " + ",".join(map(str, np.nonzero(back)[0]))))
         shape = self._choose(t, poses, roster_changed=bool(changes))
         if shape is not None:
@@ -261,6 +272,7 @@ class Supervisor:
         refs = self.references(t)
         err = np.hypot(poses[:, 0] - refs[:, 0], poses[:, 1] - refs[:, 1])
         held = pinned(dw.static, refs, self.robot_radius)
+        self._pinned_now = self.present & held
         if dw.t_watched is not None:
             dw.pinned_s += (t - dw.t_watched) * (self.present & held)
         dw.t_watched = t
@@ -390,6 +402,7 @@ class Supervisor:
         if np.all(err[self.present] < self.settle_tol_m):
             for tr in pending:
                 tr.t_done = t
+            self._rejoining[:] = False
             if self.deadlock is not None:
                 self.deadlock.count[:] = 0
 
