@@ -19,6 +19,7 @@ import numpy as np
 
 from nxtform.agents import wire
 from nxtform.agents.poses import CameraAgentConfig, PoseFrame, Sighting, camera_alive_key, poses_key
+from nxtform.errors import UsageError
 from nxtform.timebase import s_to_ns
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.camera import FrameSource
@@ -64,7 +65,10 @@ class CameraAgent:
         if frame is None:
             return False
         w0 = time.perf_counter()
-        result = self.tracker.update(frame.image, frame.t_capture)
+        try:
+            result = self.tracker.update(frame.image, frame.t_capture)
+        except ValueError as exc:  # a device that ignored the size asked for
+            raise UsageError(f"--device {self.device}: {exc}") from None
         self.track_ms.append((time.perf_counter() - w0) * 1e3)
         self.publish(self.pose_frame(result, frame.index, s_to_ns(frame.t_capture)))
         return True

@@ -277,3 +277,28 @@ def test_a_dry_run_starts_a_camera_agent_for_each_camera_of_the_world(tmp_path):
         da.stop()
         stop_world(proc)
     assert da.exits() == {"agent-1": 0, "a": 0, "b": 0}
+
+
+def test_frames_of_another_size_than_the_calibration_are_bad_input(tmp_path):
+    from nxtform.agents.poses import CameraAgentConfig
+    from nxtform.errors import UsageError
+    from nxtform.runtime.camera_agent import CameraAgent
+    from nxtform.vision.calibration import CameraCalibration
+    from nxtform.vision.frame_bus import FrameBusReader, FrameBusWriter
+
+    writer = FrameBusWriter(640, 480)
+    writer.write(np.zeros((480, 640), np.uint8), 0, 0)
+    endpoint = free_tcp_endpoint()
+    net = Link("floor", "ctl", bytes(32), tmp_path / "k", (endpoint,), (), 250)
+    cfg = CameraAgentConfig("a", net, FLEET)
+    calib = CameraCalibration.load(ROOT / "calibration/camera.yaml")
+    agent = CameraAgent(cfg, calib, FrameBusReader(writer.name),
+                        open_session((endpoint,), (), "test"), "shm:small").start()
+    try:
+        with pytest.raises(UsageError, match=r"--device shm:small: frame is 640x480 but the "
+                                             r"camera calibration is for 1280x720"):
+            agent.step(1.0)
+        assert agent.published == 0
+    finally:
+        agent.close()
+        writer.close()
