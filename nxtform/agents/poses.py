@@ -33,12 +33,19 @@ def camera_alive_key(fleet: str, camera: str) -> str:
 
 @dataclass(frozen=True)
 class Sighting:
-    """One robot measured in one frame: floor pose (m, rad) and the camera's 1-sigma (m)."""
+    """One robot measured in one frame: floor pose (m, rad), the camera's 1-sigma (m) and the
+    tracker's velocity estimate (m/s, m/s, rad/s), for predicting it to another time."""
 
     x: float
     y: float
     theta: float
     sigma_m: float
+    vx: float = 0.0
+    vy: float = 0.0
+    omega: float = 0.0
+
+    def values(self) -> list[float]:
+        return [self.x, self.y, self.theta, self.sigma_m, self.vx, self.vy, self.omega]
 
 
 @dataclass(frozen=True)
@@ -54,7 +61,7 @@ class PoseFrame:
     def body(self) -> dict[str, Any]:
         return {"v": wire.PROTOCOL, "camera": self.camera, "seq": self.seq, "frame": self.frame,
                 "t_ns": self.t_capture_ns,
-                "robots": {n: [s.x, s.y, s.theta, s.sigma_m] for n, s in self.robots.items()}}
+                "robots": {n: s.values() for n, s in self.robots.items()}}
 
     @staticmethod
     def parse(body: dict[str, Any]) -> PoseFrame | None:
@@ -66,11 +73,11 @@ class PoseFrame:
             return None
         out = {}
         for name, v in robots.items():
-            if (not isinstance(v, list) or len(v) != 4
+            if (not isinstance(v, list) or len(v) != 7
                     or not all(isinstance(c, int | float) and not isinstance(c, bool)
                                and math.isfinite(c) for c in v) or not v[3] > 0):
                 return None
-            out[name] = Sighting(float(v[0]), float(v[1]), float(v[2]), float(v[3]))
+            out[name] = Sighting(*(float(c) for c in v))
         return PoseFrame(cam, body["seq"], frame, t_ns, out)
 
 

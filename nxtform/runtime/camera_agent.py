@@ -78,11 +78,10 @@ class CameraAgent:
         seen = np.flatnonzero(result.seen)
         robots: dict[str, Sighting] = {}
         if len(seen):
-            p = result.poses[seen]
+            p, v = result.poses[seen], result.velocities[seen]
             pts = np.column_stack([p[:, :2], self.heights[seen]])
             sigma = image_sigma(self.calib, self.calib.project(pts))
-            robots = {self.names[i]: Sighting(float(p[j, 0]), float(p[j, 1]), float(p[j, 2]),
-                                              float(sigma[j]))
+            robots = {self.names[i]: Sighting(*(float(c) for c in (*p[j], sigma[j], *v[j])))
                       for j, i in enumerate(seen)}
         return PoseFrame(self.cfg.name, self.seq.next(), int(index), t_ns, robots)
 

@@ -29,7 +29,7 @@ from nxtform.agents.hosts import Link
 from nxtform.agents.poses import PoseFrame, Sighting, camera_alive_key, poses_key
 from nxtform.reading import PoseReading
 from nxtform.timebase import NS_PER_S, ns_to_s
-from nxtform.vision.fusion import fuse
+from nxtform.vision.fusion import fuse, fuse_rates
 
 KEEP_FRAMES = 64  # capture times kept for `at_capture` (about 2 s at 30 fps)
 
@@ -143,30 +143,32 @@ class FusedPoseSource:
         out = {}
         for name in self.names:
             seen = [(c, robots[name]) for c, robots in frames.items() if name in robots]
-            f = fuse((s.x, s.y, s.theta, s.sigma_m) for _, s in seen)
-            if f is not None:
-                out[name] = (Sighting(*f), tuple(c for c, _ in seen))
+            if seen:
+                out[name] = (blend([s for _, s in seen]), tuple(c for c, _ in seen))
         return out
 
     def read(self, t: float) -> PoseReading:
-        """Every robot's freshest blend; valid while seen within `coast_s` of `t` (seconds on
-        the capture times' clock)."""
+        """Every robot's freshest blend, at the newest capture time of them all (a robot last
+        seen earlier is predicted there with its blended velocity, as the tracker predicts a
+        coasting one); valid while seen within `coast_s` of `t` (seconds on the capture
+        times' clock)."""
         n = len(self.names)
         poses, valid = np.zeros((n, 3)), np.zeros(n, bool)
-        newest_all = None
         with self._cond:
             latest = [list(d.values()) for d in self._latest]
-        for i, got in enumerate(latest):
-            if not got:
+        newest = [max((tn for tn, _ in got), default=None) for got in latest]
+        seen_at = [tn for tn in newest if tn is not None]
+        if not seen_at:
+            return PoseReading(poses, t, valid)
+        t_ref = max(seen_at)
+        for i, (got, tn) in enumerate(zip(latest, newest, strict=True)):
+            if tn is None:
                 continue
-            newest = max(tn for tn, _ in got)
-            f = fuse((s.x, s.y, s.theta, s.sigma_m) for tn, s in got
-                     if tn >= newest - self.sync_ns)
-            assert f is not None
-            poses[i] = f[:3]
-            valid[i] = t - ns_to_s(newest) <= self.coast_s
-            newest_all = newest if newest_all is None else max(newest_all, newest)
-        return PoseReading(poses, t if newest_all is None else ns_to_s(newest_all), valid)
+            b = blend([s for tk, s in got if tk >= tn - self.sync_ns])
+            dt = ns_to_s(t_ref - tn)
+            poses[i] = (b.x + b.vx * dt, b.y + b.vy * dt, b.theta + b.omega * dt)
+            valid[i] = t - ns_to_s(tn) <= self.coast_s
+        return PoseReading(poses, ns_to_s(t_ref), valid)
 
     def ages(self) -> dict[str, dict[str, float | int | None]]:
         """Each camera's pose age (capture -> filed here, ms): count, p50, p99."""
@@ -183,3 +185,11 @@ class FusedPoseSource:
             sub.undeclare()
         self._subs = []
         self.session.close()
+
+
+def blend(sightings: list[Sighting]) -> Sighting:
+    """One robot's sightings (at least one) blended: pose by `fuse`, velocity by the same
+    weights (`fuse_rates`)."""
+    f = fuse((s.x, s.y, s.theta, s.sigma_m) for s in sightings)
+    assert f is not None
+    return Sighting(*f, *fuse_rates((s.vx, s.vy, s.omega, s.sigma_m) for s in sightings))

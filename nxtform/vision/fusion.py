@@ -54,3 +54,16 @@ def fuse(sightings: Iterable[Sighting]) -> Sighting | None:
     if sw == 0.0:
         return None
     return sx / sw, sy / sw, math.atan2(ss, sc), 1.0 / math.sqrt(sw)
+
+
+def fuse_rates(rates: Iterable[tuple[float, float, float, float]]
+               ) -> tuple[float, float, float]:
+    """The same weights' blend of velocities (vx, vy, omega, sigma of the sighting)."""
+    sw = sx = sy = so = 0.0
+    for vx, vy, om, sig in rates:
+        w = 1.0 / (sig * sig)
+        sw += w
+        sx += w * vx
+        sy += w * vy
+        so += w * om
+    return (sx / sw, sy / sw, so / sw) if sw > 0.0 else (0.0, 0.0, 0.0)

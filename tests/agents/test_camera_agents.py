@@ -302,3 +302,43 @@ def test_frames_of_another_size_than_the_calibration_are_bad_input(tmp_path):
     finally:
         agent.close()
         writer.close()
+
+
+def test_a_robot_seen_earlier_is_predicted_to_the_newest_capture_time(tmp_path):
+    """Two cameras off each other's grid: r1 last seen by a at 1.00 s moving +x at 0.5 m/s,
+    r2 by b at 1.10 s; a read gives both at 1.10 s, r1 moved on by 5 cm; r1 blended from two
+    sightings of one instant carries their blended velocity."""
+    endpoint = free_tcp_endpoint()
+    key = bytes(range(32))
+    net = Link("floor", "ctl", key, tmp_path / "k", (endpoint,), (), 250)
+    src = FusedPoseSource(net, ["a", "b"], ["r1", "r2"],
+                          open_session((endpoint,), (), "test")).start()
+    other = open_session((), (endpoint,), "cameras")
+    pubs = {c: other.declare_publisher(poses_key("floor", c), encoding=wire.ENCODING)
+            for c in ("a", "b")}
+    seq = wire.SeqClock()
+
+    def put(cam: str, frame: int, t_ns: int, robots: dict[str, Sighting]) -> None:
+        payload = wire.encode(PoseFrame(cam, seq.next(), frame, t_ns, robots).body())
+        pubs[cam].put(payload, attachment=wire.sign(key, poses_key("floor", cam), payload))
+
+    try:
+        time.sleep(0.5)
+        put("a", 30, 1_000_000_000, {"r1": Sighting(1.0, 2.0, 0.0, 0.001, 0.5, 0.0, 0.2)})
+        put("b", 33, 1_100_000_000, {"r2": Sighting(5.0, 1.0, 1.0, 0.001)})
+        assert wait_for(lambda: src.last_frame == {"a": 30, "b": 33}, 5.0)
+        r = src.read(1.2)
+        assert r.t_capture == 1.1 and r.valid.all()
+        assert r.poses[0] == pytest.approx([1.05, 2.0, 0.02]) and r.poses[1] == pytest.approx(
+            [5.0, 1.0, 1.0])
+        assert not src.read(1.0 + 0.51).valid[0]  # r1 unseen for longer than coast_s
+        put("a", 34, 1_133_333_333, {"r1": Sighting(1.0, 2.0, 0.0, 0.001, 0.2, 0.0, 0.0)})
+        put("b", 34, 1_133_333_333, {"r1": Sighting(1.0, 2.0, 0.0, 0.002, 1.2, 0.0, 0.0)})
+        assert wait_for(lambda: src.last_frame == {"a": 34, "b": 34}, 5.0)
+        fused, cams = src.at_capture(1_133_333_333)["r1"]
+        assert cams == ("a", "b") and fused.vx == pytest.approx(0.2 * 0.8 + 1.2 * 0.2)
+    finally:
+        for p in pubs.values():
+            p.undeclare()
+        other.close()
+        src.close()
