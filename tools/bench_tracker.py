@@ -248,7 +248,7 @@ def sweep_one(scene: SweepScene, path: np.ndarray, poses_at: np.ndarray) -> dict
     keys += [f"{who}_{what}" for who in ("detector", "window", "default")
              for what in ("misses", "misreads", "false")]
     out = dict.fromkeys(keys, 0)
-    ours, theirs, whole, cpu = [], [], [], []
+    ours, theirs, whole, cpu, kinds = [], [], [], [], []
     res: TrackResult | None = None
     everyone = np.arange(len(tracker.ids))
     dt = np.full(len(everyone), 1 / 30)  # the windows of robots predicted from the last frame
@@ -259,6 +259,7 @@ def sweep_one(scene: SweepScene, path: np.ndarray, poses_at: np.ndarray) -> dict
         res = tracker.update(img, f / 30.0)
         ours.append(time.perf_counter() - a)
         cpu.append(time.process_time() - ca)
+        kinds.append(frame_kind(res))
         tracker.idle_scan_done()  # an idle scan on its worker: done before the default is timed
         out["tracked_poses"] += int(vis.sum())
         out["tracker_misses"] += int(np.count_nonzero(vis & ~res.seen))
@@ -284,10 +285,40 @@ def sweep_one(scene: SweepScene, path: np.ndarray, poses_at: np.ndarray) -> dict
             out[f"{name}_misreads"] += bad
             out[f"{name}_false"] += false
     out["ours_s"], out["theirs_s"], out["whole_s"], out["cpu_s"] = ours, theirs, whole, cpu
+    out["kind_s"] = kinds  # (a list a frame, as the times: summed over scenes alike)
+    tracker.close()
     out["idle_worker_s"] = [tracker.idle_scan_cpu_s]  # the idle scans' thread, its CPU
     out["net_rescues"] = res.net_rescues if res is not None else 0
     out["net_misses"] = res.net_misses if res is not None else 0
     return out
+
+
+FRAME_KINDS = ("whole", "windows", "strip", "idle", "followed")
+
+
+def frame_kind(res: TrackResult) -> str:
+    """What a frame cost beyond following: a whole-frame search, search windows (following
+    failed, or a robot was lost), a search strip (a robot lost), an idle scan, or nothing."""
+    if res.full_frame:
+        return "whole"
+    if getattr(res, "window_searched", 0):
+        return "windows"
+    if res.strip >= 0:
+        return "idle" if res.idle_scan else "strip"
+    return "followed"
+
+
+def by_kind(kinds: list[str], ms: np.ndarray, cpu_ms: np.ndarray) -> dict[str, dict]:
+    """Per kind of frame: how many, their mean wall and CPU ms, and how many of them are slow
+    (over twice the run's p50, wall and CPU): which frames make the p99."""
+    k = np.array(kinds)
+    slow, cpu_slow = ms > 2 * np.percentile(ms, 50), cpu_ms > 2 * np.percentile(cpu_ms, 50)
+    return {name: {"frames": int(np.count_nonzero(k == name)),
+                   "ms": round(float(ms[k == name].mean()), 3),
+                   "cpu_ms": round(float(cpu_ms[k == name].mean()), 3),
+                   "over_2x_p50": int(np.count_nonzero(slow & (k == name))),
+                   "cpu_over_2x_p50": int(np.count_nonzero(cpu_slow & (k == name)))}
+            for name in FRAME_KINDS if np.any(k == name)}
 
 
 def _mmf(r: dict, who: str) -> str:
@@ -343,6 +374,7 @@ def run_sweep(args: argparse.Namespace) -> int:
                                   / len(ms) * 1e3, 3),  # the idle scans' worker included
         "default_p99_ms": round(float(np.percentile(dms, 99)), 3),
         "detector_ms_per_frame": round(float(wms.mean()), 3),
+        "frame_kinds": by_kind(total["kind_s"], ms, np.array(total["cpu_s"]) * 1e3),
         "detect_rate": round(1 - total["tracker_misses"] / max(total["tracked_poses"], 1), 6),
         "default_detect_rate": round(1 - total["default_misses"] / max(total["poses"], 1), 6),
         "wall_s": round(time.perf_counter() - t0, 1),
@@ -358,6 +390,10 @@ def run_sweep(args: argparse.Namespace) -> int:
           f"{out['p99_ms']:.2f}; CPU p50 {out['cpu_p50_ms']:.2f}, p99 {out['cpu_p99_ms']:.2f}) "
           f"vs default {out['default_ms_per_frame']:.2f}: "
           f"{out['speedup']:.2f}x; its whole-frame detector {out['detector_ms_per_frame']:.2f}")
+    print("frames by kind (count, mean wall / CPU ms, how many over 2x the p50 wall / CPU): "
+          + "; ".join(f"{k} {v['frames']} ({v['ms']:.2f} / {v['cpu_ms']:.2f} ms, "
+                      f"{v['over_2x_p50']} / {v['cpu_over_2x_p50']})"
+                      for k, v in out["frame_kinds"].items()))
     print(json.dumps(out))
     return 0
 
