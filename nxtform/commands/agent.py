@@ -1,5 +1,7 @@
-"""`nxtform agent`: a brick agent (the links of some robots, commanded over Zenoh), a camera
-agent (one camera's poses published over Zenoh), or the fleet's key.
+"""`nxtform agent`: a brick agent or a camera agent over Zenoh, or the fleet's key.
+
+A brick agent holds the links of some robots, commanded over Zenoh; a camera agent publishes
+one camera's poses over Zenoh.
 
 `nxtform agent bricks --fleet part.yaml` holds the links of the part file's robots exactly as
 `nxtform fly` holds its own (lease, heartbeats, reconnect), takes their commands from the one
@@ -39,7 +41,7 @@ examples:
 
 
 def register(sub: Any) -> None:
-    p = sub.add_parser("agent", help="a brick agent: robots' links commanded over Zenoh",
+    p = sub.add_parser("agent", help="a brick or camera agent over Zenoh, or the fleet's key",
                        description=__doc__.splitlines()[0].split(": ", 1)[1], epilog=EPILOG,
                        formatter_class=HelpFormatter)
     kinds = p.add_subparsers(dest="kind", metavar="KIND", required=True)
