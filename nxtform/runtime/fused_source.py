@@ -39,7 +39,8 @@ class FusedPoseSource:
 
     def __init__(self, net: Link, cameras: list[str], names: list[str], session: Any,
                  coast_s: float = 0.5, sync_ns: int = NS_PER_S // 60,
-                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+                 clock_ns: Callable[[], int] = time.monotonic_ns,
+                 close_session: bool = True) -> None:
         self.net, self.cameras, self.names, self.session = net, list(cameras), list(names), session
         self.coast_s, self.sync_ns = coast_s, int(sync_ns)
         self.index = {n: i for i, n in enumerate(self.names)}
@@ -54,6 +55,9 @@ class FusedPoseSource:
         # each camera's pose age when its messages were filed: capture -> here (ms).
         self.clock_ns = clock_ns
         self.age_ms: dict[str, deque[float]] = {c: deque(maxlen=4096) for c in cameras}
+        # False: the session is shared (the controller's one, that its brick agents' links
+        # use too: one session can listen on the hosts file's endpoint) and closed by its owner.
+        self.close_session = close_session
         self._cond = threading.Condition()
         self._subs: list[Any] = []
 
@@ -184,7 +188,8 @@ class FusedPoseSource:
         for sub in self._subs:
             sub.undeclare()
         self._subs = []
-        self.session.close()
+        if self.close_session:
+            self.session.close()
 
 
 def blend(sightings: list[Sighting]) -> Sighting:

@@ -249,8 +249,10 @@ def test_a_dry_run_starts_a_camera_agent_for_each_camera_of_the_world(tmp_path):
                           calibs["a"], linger_s=2.0)
     da = DryRunAgents.prepare(tmp_path, fleet, 1, cameras=calibs)
     assert load_hosts(tmp_path / "hosts.yaml", fleet).cameras == ("a", "b")
-    src = FusedPoseSource(da.hosts.net, list(da.hosts.cameras), fleet.names(),
-                          open_session(da.hosts.net.listen, (), "test")).start()
+    # the controller's one session (its brick agents' links would share it), not the source's
+    session = open_session(da.hosts.net.listen, (), "test")
+    src = FusedPoseSource(da.hosts.net, list(da.hosts.cameras), fleet.names(), session,
+                          close_session=False).start()
     try:
         da.start(tmp_path / "world.json")
         listed = json.loads((tmp_path / "agents.json").read_text())["agents"]
@@ -274,8 +276,11 @@ def test_a_dry_run_starts_a_camera_agent_for_each_camera_of_the_world(tmp_path):
         assert wait_for(lambda: "every link up" in log.read_text(), 60.0, 0.05), log.read_text()
     finally:
         src.close()
+        shared_left_open = not session.is_closed()
+        session.close()
         da.stop()
         stop_world(proc)
+    assert shared_left_open
     assert da.exits() == {"agent-1": 0, "a": 0, "b": 0}
 
 
