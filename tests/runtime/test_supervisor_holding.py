@@ -40,7 +40,7 @@ def test_formation_rms_over_holding_robots_is_apart_from_the_others():
     rec = RunRecorder(["a", "b"])
     for k in range(20):
         slots = np.array([[k * 0.1, 0.0], [k * 0.1, 0.4]])
-        poses = np.column_stack([slots + [[0.0, 0.01], [0.0, 0.5]], np.zeros(2)])
+        poses = np.column_stack([slots + np.array([[0.0, 0.01], [0.0, 0.5]]), np.zeros(2)])
         rec.add(k * 0.1, poses, slots, (0.0, 0.0), np.ones(2, dtype=bool), np.ones(2),
                 holding=np.array([True, False]))
     s = formation_summary(rec)
