@@ -78,6 +78,9 @@ class DeadlockWatch:
         self.lag0 = np.zeros(n)
         self.t_lag = np.zeros(n)
         self.count = np.zeros(n, dtype=int)
+        self.rate = np.full(n, params.catch_up)
+        # Robots entering from behind whose reference waits (its lag held) until they reach it.
+        self.waiting = np.zeros(n, dtype=bool)
         # Per robot, for the summary: time its reference was pinned by the arena (a wall, a
         # post or the edge within a robot's radius of it), and stalls found (each certifies
         # `window_s` without progress).
@@ -87,13 +90,16 @@ class DeadlockWatch:
 
     def lag(self, t: float) -> Array:
         """Seconds each robot's reference is behind its slot on the route at time t: held
-        back by a resolution, it catches up at `catch_up` times the path's own pace."""
-        return np.maximum(self.lag0 - self.params.catch_up * (t - self.t_lag), 0.0)
+        back by a resolution, it catches up at `rate` (`catch_up` unless a re-join set it)
+        times the path's own pace."""
+        return np.maximum(self.lag0 - self.rate * (t - self.t_lag), 0.0)
 
-    def hold_back(self, mask: Array, t: float, lag: Array) -> None:
-        """Hold these robots' references `lag` seconds back along their routes from now."""
+    def hold_back(self, mask: Array, t: float, lag: Array, rate: Array | None = None) -> None:
+        """Hold these robots' references `lag` seconds back along their routes from now,
+        catching up at `rate` (default `catch_up`)."""
         self.lag0 = np.where(mask, lag, self.lag(t))
         self.t_lag = np.where(mask, t, self.t_lag)
+        self.rate = np.where(mask, self.params.catch_up if rate is None else rate, self.rate)
 
 
 class Supervisor:
@@ -115,6 +121,8 @@ class Supervisor:
         freespace: FreeSpaceParams | None = None,
         deadlock: DeadlockParams | None = DeadlockParams(),  # noqa: B008 (frozen)
         route_speed_m_s: float = 0.2,
+        rejoin_from_behind: bool = False,
+        rejoin_speed_m_s: float = 0.28,
     ) -> None:
         self.path = path
         self.formations = formations
@@ -153,6 +161,11 @@ class Supervisor:
             [arena.x_min, arena.y_min, arena.x_max, arena.y_max]), robot_radius)
             if arena is not None and len(arena.walls) else None)
         self.route_speed_m_s = route_speed_m_s
+        # A robot taken back enters its slot from behind, along its track, at about the
+        # speed its motors allow (`_enter_from_behind`); off by default (docs/control.md 5b).
+        self.rejoin_from_behind = rejoin_from_behind
+        self.rejoin_speed_m_s = rejoin_speed_m_s
+        self.entry_m = 0.3
         self.routed = np.zeros(n, dtype=bool)  # robots heading for a corner at the last call
         self._rejoining = np.zeros(n, dtype=bool)  # taken back, the team not settled since
         self._pinned_now = np.zeros(n, dtype=bool)  # reference pinned by the arena this tick
@@ -184,7 +197,8 @@ class Supervisor:
             for i in np.nonzero(lag > 0.0)[0]:
                 refs[i] = slot_states(self.path.state(max(t - lag[i], 0.0)),
                                       self.offsets[i:i + 1])[0]
-                refs[i, 3:5] *= 1.0 + self.deadlock.params.catch_up
+                if not self.deadlock.waiting[i]:  # a waiting entry point moves at the path's pace
+                    refs[i, 3:5] *= 1.0 + self.deadlock.rate[i]
         return self._round_walls(refs)
 
     def _round_walls(self, refs: Array) -> Array:
@@ -257,6 +271,8 @@ class Supervisor:
             self.flown.append((t, self.current, self.scale))
         if changes or not self._assigned_once:
             self._assign(t, poses)
+            if back.any() and self.rejoin_from_behind:
+                self._enter_from_behind(t, poses, back)
             for kind, detail in changes:
                 self.transitions.append(Transition(kind, t, detail))
         if self.deadlock is not None:
@@ -271,6 +287,9 @@ class Supervisor:
         self._speed = target.v
         refs = self.references(t)
         err = np.hypot(poses[:, 0] - refs[:, 0], poses[:, 1] - refs[:, 1])
+        if dw.waiting.any():  # an entry point moves with the team until its robot is there
+            dw.waiting &= self.present & (err >= self.entry_m)
+            dw.t_lag = np.where(dw.waiting, t, dw.t_lag)
         held = pinned(dw.static, refs, self.robot_radius)
         self._pinned_now = self.present & held
         if dw.t_watched is not None:
@@ -339,6 +358,39 @@ class Supervisor:
             else:
                 out.append(f"robot {i} stalled, its route is in sight (stall {dw.count[i]})")
         return out
+
+    def _enter_from_behind(self, t: float, poses: Array, back: Array) -> None:
+        """Robots taken back are given a point of their slot's track at least `entry_m` behind
+        the team's last slot, the latest one they can reach in a straight line clear of the
+        posts, walls, lost robots and the team (each robot of it a circle two radii wide).
+        That entry point moves with the team (the lag held) until the robot is within
+        `entry_m` of it, and then catches up along the track at `rejoin_speed_m_s`: the robot
+        re-enters its slot from behind, on a way the team is not on."""
+        dw = self.deadlock
+        v = abs(self.path.state(t).v)
+        if dw is None or v < 1e-6:
+            return
+        p = dw.params
+        team = self.present & ~back
+        rear = float(self.offsets[self.present, 0].min())
+        circles = np.vstack([dw.circles,
+                             np.column_stack([poses[~self.present, :2],
+                                              np.full(int((~self.present).sum()),
+                                                      self.robot_radius)]),
+                             np.column_stack([poses[team, :2],
+                                              np.full(int(team.sum()), 2 * self.robot_radius)])])
+        obstacles = Obstacles(circles, dw.walls)
+        rate = max(p.catch_up, self.rejoin_speed_m_s / v - 1.0)
+        for i in np.nonzero(back)[0]:  # the robots taken back this tick only
+            first = (self.offsets[i, 0] - rear + self.entry_m) / v
+            lags = np.arange(first, first + p.route_s, p.route_step_s)
+            route = target_samples(self.path, np.maximum(t - lags, 0.0))
+            extra = rejoin_lag(obstacles, poses[i, :2], slot_points(route, self.offsets[i]),
+                               lags - first, self.robot_radius, p.sight_step_m)
+            if extra is not None:
+                dw.hold_back(np.arange(self.n) == i, t, np.full(self.n, first + extra),
+                             np.full(self.n, rate))
+                dw.waiting[i] = True
 
     def _choose(self, t: float, poses: Array, roster_changed: bool) -> str | None:
         """The look-ahead (every `period_s`, or at once after a change): the new shape's
