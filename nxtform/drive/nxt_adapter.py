@@ -8,10 +8,13 @@ The driver needs three things it has no public method for:
 - a pipelined request: send a telegram that wants a reply and read the reply later, when the
   device's fd is readable, so that commands keep flowing meanwhile (`Brick._cmd` does both at
   once and blocks for the round trip);
-- the backend socket itself: to count the telegrams written through it (the lockstep barrier)
-  and to give its device a read timeout (the devfile backend's `_device`, a tty; the Bluetooth
+- the backend socket itself: to count the telegrams written through it (the lockstep barrier),
+  to give its device a read timeout (the devfile backend's `_device`, a tty; the Bluetooth
   backend's `_sock`, an RFCOMM socket, as on `nxtform.drive.rfcomm.RfcommSock`), so that no read
-  can block forever.
+  can block forever, and to read a whole packet off a tty (`read_packet`): the devfile
+  backend's `recv` reads the 2-byte length and the body once each, and a tty with a read
+  timeout hands over what has come so far, so a reply split in two, or late, failed as
+  "unpack requires a buffer of 2 bytes".
 
 `LeasedBrick` does these over a `Brick` obtained the ordinary way (`nxt.locator.find`), in
 nxt-python's own style, under the brick's own lock like every public method. None of the names
@@ -24,7 +27,9 @@ through this class or nxt-python's public API (`Brick` methods, `nxt.motor.Motor
 
 from __future__ import annotations
 
+import struct
 import termios
+import time
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -32,6 +37,9 @@ import nxt.brick
 from nxt.telegram import Opcode, Telegram
 
 W = TypeVar("W")
+# An empty read of a tty quicker than this is its end closing, not its read timeout (VTIME, at
+# least 0.1 s, `LeasedBrick.set_read_timeout`).
+CLOSED_READ_S = 0.02
 
 
 def reset_count_telegram(port: int, reply: bool) -> Telegram:
@@ -100,3 +108,35 @@ class LeasedBrick:
             inner.settimeout(read_timeout_s)
             return int(inner.fileno())
         return None
+
+
+def read_packet(sock: Any, timeout_s: float) -> bytes:
+    """One packet from nxt-python's backend socket `sock`: from a devfile tty its length and
+    exactly that many bytes, however the tty hands them over, within `timeout_s` of wall time
+    (TimeoutError, naming the device, when they do not all come); other backends' own `recv`
+    (`nxtform.drive.rfcomm.RfcommSock` already reads exactly)."""
+    device = getattr(sock, "_device", None)  # nxt.backend.devfile.DevFileSock
+    if device is None:
+        return bytes(sock.recv())
+    t_end = time.monotonic() + timeout_s
+    (size,) = struct.unpack("<H", _read_exactly(device, 2, t_end))
+    return _read_exactly(device, size, t_end)
+
+
+def _read_exactly(device: Any, size: int, t_end: float) -> bytes:
+    """`size` bytes off a tty whose reads return what came within its VTIME (maybe nothing,
+    after at least a tenth of a second); an empty read at once is a line that closed."""
+    data = b""
+    name = getattr(device, "name", "the brick")
+    while len(data) < size:
+        t_read = time.monotonic()
+        chunk = device.read(size - len(data))
+        if chunk:
+            data += chunk
+        elif time.monotonic() - t_read < CLOSED_READ_S:
+            raise ConnectionResetError(f"{name}: the line closed ({len(data)} of {size} "
+                                       f"bytes of a reply read)")
+        elif time.monotonic() >= t_end:
+            raise TimeoutError(f"{name}: {len(data)} of {size} bytes of a reply came before "
+                               f"the read timed out")
+    return data

@@ -37,7 +37,7 @@ from nxt.telegram import Opcode, Telegram
 from nxtform.config import ConfigError, RobotConfig
 from nxtform.drive.connect import address_connector, connect_devfile
 from nxtform.drive.lease import LeaseModel, probe_reset_count
-from nxtform.drive.nxt_adapter import LeasedBrick, reset_count_telegram
+from nxtform.drive.nxt_adapter import LeasedBrick, read_packet, reset_count_telegram
 from nxtform.timebase import NS_PER_S, ns_to_s, s_to_ns
 
 Connector = Callable[[], nxt.brick.Brick]
@@ -61,6 +61,11 @@ _NEVER = -(2**62)  # a time before any other (ns)
 LINK_ERRORS: tuple[type[BaseException], ...] = (
     OSError, struct.error, nxt.error.ProtocolError, ValueError, TimeoutError, AttributeError,
 )
+
+
+# A request's reply is late after this long (the link's clock) and a blocking read gives up
+# after it (wall time), unless the link is given other bounds.
+REPLY_TIMEOUT_S = 0.4
 
 
 class LinkTimeoutError(TimeoutError):
@@ -93,15 +98,20 @@ def configure_timeouts(brick: nxt.brick.Brick, read_timeout_s: float) -> int | N
 
 class CountingSock:
     """nxt-python's socket with a count of the telegrams written through it: what a lockstep
-    world waits to have read before it moves time on (`NxtLink.telegrams`, `LinkSet.flush`)."""
+    world waits to have read before it moves time on (`NxtLink.telegrams`, `LinkSet.flush`);
+    it reads each reply whole (`nxt_adapter.read_packet`) within `read_timeout_s`."""
 
-    def __init__(self, inner: Any) -> None:
+    def __init__(self, inner: Any, read_timeout_s: float = REPLY_TIMEOUT_S) -> None:
         self._inner = inner
+        self.read_timeout_s = read_timeout_s
         self.telegrams = 0
 
     def send(self, data: bytes) -> None:
         self._inner.send(data)
         self.telegrams += 1
+
+    def recv(self) -> bytes:
+        return read_packet(self._inner, self.read_timeout_s)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._inner, name)
@@ -153,7 +163,8 @@ class NxtLink:
         connect_timeout_s: float = 5.0,
         battery_period_s: float = 10.0,
         heartbeat_s: float = 0.25,
-        reply_timeout_s: float = 0.4,
+        reply_timeout_s: float = REPLY_TIMEOUT_S,
+        read_timeout_s: float | None = None,
         lease_model: LeaseModel | None = None,
         backoff_s: tuple[float, float] = (0.1, 2.0),
         keep_log: int = 0,
@@ -161,7 +172,9 @@ class NxtLink:
     ) -> None:
         for key, value in (("lease_s", lease_s), ("connect_timeout_s", connect_timeout_s),
                            ("battery_period_s", battery_period_s), ("heartbeat_s", heartbeat_s),
-                           ("reply_timeout_s", reply_timeout_s)):
+                           ("reply_timeout_s", reply_timeout_s),
+                           ("read_timeout_s", reply_timeout_s if read_timeout_s is None
+                            else read_timeout_s)):
             if not (isinstance(value, (int, float)) and value >= 0 and np.isfinite(value)):
                 raise ValueError(
                     f"robot {robot.name}: {key}: expected a number >= 0, got {value!r}")
@@ -178,6 +191,11 @@ class NxtLink:
         self.battery_period_s = float(battery_period_s)
         self.heartbeat_s = float(heartbeat_s)
         self.reply_timeout_s = float(reply_timeout_s)
+        # The longest a blocking read of a reply (the set-up's, in nxt-python) waits in wall
+        # time: the reply deadline on hardware; on held time replies come when the world's
+        # clock gets there, however long that takes a loaded machine, so a dry run gives more.
+        self.read_timeout_s = float(reply_timeout_s if read_timeout_s is None
+                                    else read_timeout_s)
         self._lease_ns = s_to_ns(self.lease_s)
         self._battery_period_ns = s_to_ns(self.battery_period_s)
         self._heartbeat_ns = s_to_ns(self.heartbeat_s)
@@ -440,7 +458,7 @@ class NxtLink:
         """On a fresh brick: read timeouts, both motors, the 0x21 probe, the battery."""
         leased = LeasedBrick(brick)
         fd = leased.set_read_timeout(self.reply_timeout_s)
-        counter = leased.wrap_socket(CountingSock)
+        counter = leased.wrap_socket(lambda sock: CountingSock(sock, self.read_timeout_s))
         left = nxt.motor.Motor(brick, self._ports[0])  # sends GETOUTPUTSTATE
         right = nxt.motor.Motor(brick, self._ports[1])
         lease = self.lease_s > 0 and probe_reset_count(leased, self._ports[0].value)
@@ -622,6 +640,7 @@ class LinkSet:
         self.links = list(links)
         self.clock_ns: Callable[[], int] = (self.links[0].clock_ns if self.links
                                             else time.monotonic_ns)
+        self.flush_timeouts = 0  # flushes that ended with a link still writing
 
     def __len__(self) -> int:
         return len(self.links)
@@ -675,7 +694,10 @@ class LinkSet:
         """Wait (bounded, wall time) until every up link has written what it was handed;
         returns each up link's telegrams written on its session, by robot name."""
         t_end = time.monotonic() + timeout_s
-        while time.monotonic() < t_end and any(link.up and link.busy for link in self.links):
+        while any(link.up and link.busy for link in self.links):
+            if time.monotonic() >= t_end:
+                self.flush_timeouts += 1
+                break
             time.sleep(0.0002)
         return {link.name: link.telegrams for link in self.links if link.up}
 

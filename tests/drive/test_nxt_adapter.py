@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import termios
+import threading
 import time
 from unittest.mock import Mock, call
 
@@ -181,3 +182,71 @@ def test_read_timeout_on_a_bluetooth_socket():
     assert inner.mock_calls == [
         call.connect(("00:16:53:01:02:03", 1)), call.settimeout(0.4), call.fileno()]
     brick.close()
+
+
+def _tty_brick(read_timeout_s: float):
+    """nxt-python's devfile brick on a pty (master end for the test), read timeout set, its
+    socket wrapped as the link wraps it."""
+    master, slave = os.openpty()
+    brick = nxt.backend.devfile.DevFileSock(os.ttyname(slave)).connect()
+    leased = LeasedBrick(brick)
+    leased.set_read_timeout(0.1)
+    leased.wrap_socket(lambda s: CountingSock(s, read_timeout_s))
+    return master, slave, brick, leased
+
+
+def test_a_reply_split_over_reads_is_read_whole():
+    """A tty with a read timeout hands over what has come: the length's first byte alone, the
+    rest later. nxt-python's devfile recv then fails ("unpack requires a buffer of 2 bytes");
+    the link reads the packet whole."""
+    master, slave, brick, leased = _tty_brick(2.0)
+    try:
+        packet = bytes.fromhex("0213 00 1234")  # a reply: 0x02, opcode, status, payload
+        os.write(master, bytes([len(packet)]))  # the length's low byte, then a pause
+
+        def rest() -> None:
+            time.sleep(0.25)  # more than the tty's read timeout: its read returns empty first
+            os.write(master, b"\x00" + packet[:2])
+            time.sleep(0.05)
+            os.write(master, packet[2:])
+        threading.Thread(target=rest, daemon=True).start()
+        assert leased.read_reply() == packet
+    finally:
+        brick.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_reply_that_never_comes_whole_times_out_naming_the_device():
+    master, slave, brick, leased = _tty_brick(0.3)
+    try:
+        os.write(master, b"\x05\x00\x02\x13")  # 2 of the 5 bytes announced
+        t0 = time.monotonic()
+        with pytest.raises(TimeoutError, match=r"/dev/pts/\d+: 2 of 5 bytes") as info:
+            leased.read_reply()
+        assert 0.25 < time.monotonic() - t0 < 2.0
+        assert isinstance(info.value, LINK_ERRORS)  # the link drops and reconnects
+    finally:
+        brick.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_line_that_closes_mid_reply_fails_at_once():
+    """An empty read quicker than the tty's timeout is its end closing (a brick switched off):
+    the link hears of it at once rather than after the read's whole bound."""
+    master, slave, brick, leased = _tty_brick(5.0)
+    try:
+        os.write(master, b"\x05\x00\x02")
+        time.sleep(0.05)
+        os.close(master)  # the brick's end goes away: the tty hangs up
+        master = None
+        t0 = time.monotonic()
+        with pytest.raises(LINK_ERRORS):
+            leased.read_reply()
+        assert time.monotonic() - t0 < 1.0
+    finally:
+        brick.close()
+        if master is not None:
+            os.close(master)
+        os.close(slave)
