@@ -38,8 +38,12 @@ from typing import Any, Protocol
 from hw_mock.clock import WorldClock
 from hw_mock.schedule import Grid
 
-# How long an advance waits for the telegrams the controller says it wrote (wall time).
-BARRIER_S = 0.5
+# How long an advance waits for the telegrams the controller says it wrote (wall time). They
+# are in the ptys already; only a loaded machine keeps the bricks' threads from reading them,
+# and time must not move before they have (a telegram admitted an advance late changes the run),
+# so the wait is long (under the controller's 10 s for a reply); one that ends without them is
+# counted (`barrier_timeouts`).
+BARRIER_S = 5.0
 # Drawing a frame, as the free-running camera takes about this long after its exposure ends.
 RENDER_MODEL_NS = 3_000_000
 # Bounded work per advance: a step never stands still, but never loop forever either.
