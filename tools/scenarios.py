@@ -144,8 +144,11 @@ def _median(values: list[float]) -> float | None:
 
 
 def _quantile(values: list[float], q: float) -> float | None:
-    return round(float(statistics.quantiles(values, n=10)[int(q * 10) - 1]), 3) if len(
-        values) >= 2 else None
+    """The q-quantile (q in tenths) of `values`, within their range; None for fewer than 2."""
+    if len(values) < 2:
+        return None
+    return round(float(statistics.quantiles(values, n=10, method="inclusive")[int(q * 10) - 1]),
+                 3)
 
 
 def unsettled_figures(summaries: list[dict[str, Any]]) -> dict[str, int]:
