@@ -265,7 +265,8 @@ class McapRunLog:
         if last is not None and frames_used - last < self.image_every:
             return
         self._frames_at_last_image = frames_used
-        if not self._images.offer((s_to_ns(t), image)):
+        # a copy: the writer encodes it later, and a frame lent from the ring is not ours
+        if not self._images.offer((s_to_ns(t), image.copy())):
             self.images_dropped += 1
 
     # ------------------------------------------------------------------ the writer threads

@@ -117,7 +117,9 @@ class ViewFeeder:
             self._taken.wait(1.0)  # held time: waiting costs no simulated time
             self._taken.clear()
         with self._lock:
-            self._slot = (image, poses.copy(), seen.copy(), slots.copy(), target_xy,
+            # (the image copied too: it is drawn later, and a frame lent from the ring is
+            # not ours to keep)
+            self._slot = (image.copy(), poses.copy(), seen.copy(), slots.copy(), target_xy,
                           errors_m.copy(), t, status, tick)
         self._wake.set()
 

@@ -31,6 +31,7 @@ from nxtform.simlink.client import JsonLinesClient, WorldLinkError
 from nxtform.simlink.events import event_request
 from nxtform.timebase import ns_to_s, s_to_ns
 from nxtform.vision.camera import Frame, FrameSource
+from nxtform.vision.frame_bus import FrameBusReader
 
 T = TypeVar("T")
 
@@ -217,11 +218,14 @@ class LockstepClock:
 class LockstepFrames:
     """The world's frame ring read on held time: waiting for a frame advances to the world's
     next publication, the integer time the world itself publishes it at (or to the end of the
-    wait, when that comes first)."""
+    wait, when that comes first). The world draws only during an advance, so the ring's frames
+    are lent rather than copied (`FrameBusReader.lend`): a tick tracks its frame in place."""
 
     def __init__(self, inner: FrameSource, clock: LockstepClock) -> None:
         self.inner = inner
         self.clock = clock
+        if isinstance(inner, FrameBusReader):
+            inner.lend = True
 
     def read(self, timeout_s: float = 1.0) -> Frame | None:
         frame = self.inner.read(0.0)

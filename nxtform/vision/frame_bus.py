@@ -129,6 +129,11 @@ class FrameBusReader:
         self._images = [np.ndarray(shape, np.uint8, buf, img_at + k * img_bytes)
                         for k in range(self.slots)]
         self.poll_s = poll_s
+        # Lend frames (read-only views into the ring) instead of copying them, for a reader
+        # that knows the writer draws no frame while it uses one (held time: the world draws
+        # only while this side waits, `nxtform.simlink.lockstep`). A lent frame is good until
+        # the writer has drawn `slots - 1` more; whoever keeps one longer copies it.
+        self.lend = False
         self._taken = 0
         self.torn = 0  # frames skipped because the writer overwrote them during the copy
 
@@ -156,7 +161,11 @@ class FrameBusReader:
         k = n % self.slots
         if int(self._gen[k]) != 2 * n:
             return None
-        image = self._images[k].copy()
+        if self.lend:
+            image = self._images[k].view()
+            image.flags.writeable = False
+        else:
+            image = self._images[k].copy()
         t_ns, index = int(self._t[k]), int(self._index[k])
         if int(self._gen[k]) != 2 * n:
             return None

@@ -134,3 +134,23 @@ def test_bad_geometry_and_wrong_image_shape(bus):
         FrameBusWriter(0, 10)
     with pytest.raises(ValueError, match="expected"):
         bus.write(np.zeros((10, 10), np.uint8), 0, 0)
+
+
+def test_a_lent_frame_is_the_ring_itself_until_the_writer_laps_it(bus):
+    """`lend`: no copy, a read-only view of the slot, good while the writer draws up to
+    slots - 1 more frames (held time draws one per advance); a copied frame stays as it was."""
+    lent, copied = FrameBusReader(bus.name), FrameBusReader(bus.name)
+    lent.lend = True
+    try:
+        bus.write(frame(1), 10**9, 1)
+        a, b = lent.read(0.1), copied.read(0.1)
+        assert a is not None and b is not None and np.all(a.image == 1) and np.all(b.image == 1)
+        assert not a.image.flags.writeable and b.image.flags.writeable
+        for k in range(2, 2 + bus.slots - 1):
+            bus.write(frame(k), k * 10**9, k)
+        assert np.all(a.image == 1)  # three more frames: its slot untouched
+        bus.write(frame(5), 5 * 10**9, 5)
+        assert np.all(a.image == 5) and np.all(b.image == 1)  # lapped: the lent one changed
+    finally:
+        lent.close()
+        copied.close()
