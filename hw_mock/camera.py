@@ -31,6 +31,8 @@ _MAP_ROWS = 32  # output rows interpolated at a time (stays in cache)
 NOISE_IMAGES = 3  # noise images a camera keeps; each frame crops one at a random offset
 OCCLUDER_STREAM = 7  # the occluders' generator: seeded (seed, this)
 Box = tuple[int, int, int, int]  # pixels y0, y1, x0, x1 (ends excluded)
+# A plate's corners from its centre, in half sides (the order its box is worked out in).
+_CORNER_SIGNS = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
 _Patch = tuple[Box, "Array", "Array"]  # a robot sampled: its box, alpha, premultiplied value
 
 
@@ -254,6 +256,9 @@ class SyntheticCamera:
         self._nmap = cached("lens-map", lens, lambda: _normalized_map(calib, self.ss))
         self._sprites = [self._make_sprite(r.marker_id, r.marker_size_m, r.marker_height_m)
                          for r in fleet.robots]
+        self._side_m = np.array([sp.side_m for sp in self._sprites])
+        self._px_per_m = np.array([sp.px_per_m for sp in self._sprites])
+        self._height_m = np.array([sp.height_m for sp in self._sprites])
         self._vignette = self._make_vignette()
         floor = {**lens, "arena": dataclasses.asdict(arena), "seed": seed,
                  "effects": dataclasses.asdict(self.effects)}
@@ -517,9 +522,8 @@ class SyntheticCamera:
         vis = np.ones(n, bool) if visible is None else np.asarray(visible, bool)
         occluded = ~vis | prep.occluded
         frame = prep.clean
-        drawn = [self._paste(frame, self._robot_patch(sp, poses[i], vel[i], exposure_s,
-                                                      prep.gain))
-                 for i, sp in enumerate(self._sprites)]
+        drawn = [self._paste(frame, patch)
+                 for patch in self._robot_patches(poses, vel, exposure_s, prep.gain)]
         drawn += [self._draw_occluder(frame, poses[i], self._sprites[i])
                   for i in np.flatnonzero(occluded)]
         img = prep.noisy
@@ -553,35 +557,61 @@ class SyntheticCamera:
         roi[...] = np.clip(comp + 0.5, 0, 255).astype(np.uint8)
         return box
 
-    def _robot_patch(self, sp: _RobotSprite, pose: Array, vel: Array, exposure_s: float,
-                     gain: float) -> _Patch | None:
-        """One robot's top plate sampled over its sub-exposure poses, without reading the
-        frame: its box, its coverage (alpha) and its premultiplied value (None: not in view)."""
-        blur_px = (abs(vel[0]) + abs(vel[1]) * sp.side_m / 2) * exposure_s * sp.px_per_m
-        k = int(min(12, 1 + np.ceil(blur_px * 2.0)))
-        if k > 1:
-            dts = np.linspace(-exposure_s / 2, exposure_s / 2, k)
-            base = np.repeat(pose[None], k, 0)
-            sub = integrate_unicycle(base, np.full(k, vel[0]), np.full(k, vel[1]), dts)  # type: ignore[arg-type]
-            ends = sub[[0, -1]]
-        else:
-            sub = ends = pose[None]
-        c, s = np.cos(ends[:, 2]), np.sin(ends[:, 2])
-        h2 = sp.side_m / 2
-        sq = np.array([[-h2, -h2], [h2, -h2], [h2, h2], [-h2, h2]])
-        wx = ends[:, None, 0] + c[:, None] * sq[None, :, 0] - s[:, None] * sq[None, :, 1]
-        wy = ends[:, None, 1] + s[:, None] * sq[None, :, 0] + c[:, None] * sq[None, :, 1]
-        pts = np.stack([wx.ravel(), wy.ravel(), np.full(wx.size, sp.height_m)], axis=1)
-        uv = self.calib.project(pts)
-        if not np.all(np.isfinite(uv)):
-            return None
+    def _robot_patches(self, poses: Array, vel: Array, exposure_s: float, gain: float
+                       ) -> list[_Patch | None]:
+        """Every robot's top plate sampled over its sub-exposure poses, without reading the
+        frame: per robot its box, coverage (alpha) and premultiplied value (None: not in view).
+        The poses and boxes of all robots are worked out together (their small numpy was a
+        third of the drawing, robot by robot); each robot is then sampled on its own."""
+        subs = self._subposes(poses, vel, exposure_s)
+        return [None if box is None else self._sample_patch(sp, sub, box, gain)
+                for sp, sub, box in zip(self._sprites, subs, self._boxes(subs), strict=True)]
+
+    def _subposes(self, poses: Array, vel: Array, exposure_s: float) -> list[Array]:
+        """Each robot's poses over the exposure (k, 3): more the more its plate smears."""
+        blur_px = (np.abs(vel[:, 0]) + np.abs(vel[:, 1]) * self._side_m / 2) * exposure_s \
+            * self._px_per_m
+        ks = np.minimum(12, 1 + np.ceil(blur_px * 2.0)).astype(int)
+        moving = np.flatnonzero(ks > 1)
+        out = [poses[i][None] for i in range(len(poses))]
+        if len(moving):
+            k = ks[moving]
+            dts = np.concatenate([np.linspace(-exposure_s / 2, exposure_s / 2, n) for n in k])
+            sub = integrate_unicycle(np.repeat(poses[moving], k, 0),
+                                     np.repeat(vel[moving, 0], k), np.repeat(vel[moving, 1], k),
+                                     dts)  # type: ignore[arg-type]
+            for i, part in zip(moving, np.split(sub, np.cumsum(k)[:-1]), strict=True):
+                out[i] = part
+        return out
+
+    def _boxes(self, subs: list[Array]) -> list[Box | None]:
+        """The pixels each robot's plate may cover over its exposure (None: not in view)."""
+        ends = [sub[[0, -1]] if len(sub) > 1 else sub for sub in subs]
+        counts = [len(e) for e in ends]
+        e = np.concatenate(ends)
+        c, s = np.cos(e[:, 2]), np.sin(e[:, 2])
+        h2 = np.repeat(self._side_m / 2, counts)
+        sq = h2[:, None, None] * _CORNER_SIGNS[None]
+        wx = e[:, None, 0] + c[:, None] * sq[:, :, 0] - s[:, None] * sq[:, :, 1]
+        wy = e[:, None, 1] + s[:, None] * sq[:, :, 0] + c[:, None] * sq[:, :, 1]
+        z = np.repeat(np.repeat(self._height_m, counts), 4)
+        uvs = self.calib.project(np.stack([wx.ravel(), wy.ravel(), z], axis=1))
+        out: list[Box | None] = []
         m = 2
-        x0 = max(int(uv[:, 0].min()) - m, 0)
-        y0 = max(int(uv[:, 1].min()) - m, 0)
-        x1 = min(int(uv[:, 0].max()) + m + 2, self.width)
-        y1 = min(int(uv[:, 1].max()) + m + 2, self.height)
-        if x1 - x0 < 2 or y1 - y0 < 2:
-            return None
+        for uv in np.split(uvs, 4 * np.cumsum(counts)[:-1]):
+            if not np.all(np.isfinite(uv)):
+                out.append(None)
+                continue
+            x0 = max(int(uv[:, 0].min()) - m, 0)
+            y0 = max(int(uv[:, 1].min()) - m, 0)
+            x1 = min(int(uv[:, 0].max()) + m + 2, self.width)
+            y1 = min(int(uv[:, 1].max()) + m + 2, self.height)
+            out.append(None if x1 - x0 < 2 or y1 - y0 < 2 else (y0, y1, x0, x1))
+        return out
+
+    def _sample_patch(self, sp: _RobotSprite, sub: Array, box: Box, gain: float) -> _Patch:
+        """One robot's plate sampled at its sub-exposure poses `sub` over the pixels `box`."""
+        y0, y1, x0, x1 = box
         ss = self.ss
         nm = self._nmap[y0 * ss:y1 * ss, x0 * ss:x1 * ss]
         value = alpha = None

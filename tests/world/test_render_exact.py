@@ -13,6 +13,7 @@ import pytest
 from hw_mock import camera as camera_mod
 from hw_mock.camera import CameraEffects, SyntheticCamera, accuracy_camera, mixed_fleet
 from nxtform.config import load_arena
+from nxtform.geometry import integrate_unicycle
 
 ARENA = load_arena("configs/arena.yaml")
 
@@ -22,6 +23,57 @@ def _plain_remap(sp: camera_mod._RobotSprite, tc: np.ndarray) -> tuple[np.ndarra
     both = cv2.remap(sp.texture, tc, None, cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     return np.ascontiguousarray(both[..., 0]), np.ascontiguousarray(both[..., 1])
+
+
+def _plain_patch(cam: SyntheticCamera, sp: camera_mod._RobotSprite, pose: np.ndarray,
+                 vel: np.ndarray, exposure_s: float, gain: float):
+    """The straightforward drawing of one robot's patch, robot by robot, with the plain
+    2-channel remap: what `SyntheticCamera._robot_patches` computes for all robots at once."""
+    blur_px = (abs(vel[0]) + abs(vel[1]) * sp.side_m / 2) * exposure_s * sp.px_per_m
+    k = int(min(12, 1 + np.ceil(blur_px * 2.0)))
+    if k > 1:
+        dts = np.linspace(-exposure_s / 2, exposure_s / 2, k)
+        sub = integrate_unicycle(np.repeat(pose[None], k, 0), np.full(k, vel[0]),
+                                 np.full(k, vel[1]), dts)  # type: ignore[arg-type]
+        ends = sub[[0, -1]]
+    else:
+        sub = ends = pose[None]
+    c, s = np.cos(ends[:, 2]), np.sin(ends[:, 2])
+    h2 = sp.side_m / 2
+    sq = np.array([[-h2, -h2], [h2, -h2], [h2, h2], [-h2, h2]])
+    wx = ends[:, None, 0] + c[:, None] * sq[None, :, 0] - s[:, None] * sq[None, :, 1]
+    wy = ends[:, None, 1] + s[:, None] * sq[None, :, 0] + c[:, None] * sq[None, :, 1]
+    uv = cam.calib.project(np.stack([wx.ravel(), wy.ravel(), np.full(wx.size, sp.height_m)],
+                                    axis=1))
+    if not np.all(np.isfinite(uv)):
+        return None
+    x0, y0 = max(int(uv[:, 0].min()) - 2, 0), max(int(uv[:, 1].min()) - 2, 0)
+    x1 = min(int(uv[:, 0].max()) + 4, cam.width)
+    y1 = min(int(uv[:, 1].max()) + 4, cam.height)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None
+    ss = cam.ss
+    nm = cam._nmap[y0 * ss:y1 * ss, x0 * ss:x1 * ss]
+    value = alpha = None
+    for p in sub:
+        a = p[2] - np.pi / 2
+        ca, sa = np.cos(a), np.sin(a)
+        local = np.array([[ca, sa, -(ca * p[0] + sa * p[1])],
+                          [-sa, ca, sa * p[0] - ca * p[1]],
+                          [0.0, 0.0, 1.0]])
+        v, a = _plain_remap(sp, cv2.perspectiveTransform(nm, sp.tex_from_local @ local @ sp.hinv))
+        if value is None:
+            value, alpha = v, a
+        else:
+            cv2.add(value, v, dst=value)
+            cv2.add(alpha, a, dst=alpha)
+    if len(sub) > 1:
+        value *= 1.0 / len(sub)
+        alpha *= 1.0 / len(sub)
+    size, blur = (x1 - x0, y1 - y0), cam.effects.optics_blur_px
+    value = cv2.GaussianBlur(cv2.resize(value, size, interpolation=cv2.INTER_AREA), (0, 0), blur)
+    alpha = cv2.GaussianBlur(cv2.resize(alpha, size, interpolation=cv2.INTER_AREA), (0, 0), blur)
+    return (y0, y1, x0, x1), alpha, value * (cam._vignette[y0:y1, x0:x1] * gain)
 
 
 def _cases(n: int, count: int) -> list[tuple]:
@@ -79,7 +131,7 @@ def test_noise_on_the_drawn_pixels_is_noise_on_the_whole_finished_frame(
         ref = prep.clean.copy()
         occluder_state = cam._occluder_rng.bit_generator.state
         for i, sp in enumerate(cam._sprites):
-            cam._paste(ref, cam._robot_patch(sp, poses[i], vel[i], exposure, prep.gain))
+            cam._paste(ref, _plain_patch(cam, sp, poses[i], vel[i], exposure, prep.gain))
         for i in np.flatnonzero(~visible | prep.occluded):
             cam._draw_occluder(ref, poses[i], cam._sprites[i])
         ref = cv2.subtract(cv2.add(ref, prep.noise[0]), prep.noise[1])
@@ -137,3 +189,24 @@ def test_the_separable_undistortion_map_equals_the_2d_one(ss: int) -> None:
     fast, plain = camera_mod._normalized_map(calib, ss), _map_2d(calib, ss)
     assert fast.shape == plain.shape == (117 * ss, 203 * ss, 2)
     assert fast.tobytes() == plain.tobytes()
+
+
+def test_all_robots_at_once_is_robot_by_robot_bit_for_bit(cam: SyntheticCamera) -> None:
+    """The patches of every robot worked out together are the straightforward per-robot
+    drawing's, every box and every float (still, slow, blurred, clipped and out of view)."""
+    cases = _cases(5, 80)
+    cases.append((np.array([[-9.0, -9.0, 0.0], [2.0, 1.5, 1.0], [50.0, 1.0, 0.0],
+                            [2.1, 1.6, -2.0], [1.0, 1.0, 3.0]]), 0.0, np.zeros((5, 2)), 0.004,
+                  np.ones(5, bool)))  # two robots far out of the view
+    drawn = 0
+    for poses, _, vel, exposure, _ in cases:
+        got = cam._robot_patches(poses, vel, exposure, 1.07)
+        for i, sp in enumerate(cam._sprites):
+            ref = _plain_patch(cam, sp, poses[i], vel[i], exposure, 1.07)
+            assert (got[i] is None) == (ref is None)
+            if ref is not None:
+                assert got[i][0] == ref[0]
+                for a, b in zip(got[i][1:], ref[1:], strict=True):
+                    assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+                drawn += 1
+    assert drawn > 300
