@@ -174,6 +174,7 @@ def _sim_options(p: argparse.ArgumentParser) -> None:
 
 
 MAX_AGENTS = 16
+MAX_CAMERAS = 4
 
 
 def _agent_options(p: argparse.ArgumentParser) -> None:
@@ -186,8 +187,14 @@ def _agent_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--agents", type=count("an agent count", 1, MAX_AGENTS), default=None,
                    metavar="N",
                    help="dry run: start N brick agents over the world's mock bricks, each with "
-                        "about 1/N of the robots, all on 127.0.0.1, and fly through them "
-                        "(default: none)")
+                        "about 1/N of the robots, all on 127.0.0.1, and fly through them; with "
+                        "--cameras, a camera agent per camera too (default: none)")
+    p.add_argument("--cameras", type=count("a camera count", 2, MAX_CAMERAS), default=None,
+                   metavar="N",
+                   help="dry run with --agents: a floor N times as long (along x) as --arena's, "
+                        "seen by N cameras in a row, neighbours overlapping; the world draws "
+                        "each, a camera agent tracks each and the flight flies on their poses "
+                        "fused (docs/agents.md) (default: one camera, tracked in this process)")
 
 
 def _check_agent_args(a: argparse.Namespace) -> None:
@@ -210,6 +217,26 @@ def _check_agent_args(a: argparse.Namespace) -> None:
         raise UsageError(f"--hosts {hosts}: expected a file, got a folder")
 
 
+def _check_camera_args(a: argparse.Namespace) -> None:
+    """`--cameras N` is a dry run's own world, seen by camera agents."""
+    n = getattr(a, "cameras", None)
+    if n is None:
+        return
+    if not a.dry_run or getattr(a, "agents", None) is None:
+        raise UsageError(f"--cameras {n}: expected with --dry-run --agents K (camera agents "
+                         "track the cameras; on hardware list them in the --hosts file's "
+                         "cameras:)")
+    if a.mission is not None:
+        raise UsageError(f"--cameras {n}: expected --arena and --path, not --mission "
+                         f"{a.mission} (a mission names its own arena)")
+    if a.view is not None or a.video is not None:
+        raise UsageError(f"--cameras {n}: the frames stay with the camera agents: not with "
+                         "--view or --video")
+    if os.environ.get(ENV_WORLD):
+        raise UsageError(f"--cameras {n}: the dry run's own world only ({ENV_WORLD} names a "
+                         "running one, whose cameras are its own)")
+
+
 def _check_args(a: argparse.Namespace) -> None:
     """What the types alone cannot say: options that do not go together, the output paths."""
     if a.fast and not a.dry_run:
@@ -223,6 +250,7 @@ def _check_args(a: argparse.Namespace) -> None:
         raise UsageError(f"--foxglove-host {a.foxglove_host}: expected with --foxglove [PORT] "
                          "(the address of the live server it asks for)")
     _check_agent_args(a)
+    _check_camera_args(a)
     if a.out is not None:
         output_folder(a.out, "--out")
     if a.video is not None:
@@ -244,7 +272,11 @@ def run(a: argparse.Namespace) -> int:
     if a.sim is None:
         a.sim = "full"
     robots_given, a.robots = a.robots, a.robots or DRY_RUN_ROBOTS
+    if getattr(a, "cameras", None):
+        _long_floor(a)
     sc = resolve(scenario_options(a))
+    if getattr(a, "cameras", None):
+        _world_cameras(a, sc)
     if not a.dry_run and robots_given is not None and robots_given != sc.n:
         raise UsageError(f"--robots {robots_given}: on hardware the team is the robots of "
                          f"{sc.fleet.source} ({sc.n}): leave --robots out, or give a fleet "
@@ -289,3 +321,42 @@ def _launch_world(a: argparse.Namespace, sc: Scenario) -> WorldLaunch | None:
     return launch_world(sc.for_world(), a.out, a.camera,
                         extra_args=held_world_args() if a.fast else ())
 
+
+
+def _long_floor(a: argparse.Namespace) -> None:
+    """`--cameras N`: the run's arena file, --arena's N times as long along x (its walls and
+    obstacles kept), with reference markers along both long edges; --arena becomes it."""
+    import dataclasses
+
+    import yaml
+
+    from nxtform.config import load_arena
+    from nxtform.vision.fusion_floor import edge_markers
+
+    base = load_arena(a.arena)  # bad input named as --arena's
+    a.out = a.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    a.out.mkdir(parents=True, exist_ok=True)
+    doc = yaml.safe_load(a.arena.read_text(encoding="utf-8"))
+    x1 = base.x_min + a.cameras * (base.x_max - base.x_min)
+    doc["bounds"] = {"min": [base.x_min, base.y_min], "max": [x1, base.y_max]}
+    long = dataclasses.replace(base, x_max=x1)
+    doc["reference_markers"] = [{"marker_id": m.marker_id, "centre": [m.x, m.y],
+                                 "size_m": m.size_m} for m in edge_markers(long)]
+    path = a.out / "arena.yaml"
+    path.write_text(f"# {a.arena} made {a.cameras} times as long for --cameras "
+                    f"{a.cameras}\n" + yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    a.arena = path
+
+
+def _world_cameras(a: argparse.Namespace, sc: Scenario) -> None:
+    """`--cameras N`: N of the dry run's default cameras in a row over the floor, each's
+    calibration in the run folder, listed in its cameras.json for the world to draw."""
+    from nxtform.scenario.world_file_cameras import WorldCamera, write_world_cameras
+    from nxtform.vision.fusion_floor import row_of_cameras
+
+    cams = []
+    for k, calib in enumerate(row_of_cameras(sc.arena, a.cameras), start=1):
+        path = a.out / f"camera-{k}.yaml"
+        calib.save(path)
+        cams.append(WorldCamera(f"cam-{k}", path))
+    write_world_cameras(a.out, cams)

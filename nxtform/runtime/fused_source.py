@@ -16,6 +16,7 @@ work); a read's wait is bounded.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import OrderedDict, deque
@@ -60,6 +61,16 @@ class FusedPoseSource:
         self.close_session = close_session
         self._cond = threading.Condition()
         self._subs: list[Any] = []
+        # What the flight's loop reads of a pose source (`runtime.pipeline.TrackerPoseSource`'s
+        # names): the newest capture time read (s), reads that found a newer one or none, and
+        # robot-ticks not valid. No image and no tracker result here: the agents have those.
+        self.newest_ns: int | None = None  # newest capture time filed, of any camera
+        self.t_capture = -math.inf
+        self.frames_used = 0
+        self.stale_reads = 0
+        self.unseen_robot_ticks = 0
+        self.last_image: Any = None
+        self.last: Any = None
 
     def start(self) -> FusedPoseSource:
         fleet = self.net.fleet
@@ -112,6 +123,8 @@ class FusedPoseSource:
         while len(self._frames) > KEEP_FRAMES:
             self._frames.popitem(last=False)
         self.last_frame[pf.camera] = max(self.last_frame[pf.camera], pf.frame)
+        if self.newest_ns is None or pf.t_capture_ns > self.newest_ns:
+            self.newest_ns = pf.t_capture_ns
         self.age_ms[pf.camera].append((self.clock_ns() - pf.t_capture_ns) / 1e6)
         self._cond.notify_all()
 
@@ -163,6 +176,8 @@ class FusedPoseSource:
         newest = [max((tn for tn, _ in got), default=None) for got in latest]
         seen_at = [tn for tn in newest if tn is not None]
         if not seen_at:
+            self.stale_reads += 1
+            self.unseen_robot_ticks += n
             return PoseReading(poses, t, valid)
         t_ref = max(seen_at)
         for i, (got, tn) in enumerate(zip(latest, newest, strict=True)):
@@ -172,7 +187,56 @@ class FusedPoseSource:
             dt = ns_to_s(t_ref - tn)
             poses[i] = (b.x + b.vx * dt, b.y + b.vy * dt, b.theta + b.omega * dt)
             valid[i] = t - ns_to_s(tn) <= self.coast_s
-        return PoseReading(poses, ns_to_s(t_ref), valid)
+        t_cap = ns_to_s(t_ref)
+        if t_cap > self.t_capture:
+            self.frames_used += 1
+        else:
+            self.stale_reads += 1
+        self.t_capture = t_cap
+        self.unseen_robot_ticks += int(n - np.count_nonzero(valid))
+        return PoseReading(poses, t_cap, valid)
+
+    # -------------------------------------------------------- what the flight's loop asks
+
+    def silent_for(self, now: float) -> float:
+        """Seconds (on the capture times' clock) since the newest capture any camera sent: the
+        loop stops the robots when every camera has been silent too long."""
+        newest = self.newest_ns
+        return math.inf if newest is None else now - ns_to_s(newest)
+
+    def catch_up(self) -> bool:
+        """Nothing waits to be taken: messages are filed as they come (the one-camera source
+        takes a frame left in its ring here)."""
+        return False
+
+    def last_seen_s(self) -> np.ndarray:
+        """Each robot's newest capture time of any camera (s), -inf when never seen."""
+        with self._cond:
+            got = [max((tn for tn, _ in d.values()), default=None) for d in self._latest]
+        return np.array([-math.inf if tn is None else ns_to_s(tn) for tn in got])
+
+    def wait_first(self, timeout_s: float, cameras: list[str] | None = None) -> bool:
+        """Wait (bounded) until each of `cameras` (default: all) has sent a frame."""
+        return self.wait_frame(0, timeout_s, cameras if cameras is not None else self.cameras)
+
+    def wait_all_seen(self, timeout_s: float) -> list[str]:
+        """Wait (bounded) until some camera has measured every robot; returns those none has."""
+        t_end = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                missing = [n for n, d in zip(self.names, self._latest, strict=True) if not d]
+                left = t_end - time.monotonic()
+                if not missing or left <= 0:
+                    return missing
+                self._cond.wait(left)
+
+    def summary(self) -> dict[str, Any]:
+        """The cameras' figures for summary.json: pose ages, rejected messages, frames."""
+        return {"fused_from": list(self.cameras), "alive": dict(self.alive),
+                "pose_age_ms": self.ages(), "rejected": self.rejected(),
+                "last_frame": dict(self.last_frame), "unknown_robots": self.unknown_robots,
+                "frames_used": self.frames_used, "stale_ticks": self.stale_reads,
+                "unseen_robot_ticks": self.unseen_robot_ticks}
 
     def ages(self) -> dict[str, dict[str, float | int | None]]:
         """Each camera's pose age (capture -> filed here, ms): count, p50, p99."""

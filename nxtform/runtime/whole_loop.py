@@ -43,7 +43,7 @@ from nxtform.rt import ENV_NO_PRIORITY, raise_priority, realtime_thread
 from nxtform.runtime import devices
 from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.flight import Flight, FlightParts
-from nxtform.runtime.lifecycle import run
+from nxtform.runtime.lifecycle import RunEndedError, run
 from nxtform.runtime.loop import FixedRateLoop
 from nxtform.runtime.mcap_log import McapRunLog, open_run_log, run_meta
 from nxtform.runtime.mcap_scene import arena_scene, obstacle_scenes, path_points
@@ -96,6 +96,11 @@ FRAME_WAIT = 0.4
 # measured here, a full-frame detection takes 5.8 ms on one thread and 8.0 ms on two (and
 # 25-38 ms with the world process busy on the other core).
 CV_THREADS = 1
+# Flying on camera agents (`--hosts` with cameras, `fly --dry-run --agents N --cameras N`): the
+# flight starts this long after their first poses, and a tick's work before its commands is a
+# read of the fused poses (no tracking on this process): about this many ms.
+FUSED_START_NS = 50_000_000
+FUSED_TICK_MS = 1.0
 
 
 def run_whole_loop(a: argparse.Namespace, sc: Scenario, launch: WorldLaunch | None = None,
@@ -183,6 +188,7 @@ class WholeLoop:
         self.t_start_ns, self.t_start = 0, float("nan")
         self.fps = 30.0  # the camera's, once it is open (a world says; hardware: the device's)
         self.silent = False
+        self.fused = False  # the pose source is camera agents' (FusedPoseSource)
 
     # ------------------------------------------------------------------------ start
 
@@ -204,12 +210,14 @@ class WholeLoop:
             self.lockstep = LockstepClock(info.control, offset_ns=offset)
         self.clock = self.lockstep if self.lockstep is not None else RealClock(offset)
         now = self.clock.now
-        self.frames = devices.open_frames(info, self.device)
+        hosts = self._hosts()
+        self.fused = hosts is not None and bool(hosts.cameras)  # camera agents' poses
+        if not self.fused:  # else the camera agents have the cameras
+            self.frames = devices.open_frames(info, self.device)
         ls = self.lockstep
         t_taken = 0
         if ls is not None:  # from here the world moves only when this process waits: the
             t_taken = ls.take()  # links connect on held time, their round trips cost no wall time
-        hosts = self._hosts()
         self.links = devices.open_links(
             sc, lambda r: NxtLink(r, connect=devices.brick_connector(r, info), lease_s=LEASE_S,
                                   lease_model=LEASE_MODEL, clock_ns=self.clock.now_ns,
@@ -220,19 +228,24 @@ class WholeLoop:
             ls.links = self.links
             self.links.pace_by_commands(True)
             self.frames = LockstepFrames(self.frames, ls)
+        if self.fused:  # subscribed before the camera agents start
+            self.source = self._fused_source(hosts)
         self.links.start()
         if self.agents is not None:  # after the controller's session listens: they connect
             self.agents.start(self.out / WORLD_FILE if self.launch is not None
                               or self.world_proc is not None
                               else Path(os.environ[ENV_WORLD]))
-        self.source = TrackerPoseSource(
-            self.frames, Tracker(sc.fleet, self.calib), 1.0 / a.rate,
-            wait_s=FRAME_WAIT * min(1.0 / a.rate, 1.0 / self.fps), clock=now)
+        if not self.fused:
+            self.source = TrackerPoseSource(
+                self.frames, Tracker(sc.fleet, self.calib), 1.0 / a.rate,
+                wait_s=FRAME_WAIT * min(1.0 / a.rate, 1.0 / self.fps), clock=now)
         self.sink = LinkSink(self.links, self.source, clock=now)
         devices.wait_links_up(self.links, None if ls is None else lambda: connect_step(ls),
                               devices.LINKS_UP_TIMEOUT_S if hosts is None
                               else devices.AGENT_LINKS_UP_TIMEOUT_S)
-        if ls is None:
+        if self.fused:
+            self.t_start_ns, warm_ms = self._wait_cameras()
+        elif ls is None:
             self.t_start_ns, warm_ms = self.source.phase_to_camera(1.0 / a.rate, now)
         else:
             # The flight's set-up starts at the same held time whenever the links came up, with
@@ -253,14 +266,48 @@ class WholeLoop:
     def _hosts(self) -> Any:
         """Which robots brick agents hold (nxtform.agents): none (the default), those of
         `--hosts FILE` (read by fly before the world started), or a dry run's `--agents N`,
-        whose files are written into the run's folder here and processes started later."""
+        whose files are written into the run's folder here and processes started later (with
+        a camera agent for each camera of a world that has several: `fly --cameras N`)."""
         n = getattr(self.a, "agents", None)
         if n:
             from nxtform.agents.launch import DryRunAgents
+            from nxtform.scenario.world_file_cameras import read_world_cameras
 
-            self.agents = DryRunAgents.prepare(self.out, self.sc.fleet, n)
+            cams = {c.name: c.calibration for c in read_world_cameras(self._world_dir())}
+            self.agents = DryRunAgents.prepare(self.out, self.sc.fleet, n, cameras=cams)
             return self.agents.hosts
         return getattr(self.a, "hosts_config", None)
+
+    def _world_dir(self) -> Path:
+        """The world's run folder: this run's, or that of the world NXTFORM_WORLD names."""
+        if self.launch is not None or self.world_proc is not None:
+            return self.out
+        return Path(os.environ[ENV_WORLD]).parent
+
+    def _fused_source(self, hosts: Any) -> Any:
+        """The camera agents' poses fused (`runtime.fused_source`), on the Zenoh session of the
+        agents' links (one session listens on the hosts file's endpoint), left open for them."""
+        from nxtform.agents.remote import AgentLinks
+        from nxtform.runtime.fused_source import FusedPoseSource
+
+        session = next(p.session for p in self.links.parts if isinstance(p, AgentLinks))
+        return FusedPoseSource(hosts.net, list(hosts.cameras), self.sc.names, session,
+                               clock_ns=self.clock.now_ns, close_session=False).start()
+
+    def _wait_cameras(self) -> tuple[int, float]:
+        """Every camera agent's first frame (bounded), and a word on robots none of them sees;
+        the flight starts at once after (not phased to a camera: there are several).
+        Returns (start ns, the tick's own ms before the commands: a read, no tracking)."""
+        src = self.source
+        if not src.wait_first(devices.AGENT_LINKS_UP_TIMEOUT_S):
+            silent = [c for c in src.cameras if src.last_frame[c] < 0]
+            raise RunEndedError(f"failed: no poses from camera agent {', '.join(silent)} within "
+                                f"{devices.AGENT_LINKS_UP_TIMEOUT_S:g} s", device=True)
+        missing = src.wait_all_seen(2.0)
+        if missing:
+            print(f"nxtform fly: not in view of any camera: {', '.join(missing)} (they stay "
+                  "stopped until seen)", file=sys.stderr)
+        return self.clock.now_ns() + FUSED_START_NS, FUSED_TICK_MS
 
     def _build_flight(self, warm_ms: float) -> None:
         a, sc, info = self.a, self.sc, self.info
@@ -381,6 +428,8 @@ class WholeLoop:
     def release(self) -> None:
         if self.forwarder is not None:
             self.forwarder.close(3.0)
+        if self.fused and self.source is not None:  # before the session it shares closes
+            self.source.close()
         if self.links is not None:
             self.links.close_all()
         if self.view is not None:
@@ -499,7 +548,8 @@ def _never_seen(r: WholeLoop, s: dict[str, Any]) -> None:
     src = r.source
     if src is None or r.loop is None or not r.loop.stats.ticks:
         return
-    never = [name for name, t in zip(r.sc.names, src.tracker.last_seen, strict=True)
+    last_seen = src.last_seen_s() if r.fused else src.tracker.last_seen
+    never = [name for name, t in zip(r.sc.names, last_seen, strict=True)
              if not np.isfinite(t)]
     s["never_seen"] = never
     if never:
@@ -524,7 +574,9 @@ def _timing_figures(r: WholeLoop, s: dict[str, Any]) -> None:
 def _device_figures(r: WholeLoop, s: dict[str, Any]) -> None:
     """What the camera, the links, the watchdog and the telemetry saw, into `s`."""
     src = r.source
-    if src is not None:
+    if src is not None and r.fused:  # camera agents: pose ages, rejected messages, frames
+        s["camera"] = src.summary()
+    elif src is not None:
         s["camera"] = {
             "frames_used": src.frames_used, "stale_ticks": src.stale_reads,
             "unseen_robot_ticks": src.unseen_robot_ticks,

@@ -1,0 +1,138 @@
+"""`nxtform fly --dry-run --agents 2 --cameras 2`: a floor twice as long seen by two cameras, the
+world drawing both, a camera agent tracking each and two brick agents holding the robots, all on
+127.0.0.1; the controller flies on the camera agents' poses fused (`FusedPoseSource`, its only
+pose source). A wedge on the line path starts in the first camera's view only (x < 3.2 m) and
+ends in the second's only (x > 4.8 m): measured all the way, every robot in the formation, no
+collision. Real time (agents do not fly on held time), with loose bounds for a loaded machine.
+Also: the fused source's loop side on filed frames, and --cameras' bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+from support import finish
+
+from nxtform.agents.hosts import Link
+from nxtform.agents.poses import PoseFrame, Sighting
+from nxtform.runtime.fused_source import FusedPoseSource
+
+ROOT = Path(__file__).resolve().parents[2]
+A_ONLY_X, B_ONLY_X = 3.2, 4.8  # the views' overlap at marker height (row_of_cameras, 8 x 3 m)
+DURATION_S = 28.0  # 0.12 m/s on the line from x = 2.6 m: the last robot ends past 5.2 m
+
+
+def _by_robot(path: Path) -> dict[str, list[dict[str, str]]]:
+    rows: dict[str, list[dict[str, str]]] = defaultdict(list)
+    with path.open(encoding="utf-8") as f:
+        for r in csv.DictReader(f):
+            rows[r["robot"]].append(r)
+    return rows
+
+
+@pytest.mark.slow
+def test_a_formation_flies_across_two_cameras_through_agents(tmp_path):
+    out = tmp_path / "run"
+    env = {k: v for k, v in os.environ.items() if k != "NXTFORM_WORLD"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--agents", "2", "--cameras", "2",
+         "--path", "line", "--duration", str(DURATION_S), "--seed", "2", "--quiet",
+         "--out", str(out)],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        code, err = finish(proc, DURATION_S + 90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert code == 0, err[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed"
+    assert s["collisions"] == 0, s.get("world")
+    assert s["never_seen"] == []
+    assert s["metrics_from"] == "world truth" and s["formation_rms_m"] < 0.05
+    cam = s["camera"]
+    assert cam["fused_from"] == ["cam-1", "cam-2"] and all(cam["alive"].values())
+    frames = DURATION_S * 30
+    for c in ("cam-1", "cam-2"):  # both cameras' poses came, none rejected, none very old
+        assert cam["pose_age_ms"][c]["n"] > 0.8 * frames, cam["pose_age_ms"]
+        assert cam["pose_age_ms"][c]["p50"] < 100.0, cam["pose_age_ms"]
+        assert sum(cam["rejected"][c].values()) == 0, cam["rejected"]
+    assert cam["frames_used"] > 0.8 * frames
+    assert sorted(s["agents"]["hosts"]) == ["agent-1", "agent-2"]
+    for c in ("cam-1", "cam-2"):  # each camera agent tracked the whole flight and ended cleanly
+        log = (out / f"camera-agent-{c}.log").read_text()
+        m = re.search(r"stopped; (\d+) frames published", log)
+        assert m is not None and int(m.group(1)) > 0.8 * frames, log[-2000:]
+    rows = _by_robot(out / "telemetry.csv")
+    assert sorted(rows) == ["r1", "r2", "r3", "r4"]
+    for name, g in rows.items():
+        xt = np.array([float(r["x_true"]) for r in g])
+        err = np.array([math.hypot(float(r["x"]) - float(r["x_true"]),
+                                   float(r["y"]) - float(r["y_true"])) for r in g])
+        active = np.array([r["active"] in ("1", "True", "true") for r in g])
+        # from the first camera's view alone to the second's alone, measured on the way
+        assert xt[0] < A_ONLY_X and xt[-1] > B_ONLY_X, (name, xt[0], xt[-1])
+        assert active[30:].mean() > 0.98, (name, active.mean())
+        assert np.median(err) < 0.01 and err.max() < 0.05, (name, np.median(err), err.max())
+    print("\npose age p50/p99 ms: " + ", ".join(
+        f"{c} {a['p50']:.1f}/{a['p99']:.1f}" for c, a in cam["pose_age_ms"].items())
+        + f"; formation RMS {s['formation_rms_m'] * 100:.2f} cm, latency p50 "
+        f"{s['latency_p50_ms']:.1f} ms, p99 {s['latency_p99_ms']:.1f} ms")
+
+
+def test_the_fused_source_as_the_loop_reads_it(tmp_path):
+    """No network: frames filed as the callback files them; the loop's side of the source
+    (silence on the newest capture, reads counted, who was never seen)."""
+    net = Link("floor", "ctl", bytes(32), tmp_path / "k", ("tcp/127.0.0.1:1",), (), 250)
+    src = FusedPoseSource(net, ["a", "b"], ["r1", "r2"], session=None)
+
+    def file(pf: PoseFrame) -> None:  # as the subscriber's callback files a checked frame
+        with src._cond:
+            src.file(pf)
+
+    assert src.silent_for(5.0) == math.inf and not src.catch_up()
+    assert not src.wait_first(0.01)
+    file(PoseFrame("a", 1, 30, 1_000_000_000, {"r1": Sighting(1.0, 1.0, 0.0, 0.002)}))
+    assert not src.wait_first(0.01) and src.wait_first(0.01, ["a"])
+    file(PoseFrame("b", 2, 33, 1_100_000_000, {}))  # b looked and saw nobody
+    assert src.wait_first(0.01)
+    assert src.silent_for(1.5) == pytest.approx(0.4)  # the newest capture of any camera
+    r = src.read(1.2)  # at the newest sighting's capture time
+    assert r.t_capture == pytest.approx(1.0) and list(r.valid) == [True, False]
+    assert src.t_capture == pytest.approx(1.0)
+    src.read(1.23)  # nothing newer: a stale read
+    assert (src.frames_used, src.stale_reads, src.unseen_robot_ticks) == (1, 1, 2)
+    seen = src.last_seen_s()
+    assert seen[0] == pytest.approx(1.0) and seen[1] == -math.inf
+    assert src.wait_all_seen(0.01) == ["r2"]
+    summ = src.summary()
+    assert summ["pose_age_ms"]["a"]["n"] == 1 and summ["last_frame"] == {"a": 30, "b": 33}
+    assert summ["rejected"]["b"] == dict.fromkeys(("mac", "malformed", "foreign", "replay",
+                                                   "stale"), 0)
+
+
+@pytest.mark.parametrize("extra, expected", [
+    (["--dry-run"], "--cameras 2: expected with --dry-run --agents K"),
+    (["--dry-run", "--agents", "2", "--view", "8099"], "not with --view or --video"),
+    (["--dry-run", "--agents", "2", "--mission", "configs/missions/loss_recovery.yaml"],
+     "not --mission"),
+    (["--dry-run", "--agents", "2", "--cameras", "1"], "expected a camera count"),
+])
+def test_bad_camera_options_are_one_line_and_exit_2(tmp_path, extra, expected):
+    args = ["--cameras", "2", *extra] if "--cameras" not in extra else extra
+    r = subprocess.run([sys.executable, "-m", "nxtform", "fly", *args, "--out",
+                        str(tmp_path / "run")], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert expected in r.stderr
+    assert len([ln for ln in r.stderr.strip().splitlines() if "error" in ln]) == 1, r.stderr
