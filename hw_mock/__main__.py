@@ -24,6 +24,7 @@ from hw_mock.process import WorldOptions, WorldProcess
 from hw_mock.wiring import MISTAKES, parse_wiring
 from nxtform.errors import ConfigError
 from nxtform.scenario.wire import ENV_CLOCK_START, WORLD_FILE, read_scenario
+from nxtform.scenario.world_file_cameras import read_cameras_file
 from nxtform.timebase import parse_s_ns
 
 # The world's clock starts at this time (seconds, exact decimal) instead of the machine's
@@ -38,6 +39,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", type=Path, required=True,
                    help="scenario.json: the robots, the arena, their start poses, the seed")
     p.add_argument("--camera", type=Path, default=Path("calibration/camera.yaml"))
+    p.add_argument("--cameras", type=Path, default=None, metavar="FILE",
+                   help="a floor seen by several cameras: FILE lists each camera's name and "
+                        "calibration ({'version': 1, 'cameras': [{'name', 'calibration'}, "
+                        "...]}, as a run folder's cameras.json; default: the run folder's "
+                        "cameras.json if there is one, else the one camera of --camera)")
     p.add_argument("--fps", type=float, default=30.0)
     p.add_argument("--exposure-ms", type=float, default=2.0,
                    help="short, as for tracking: less blur (docs/vision.md) and less latency")
@@ -84,6 +90,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                      f"{a.exposure_ms}")
     try:
         scenario = read_scenario(a.scenario)
+        cameras = read_cameras_file(a.cameras) if a.cameras is not None else ()
     except ConfigError as exc:
         print(f"python -m hw_mock: error: {exc}", file=sys.stderr)
         return 2
@@ -95,7 +102,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     run_dir = a.run_dir or Path("runs") / time.strftime("world-%Y%m%d-%H%M%S")
     run_dir.mkdir(parents=True, exist_ok=True)
     o = WorldOptions(scenario, a.camera, a.fps, a.exposure_ms / 1000, run_dir, a.parent_pid,
-                     a.linger_s, a.host_delay_ms / 1000, clock_start_ns, a.held, wiring)
+                     a.linger_s, a.host_delay_ms / 1000, clock_start_ns, a.held, wiring,
+                     cameras)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

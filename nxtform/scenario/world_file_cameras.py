@@ -60,9 +60,17 @@ def read_world_cameras(run_dir: Path) -> tuple[WorldCamera, ...]:
     path = run_dir / CAMERAS_FILE
     if not path.exists():
         return ()
+    return read_cameras_file(path)
+
+
+def read_cameras_file(path: Path) -> tuple[WorldCamera, ...]:
+    """The cameras of a cameras file (`cameras.json`'s format, e.g. `python -m hw_mock
+    --cameras FILE`); a calibration given relative is relative to the file's folder, and must
+    be there."""
     doc = _read(path, "a cameras file")
     try:
-        cams = tuple(WorldCamera(str(c["name"]), Path(c["calibration"])) for c in doc["cameras"])
+        cams = tuple(WorldCamera(str(c["name"]), path.parent / Path(c["calibration"]))
+                     for c in doc["cameras"])
     except (KeyError, TypeError) as exc:
         raise ConfigError(f"{path}: expected {{'version': 1, 'cameras': [{{'name', "
                           f"'calibration'}}, ...]}}: {type(exc).__name__}: {exc}") from None
@@ -71,6 +79,10 @@ def read_world_cameras(run_dir: Path) -> tuple[WorldCamera, ...]:
     if len(cams) < 2 or len(set(names)) != len(names) or bad:
         raise ConfigError(f"{path}: cameras: expected two or more distinct names of letters, "
                           f"digits, '_' or '-', got {names}")
+    for c in cams:
+        if not c.calibration.is_file():
+            raise ConfigError(f"{path}: camera {c.name}: calibration {c.calibration}: file not "
+                              "found (expected a camera calibration file)")
     return cams
 
 
