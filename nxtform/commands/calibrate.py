@@ -70,17 +70,33 @@ def register_intrinsics(sub: argparse._SubParsersAction) -> None:
 
 
 def register_floor(sub: argparse._SubParsersAction) -> None:
-    """`calibrate floor`: camera pose from the reference markers of the arena."""
+    """`calibrate floor`: camera pose from the reference markers of the arena; with several
+    `--calib`, each camera's, and how far apart the cameras put the markers they share."""
     p = sub.add_parser("floor", help="camera pose over the floor from reference markers",
                        description="Needs intrinsics first; the reference markers must lie at "
-                       "the positions given in the arena file.")
-    _add_source(p)
-    p.add_argument("--calib", default="calibration/camera.yaml",
-                   help="camera file with the intrinsics (default: %(default)s)")
+                       "the positions given in the arena file. Several cameras over one floor: "
+                       "one --calib each, and one source each in the same order (e.g. "
+                       "--calib a.yaml --camera-index 0 --calib b.yaml --camera-index 2); the "
+                       "report says how far apart neighbours put the markers both see.")
+    p.add_argument("--camera-index", type=int, action="append", default=None,
+                   help="camera device index, e.g. 0 for /dev/video0 (one of the three "
+                   "sources is needed; one per --calib)")
+    p.add_argument("--video", action="append", default=None,
+                   help="video file to read frames from (one per --calib)")
+    p.add_argument("--images", action="append", default=None,
+                   help="folder of images to read (one per --calib)")
+    p.add_argument("--synthetic", action="store_true",
+                   help="no camera: views rendered by the simulator (for trying it out); with "
+                   "several --calib, the dry run's row of cameras over the --arena floor "
+                   "(`fly --dry-run --cameras N` writes such a floor and cameras)")
+    p.add_argument("--calib", action="append", default=None,
+                   help="camera file with the intrinsics; repeat for each camera of a floor "
+                   "seen by several (default: calibration/camera.yaml)")
     p.add_argument("--arena", default="configs/arena.yaml",
                    help="arena file with the reference markers' positions (default: "
                    "%(default)s)")
-    p.add_argument("--out", default=None, help="file to write (default: the --calib file)")
+    p.add_argument("--out", action="append", default=None,
+                   help="file to write, one per --calib (default: the --calib files)")
     p.add_argument("--frames", type=int, default=15,
                    help="frames whose marker corners are averaged (default: %(default)s)")
     p.set_defaults(func=run_floor)
@@ -205,7 +221,32 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     return 0
 
 
+def _one_each(args: argparse.Namespace, n: int) -> list[argparse.Namespace]:
+    """`calibrate floor`'s per-camera options (calib, source, out), one namespace a camera;
+    each option given once per --calib or not at all."""
+    calibs = args.calib or ["calibration/camera.yaml"]
+    for opt in ("camera_index", "video", "images", "out"):
+        got = getattr(args, opt)
+        if got is not None and len(got) != n:
+            raise UsageError(f"--{opt.replace('_', '-')}: expected one per --calib ({n}), got "
+                             f"{len(got)}")
+    if len(set(map(str, calibs))) != n:
+        raise UsageError(f"--calib: expected each camera's own file, got {', '.join(calibs)}")
+    return [argparse.Namespace(
+        **{**vars(args), "calib": calibs[k],
+           **{o: None if getattr(args, o) is None else getattr(args, o)[k]
+              for o in ("camera_index", "video", "images", "out")}}) for k in range(n)]
+
+
 def run_floor(args: argparse.Namespace) -> int:
+    """One camera (one --calib): as ever. Several: each fitted, and their agreement."""
+    per = _one_each(args, len(args.calib or [None]))
+    if len(per) > 1:
+        return run_floor_of_cameras(per)
+    return run_floor_one(per[0])
+
+
+def run_floor_one(args: argparse.Namespace) -> int:
     """Average reference-marker corners over frames, fit the pose, report, write."""
     from nxtform.vision.floor import average_corners, fit_floor_pose
 
@@ -239,6 +280,74 @@ def run_floor(args: argparse.Namespace) -> int:
     centre = intr.with_pose(res.rvec, res.tvec).centre
     print(f"camera at ({centre[0]:.3f}, {centre[1]:.3f}, {centre[2]:.3f}) m; wrote {out}")
     return 0
+
+
+def run_floor_of_cameras(per: list[argparse.Namespace]) -> int:
+    """Several cameras over one floor: each camera's pose fitted to the reference markers in its
+    own frames (`fusion_floor.fit_floor_of_cameras`), a line each and how far apart they put
+    the markers two of them see; each calibration written. A camera is named by its file."""
+    from nxtform.vision.floor import average_corners
+    from nxtform.vision.fusion_floor import fit_floor_of_cameras
+
+    arena_file = per[0].arena
+    arena = load_arena(arena_file)
+    if not arena.reference_markers:
+        raise UsageError(f"{arena_file}: no reference_markers to calibrate the floor with")
+    names = [Path(a.calib).stem for a in per]
+    if len(set(names)) != len(names):
+        raise UsageError(f"--calib: expected files of distinct names (a camera is named by its "
+                         f"file), got {', '.join(a.calib for a in per)}")
+    intr = {n: CameraCalibration.load(a.calib) for n, a in zip(names, per, strict=True)}
+    truth = _synthetic_row(arena, len(per)) if per[0].synthetic else None
+    ids = {m.marker_id for m in arena.reference_markers}
+    corners = {}
+    for k, (name, a) in enumerate(zip(names, per, strict=True)):
+        images = (_synthetic_views(truth[k], arena, a.frames, seed=k) if truth is not None
+                  else _images(a, limit=a.frames))
+        if not images:
+            raise UsageError(f"--calib {a.calib}: no images came from its source")
+        h, w = images[0].shape[:2]
+        if (w, h) != intr[name].image_size:
+            raise UsageError(f"images are {w}x{h} but {a.calib} is for "
+                             f"{intr[name].image_size[0]}x{intr[name].image_size[1]}")
+        corners[name] = average_corners(images, ids)
+        seen = sorted(set(corners[name]) & ids)
+        if len(seen) < 2:
+            raise UsageError(f"--calib {a.calib}: need at least 2 of the reference markers of "
+                             f"{arena_file} in its view, saw: "
+                             f"{', '.join(map(str, seen)) or 'none'}")
+    fof = fit_floor_of_cameras(intr, arena, corners)
+    print(fof.report())
+    for k, (name, a) in enumerate(zip(names, per, strict=True)):
+        fit = fof.fits[name]
+        out = Path(a.out or a.calib)
+        intr[name].with_pose(fit.rvec, fit.tvec, fit.rms_px).save(out)
+        centre = intr[name].with_pose(fit.rvec, fit.tvec).centre
+        off = ""
+        if truth is not None:  # the dry run knows where the camera is
+            mm = 1000 * float(np.linalg.norm(centre - truth[k].centre))
+            off = f" ({mm:.1f} mm from the simulated camera)"
+        print(f"camera {name} at ({centre[0]:.3f}, {centre[1]:.3f}, {centre[2]:.3f}) m{off}; "
+              f"wrote {out}")
+    return 0
+
+
+def _synthetic_row(arena: ArenaConfig, n: int) -> list[CameraCalibration]:
+    """The dry run's cameras in a row over `arena` (what `fly --dry-run --cameras N` flies)."""
+    from nxtform.vision.fusion_floor import row_of_cameras
+
+    return row_of_cameras(arena, n)
+
+
+def _synthetic_views(calib: CameraCalibration, arena: ArenaConfig, frames: int, seed: int
+                     ) -> list[np.ndarray]:
+    """Frames of the floor as the simulator draws it for a camera at `calib`."""
+    from hw_mock.camera import SyntheticCamera
+    from nxtform.config import mock_fleet
+
+    cam = SyntheticCamera(calib, mock_fleet(1), arena, seed=seed)
+    away = np.array([[arena.centre[0], arena.centre[1], 0.0]])
+    return [cam.render(away, i / 30)[0] for i in range(frames)]
 
 
 MOTORS_HEADER = """\
