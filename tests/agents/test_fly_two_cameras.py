@@ -13,8 +13,10 @@ import json
 import math
 import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -136,3 +138,56 @@ def test_bad_camera_options_are_one_line_and_exit_2(tmp_path, extra, expected):
     assert r.returncode == 2, r.stderr
     assert expected in r.stderr
     assert len([ln for ln in r.stderr.strip().splitlines() if "error" in ln]) == 1, r.stderr
+
+
+@pytest.mark.slow
+def test_every_camera_agent_gone_stops_the_flight_and_brakes(tmp_path):
+    """Both camera agents SIGKILLed mid-flight: no capture newer than 0.5 s, so the flight ends
+    ('the camera gave no frame'), exit code 1, every robot braked (seen in the world)."""
+    from nxtform.scenario.wire import WorldInfo
+    from nxtform.simlink.world import world_request
+
+    out = tmp_path / "run"
+    env = {k: v for k, v in os.environ.items() if k != "NXTFORM_WORLD"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--agents", "1", "--cameras", "2",
+         "--path", "line", "--duration", "35", "--quiet", "--out", str(out)],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        telemetry = out / "telemetry.csv"
+        t_end = time.monotonic() + 90
+        while not telemetry.exists() or telemetry.read_text().count("\n") < 4 * 30 * 3:
+            assert proc.poll() is None, proc.communicate()[1][-3000:]
+            assert time.monotonic() < t_end, "nxtform did not fly on its camera agents"
+            time.sleep(0.1)
+        info = WorldInfo.load(out / "world.json")
+        agents = json.loads((out / "agents.json").read_text())["agents"]
+        assert np.asarray(world_request(info, {"cmd": "status"})["driving"]).any()
+        for a in agents:
+            if "camera" in a:
+                os.kill(a["pid"], signal.SIGKILL)
+        t_kill, still_at = time.monotonic(), None
+        while proc.poll() is None and time.monotonic() < t_kill + 30:
+            try:  # until the world goes with the run
+                driving = np.asarray(world_request(info, {"cmd": "status"})["driving"]).any()
+            except Exception:
+                break
+            if driving:
+                still_at = time.monotonic()
+            elif still_at is not None or time.monotonic() > t_kill + 0.2:
+                print(f"\ncamera agents SIGKILLed -> every robot idle "
+                      f"{time.monotonic() - t_kill:.2f} s later")
+                break  # braked (and a look after the kill saw it so)
+            time.sleep(0.02)
+        code, err = finish(proc, 60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert code == 1, err[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "stopped: the camera gave no frame for 0.5 s", s["status"]
+    # the robots stopped within the silence (0.5 s) and the brake, not by the run's end
+    assert not driving, "robots still driven after the cameras went"
+    assert still_at is None or still_at - t_kill < 1.5, still_at - t_kill
+    assert s["duration_s"] == 35.0 and s["ticks"] < 35 * 30 / 2
