@@ -47,6 +47,8 @@ examples (the shipped files in configs/):
   nxtform fly --dry-run --fast --mission configs/missions/obstacles.yaml --video run.mp4
   nxtform fly --dry-run --formation column --path figure8 --view 8080
   nxtform fly --dry-run --foxglove                        live in Foxglove: ws://127.0.0.1:8765
+  nxtform fly --dry-run --agents 2 --cameras 2 --path line --duration 30
+                                                          an 8 m floor, two cameras, all agents
   nxtform fly --max-speed 0.1 --duration 20               a first flight on hardware, slowly
 
 Formations are those of configs/formations.yaml (wedge, column, row, diamond, echelon, ...),
