@@ -35,6 +35,8 @@ class ControlOutput:
     e_l: Array  # distance to the slot reference, m
     e_theta: Array  # heading error to the field's theta_d, rad
     e_y: Array  # lateral offset from the slot's path, m
+    # Robots whose reference stands (the end of a path: they park on it); None: not known.
+    standing: Array | None = None
 
 
 class Controller(Protocol):
@@ -200,7 +202,7 @@ class VectorFieldController:
             v_c = np.where(standing, self.k_l * e_l * toward * far, v_c)
             w_c = np.where(standing, w_t - self.k_theta * e_park, w_c)
             e_theta = np.where(standing, e_park, e_theta)
-        return ControlOutput(v_c, w_c, e_l, e_theta, sign * f.e_y)
+        return ControlOutput(v_c, w_c, e_l, e_theta, sign * f.e_y, standing)
 
     def _integrate(
         self, dt: float | Array, e_theta: Array, s_arc: Array, e_y: Array, off: Array,

@@ -97,7 +97,13 @@ class AvoidanceStage:
             # if it drove forwards, a robot backing away from a wall was turned along it and
             # parked 8 cm off its slot for good (a corridor's last slot, scenario 133).
             flip = np.where(np.asarray(out.v) < 0.0, np.pi, 0.0)
-            theta, weight = self._field.blend(poses, theta_d + flip, reach=out.e_l)
+            # An obstacle is left out for a robot parking on a standing reference whose
+            # straight way to it stays outside the orbit (ObstacleField.blend's reach); never
+            # for one tracking a moving slot (left out there, a slot moving past a post
+            # turned its robot late, configs/missions/obstacles.yaml's RMS 2.7 -> 8.2 cm).
+            parking = out.standing if out.standing is not None else np.zeros(len(out.v), bool)
+            reach = np.where(parking, out.e_l, np.inf)
+            theta, weight = self._field.blend(poses, theta_d + flip, reach=reach)
             theta = theta - flip
         if self.neighbours is not None and len(theta_d) > 1:
             theta, weight = self.neighbours.blend(poses, theta, weight, out.v, active)
