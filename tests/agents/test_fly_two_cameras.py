@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import finish
+from support import finish, wait_for
 
 from nxtform.agents.hosts import Link
 from nxtform.agents.poses import PoseFrame, Sighting
@@ -162,7 +162,9 @@ def test_every_camera_agent_gone_stops_the_flight_and_brakes(tmp_path):
             time.sleep(0.1)
         info = WorldInfo.load(out / "world.json")
         agents = json.loads((out / "agents.json").read_text())["agents"]
-        assert np.asarray(world_request(info, {"cmd": "status"})["driving"]).any()
+        # driving (a robot may stand a moment on its slot: a look is not enough)
+        assert wait_for(lambda: np.asarray(world_request(info, {"cmd": "status"})["driving"])
+                        .any(), 10.0, 0.02), "no robot driven before the kill"
         for a in agents:
             if "camera" in a:
                 os.kill(a["pid"], signal.SIGKILL)
