@@ -6,10 +6,13 @@ Each server keeps a stable symlink (`.path`) to its current pty slave, as udev n
 device, so that a link dropped and restored is found again at the same path. One daemon thread per
 server; every wait is a select with a timeout; fd changes happen on that thread only.
 
-In lockstep (`hold()`, the world's clock held by a controller: `hw_mock.lockstep`) the thread only
-reads: complete telegrams are kept until the stepper admits them (`admit_held`) at the time the
-controller's tick handed them over, and the stepper delivers them and writes the replies as it
-steps the world (`next_due_ns`, `run_due`). `release()` hands both jobs back to the thread.
+In lockstep (`hold()`, the world's clock held by a controller: `hw_mock.lockstep`) the stepper
+does the serving: it reads what the controller wrote (`read_held`, before each advance: the
+telegrams are in the pty by then, and reading them there spares a wake-up of every brick's
+thread a tick), keeps the complete telegrams until it admits them (`admit_held`) at the time the
+controller's tick handed them over, and delivers them and writes the replies as it steps the
+world (`next_due_ns`, `run_due`); the thread only carries out faults. `release()` hands it all
+back to the thread. Reads and fd changes take one lock (`_rx`), whichever thread does them.
 The schedule (arrivals, deliveries, replies, stalls) is kept in integer nanoseconds of the
 world's clock (`clock_ns`), so the stepper steps to a delivery's exact time and finds it due.
 """
@@ -125,6 +128,8 @@ class MockBrickServer:
         # Lockstep: telegrams read but not yet admitted to the channel; the deliveries and the
         # replies change hands between this thread and the stepper under `_io`.
         self._io = threading.Lock()
+        # The pty's reads and its opening and closing, on whichever thread does them.
+        self._rx = threading.RLock()
         self._held = False
         self._held_frames: list[bytes] = []
         self.frames_in_session = 0  # telegrams read from the current pty (the lockstep barrier)
@@ -170,8 +175,16 @@ class MockBrickServer:
 
     @property
     def requests_pending(self) -> int:
-        """Requests read on the current link and not yet answered."""
+        """Requests read on the current link and not yet answered (on held time what the host
+        wrote is read first)."""
+        if self._held:
+            self.read_held()
         return self.requests_in_session - self.replies_in_session
+
+    @property
+    def stalled(self) -> bool:
+        """The link is stalled (`stall`): nothing written to it is read."""
+        return self.clock_ns() < self._stall_until_ns
 
     @property
     def connected(self) -> bool:
@@ -257,6 +270,10 @@ class MockBrickServer:
     # ------------------------------------------------------------------------ pty
 
     def _open_pty(self) -> None:
+        with self._rx:
+            self._open_pty_locked()
+
+    def _open_pty_locked(self) -> None:
         master, slave = os.openpty()
         tty.setraw(slave)
         tty.setraw(master)
@@ -272,6 +289,10 @@ class MockBrickServer:
         self.requests_in_session = self.replies_in_session = 0
 
     def _close_pty(self) -> None:
+        with self._rx:
+            self._close_pty_locked()
+
+    def _close_pty_locked(self) -> None:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(self.path)
         for fd in (self._master, self._slave):
@@ -294,11 +315,11 @@ class MockBrickServer:
             now = self.clock_ns()
             stalled = now < self._stall_until_ns
             fds = [self._wake_r]
-            if self._master is not None and not stalled:
+            held = self._held
+            if self._master is not None and not stalled and not held:
                 if self._drain_after_stall:
                     self._drain()
                 fds.append(self._master)
-            held = self._held
             if (not held and self._deliveries
                     and self._deliveries[0].t_effect_ns - now <= _PREWARM_NS):
                 # Bring the world to now shortly before a delivery, so that applying it costs a
@@ -333,6 +354,18 @@ class MockBrickServer:
             self._admit_held(self.clock_ns())
             self._held = False
         self._wake()
+
+    def read_held(self) -> None:
+        """On held time, the stepper's read: every complete telegram the host has written so
+        far (none while the link is stalled: those are lost)."""
+        with self._rx:
+            if self._master is None or self.stalled:
+                return
+            if self._drain_after_stall:
+                self._drain()
+                return
+            while self._master is not None and self._read():
+                pass
 
     def admit_held(self, t_arrival_ns: int) -> int:
         """Admit the telegrams read while held as arriving at `t_arrival_ns`; returns how
@@ -389,6 +422,10 @@ class MockBrickServer:
 
     def _drain(self) -> None:
         """Discard what piled up during a stall."""
+        with self._rx:
+            self._drain_locked()
+
+    def _drain_locked(self) -> None:
         self._drain_after_stall = False
         while self._master is not None:
             try:
@@ -398,24 +435,33 @@ class MockBrickServer:
                 break
         self._inbuf.clear()
 
-    def _read(self) -> None:
-        assert self._master is not None
+    def _read(self) -> bool:
+        """Read what the pty has and take the complete telegrams in it; False when it had
+        nothing (or no host end is open)."""
+        with self._rx:
+            return self._read_locked()
+
+    def _read_locked(self) -> bool:
+        if self._master is None:
+            return False
         try:
             data = os.read(self._master, 65536)
         except BlockingIOError:
-            return
+            return False
         except OSError:
             time.sleep(0.005)  # no host end open right now: nothing to read
-            return
+            return False
+        if not data:
+            return False
         t = self.clock_ns()
         self._inbuf += data
         while len(self._inbuf) >= 2:
             (plen,) = struct.unpack_from("<H", self._inbuf)
             if plen == 0 or plen > MAX_FRAME:
                 self._inbuf.clear()  # framing lost: wait for the next clean telegram
-                return
+                return True
             if len(self._inbuf) < 2 + plen:
-                return
+                return True
             frame = bytes(self._inbuf[2 : 2 + plen])
             del self._inbuf[: 2 + plen]
             with self._io:
@@ -426,6 +472,7 @@ class MockBrickServer:
                 self.frames_in += 1
                 self.frames_in_session += 1
                 self.requests_in_session += _wants_reply(frame)
+        return True
 
     def _deliver(self, now: int) -> None:
         while self._deliveries and self._deliveries[0].t_effect_ns <= now:

@@ -18,9 +18,10 @@ publishes a frame when held time reaches its publication, compared as integers, 
 names the publication of the next frame it will draw (`next_publication_ns`): a controller that
 waits for a frame advances to exactly that time and finds it, whatever the start time.
 
-An advance first waits (bounded) until each brick has read as many telegrams on its current
-link as the controller says it wrote (`expect`): what the controller sent during its tick reaches
-the world before time moves, however the two processes were scheduled. Those telegrams are then
+An advance first reads, on the stepper's own thread, what the controller wrote to each brick,
+and waits (bounded) until each has as many telegrams on its current link as the controller says
+it wrote (`expect`): what the controller sent during its tick reaches the world before time
+moves, however the two processes were scheduled. Those telegrams are then
 admitted to the Bluetooth channel model at the world's time plus `host_delay_ns` (the tick's own
 computing time, which is zero on a held clock), the mission `events` are acted out, and the
 world is stepped to `to_ns` event by event: deliveries and replies when the channel model says,
@@ -58,6 +59,11 @@ class HeldBrick(Protocol):
 
     @property
     def connected(self) -> bool: ...
+
+    @property
+    def stalled(self) -> bool: ...
+
+    def read_held(self) -> None: ...
 
     def hold(self) -> None: ...
 
@@ -174,11 +180,19 @@ class Stepper:
                     break
 
     def _barrier(self, expect: dict[str, int]) -> None:
-        """Wait until every brick has read what the controller wrote to it (bounded)."""
-        by_name = {s.name: s for s in self.wp.bricks}
+        """Read what the controller wrote to the bricks until each it names has its telegrams
+        (bounded; a brick with no link, or a stalled one, loses what was written). Every brick
+        is read: a link connecting is not named, and its requests are taken all the same."""
+        bricks = self.wp.bricks
+        by_name = {s.name: s for s in bricks}
         servers = [(by_name[name], int(n)) for name, n in expect.items()]
         t_end = time.monotonic() + BARRIER_S
-        while any(s.frames_in_session < n and s.connected for s, n in servers):
+        while True:
+            for brick in bricks:
+                brick.read_held()
+            if not any(s.frames_in_session < n and s.connected and not s.stalled
+                       for s, n in servers):
+                return
             if time.monotonic() > t_end:
                 self.barrier_timeouts += 1
                 return

@@ -44,6 +44,12 @@ class ChannelBrick:
     def connected(self) -> bool:
         return True
 
+    @property
+    def stalled(self) -> bool:
+        return False
+
+    def read_held(self) -> None: ...
+
     def hold(self) -> None: ...
 
     def release(self) -> None: ...
