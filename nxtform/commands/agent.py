@@ -115,9 +115,11 @@ def run_bricks(a: argparse.Namespace) -> int:
     from nxtform.agents.agent import BrickAgent, agent_links
     from nxtform.agents.hosts import load_agent
     from nxtform.agents.session import open_session
+    from nxtform.rt import raise_priority
 
     cfg = load_agent(a.fleet)
     parent = _parent()
+    scheduling = raise_priority()  # as fly's own links: before any thread starts (inherited)
     links = agent_links(cfg.fleet.robots, _connector(a.dry_run))  # a bad brick: exit 2 here
     session = open_session(cfg.net.listen, cfg.net.connect, f"{a.fleet}: agent")
     agent = BrickAgent(cfg, links, session)
@@ -126,7 +128,7 @@ def run_bricks(a: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     try:
         agent.start()
-        print(f"nxtform {agent.accepts()}", file=sys.stderr, flush=True)
+        print(f"nxtform {agent.accepts()}; scheduling {scheduling}", file=sys.stderr, flush=True)
         why = _serve(agent, stop, parent, a.duration)
     finally:
         agent.close()  # every motor braked first
@@ -171,14 +173,21 @@ def _camera_frames(device: str, size: tuple[int, int]) -> Any:
 
 
 def run_camera(a: argparse.Namespace) -> int:
+    import cv2
+
     from nxtform.agents.poses import load_camera_agent
     from nxtform.agents.session import open_session
+    from nxtform.rt import raise_priority
     from nxtform.runtime.camera_agent import CameraAgent
     from nxtform.vision.calibration import CameraCalibration
 
     cfg = load_camera_agent(a.fleet)
     calib = CameraCalibration.load(a.camera)
     parent = _parent()
+    # As fly's own tracker: raised as the world and the controller are (a camera agent starved
+    # by other work leaves the controller without poses), OpenCV on one thread.
+    scheduling = raise_priority()
+    cv2.setNumThreads(1)
     frames = _camera_frames(a.device, calib.image_size)
     try:
         session = open_session(cfg.net.listen, cfg.net.connect, f"{a.fleet}: camera agent")
@@ -193,7 +202,7 @@ def run_camera(a: argparse.Namespace) -> int:
         threading.Thread(target=_watch_parent, args=(parent, stop), daemon=True).start()
     try:
         agent.start()
-        print(f"nxtform {agent.accepts()}", file=sys.stderr, flush=True)
+        print(f"nxtform {agent.accepts()}; scheduling {scheduling}", file=sys.stderr, flush=True)
         t_end = None if a.duration is None else time.monotonic() + a.duration
         why = agent.serve(stop, t_end)
     finally:
