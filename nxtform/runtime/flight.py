@@ -232,7 +232,7 @@ class Flight:
         if self.recorder is not None:
             self.recorder.add(
                 t - self.t0, metric_poses, slot_now, (tgt.x, tgt.y), sup.active,
-                scale, t - reading.t_capture,
+                scale, t - reading.t_capture, holding=sup.holding,
             )
         if self.telemetry is not None or self.mcap is not None:
             nan = np.full(self.n, math.nan)
