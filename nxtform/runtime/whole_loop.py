@@ -271,18 +271,24 @@ class WholeLoop:
         n = getattr(self.a, "agents", None)
         if n:
             from nxtform.agents.launch import DryRunAgents
-            from nxtform.scenario.world_file_cameras import read_world_cameras
 
-            cams = {c.name: c.calibration for c in read_world_cameras(self._world_dir())}
-            self.agents = DryRunAgents.prepare(self.out, self.sc.fleet, n, cameras=cams)
+            self.agents = DryRunAgents.prepare(self.out, self.sc.fleet, n,
+                                               cameras=self._world_cameras())
             return self.agents.hosts
         return getattr(self.a, "hosts_config", None)
 
-    def _world_dir(self) -> Path:
-        """The world's run folder: this run's, or that of the world NXTFORM_WORLD names."""
+    def _world_cameras(self) -> dict[str, Path]:
+        """A running world's cameras (name -> calibration) when it has several, as it says in
+        its run folder's camera_rings.json (written before world.json); {} for one camera."""
+        from nxtform.scenario.world_file_cameras import RINGS_FILE, read_camera_rings
+
         if self.launch is not None or self.world_proc is not None:
-            return self.out
-        return Path(os.environ[ENV_WORLD]).parent
+            folder = self.out
+        else:
+            folder = Path(os.environ[ENV_WORLD]).parent
+        if self.info is None or not (folder / RINGS_FILE).exists():
+            return {}
+        return {r.name: r.calibration for r in read_camera_rings(folder / RINGS_FILE).values()}
 
     def _fused_source(self, hosts: Any) -> Any:
         """The camera agents' poses fused (`runtime.fused_source`), on the Zenoh session of the
