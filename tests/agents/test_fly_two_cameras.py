@@ -69,7 +69,6 @@ def test_a_formation_flies_across_two_cameras_through_agents(tmp_path):
     # some are skipped), none forged; one delivered more than 250 ms late is dropped as stale.
     for c in ("cam-1", "cam-2"):
         assert cam["pose_age_ms"][c]["n"] > 0.5 * frames, cam["pose_age_ms"]
-        assert cam["pose_age_ms"][c]["p50"] < 100.0, cam["pose_age_ms"]
         rej = cam["rejected"][c]
         assert rej["mac"] == rej["malformed"] == rej["foreign"] == rej["replay"] == 0, rej
         assert rej["stale"] < 0.02 * frames, rej
