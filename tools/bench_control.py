@@ -22,12 +22,16 @@ with any held back, which are pinned by the arena, the progress window) is timed
 50 robots on the same arena, a tick with nobody stalled (the usual one) and a tick that
 resolves a stall (a rejoin: the route sampled and the lines of sight checked, rare); the row
 adds the look-ahead's share per tick to the check (the goal: under 0.5 ms at 20 robots).
+The references the loop asks for twice a tick are timed with the routes round walls (every
+robot's way to its reference tested against the walls, one robot routed through the
+passage) and without, in the same run.
 
 Last line: {"bench": "control", "us_per_tick": {...}, "baseline_us_per_tick": {...},
             "avoidance_ms_per_tick": {...}, "qp_baseline_ms_per_tick": {...},
             "lookahead_ms_per_call": {...}, "lookahead_loop_ms_per_call": {...},
             "deadlock_ms_per_tick": {...}, "deadlock_resolve_ms": {...},
-            "lookahead_plus_deadlock_ms_per_tick": {...}}
+            "lookahead_plus_deadlock_ms_per_tick": {...},
+            "references_routes_ms_per_call": {...}, "references_no_routes_ms_per_call": {...}}
 """
 
 from __future__ import annotations
@@ -241,7 +245,28 @@ def deadlock_figures(repeat: int, look: dict[str, float]
         print(f"{n:4d} robots: deadlock check {quiet[str(n)]:8.4f} ms/tick, a resolving tick "
               f"{resolve[str(n)]:7.3f} ms; look-ahead (1 call in 6) + check "
               f"{both[str(n)]:.4f} ms/tick")
+        route_figures(sup, n, repeat)
     return quiet, resolve, both
+
+
+ROUTES: dict[str, dict[str, float]] = {"with": {}, "without": {}}
+
+
+def route_figures(sup, n: int, repeat: int) -> None:
+    """ms per `Supervisor.references` call on the corridor arena (twice a tick: the loop's
+    and the deadlock check's), with the routes round walls (the blocked test for every robot,
+    one robot routed through the passage) and without them, in the same run."""
+    poses = sup.slots(10.0)[:, :3].copy()
+    poses[0, :2] = (2.3, 2.2)  # beside the corridor's upper wall, its slot beyond it
+    sup._last_poses = poses
+    with_routes = time_it(functools.partial(sup.references, 10.0), repeat) / 1e3
+    routes, sup._routes = sup._routes, None
+    without = time_it(functools.partial(sup.references, 10.0), repeat) / 1e3
+    sup._routes = routes
+    ROUTES["with"][str(n)] = round(with_routes, 4)
+    ROUTES["without"][str(n)] = round(without, 4)
+    print(f"{n:4d} robots: references with routes round walls {with_routes:.4f} ms/call, "
+          f"without {without:.4f} ms/call")
 
 
 def time_it(fn, repeat: int) -> float:
@@ -293,7 +318,9 @@ def main() -> None:
                       "qp_baseline_ms_per_tick": qp, "lookahead_ms_per_call": look,
                       "lookahead_loop_ms_per_call": look_loop, "deadlock_ms_per_tick": dead,
                       "deadlock_resolve_ms": dead_resolve,
-                      "lookahead_plus_deadlock_ms_per_tick": both}))
+                      "lookahead_plus_deadlock_ms_per_tick": both,
+                      "references_routes_ms_per_call": ROUTES["with"],
+                      "references_no_routes_ms_per_call": ROUTES["without"]}))
 
 
 if __name__ == "__main__":
