@@ -7,6 +7,7 @@ import sys
 import pytest
 
 from nxtform.cli import main
+from nxtform.vision.calibration import default_camera
 
 
 def fly(tmp_path, *extra):
@@ -115,8 +116,23 @@ def test_a_dry_run_beyond_the_fleet_file_flies_the_extra_robots_on_the_nominal_m
     assert "calibration/motors.yaml has no entry for r7: the nominal motor for it" in err
     s = json.loads((out / "summary.json").read_text())
     assert s["robots"] == 7
-    # seven do not fit in the camera's view: those it never saw count against the run
+    # every robot starts on the floor in the camera's view, and is seen
+    assert s["never_seen"] == [], s
+
+
+def test_robots_the_camera_never_sees_count_against_the_run(tmp_path):
+    """A camera that sees only a patch of the floor: the robots it never measured are named,
+    and the run is not settled (its figures are over the robots it saw)."""
+    camera = tmp_path / "corner.yaml"
+    default_camera(arena_centre=(2.0, 0.67), height_m=0.7).save(camera)  # over r1's start
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "nxtform", "fly", "--dry-run", "--fast",
+                           "--robots", "4", "--duration", "1", "--camera", str(camera),
+                           "--quiet", "--out", str(out)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
     named = s["never_seen"]
-    assert named and not s["settled"], s
+    assert named and len(named) < 4 and not s["settled"], s
     assert f"never seen by the camera: {', '.join(named)}" in proc.stdout
     assert s["camera"]["unseen_robot_ticks"] >= len(named) * s["ticks"]
