@@ -43,6 +43,7 @@ def truth_recorder(rec: RunRecorder, info: WorldInfo, out: Path, t_start: float,
     out_rec.slots, out_rec.target = rec.slots, rec.target
     out_rec.active, out_rec.saturation = rec.active, rec.saturation
     out_rec.latency_s = rec.latency_s
+    out_rec.holding = rec.holding
     return out_rec, world
 
 

@@ -336,6 +336,8 @@ def test_a_mission_on_held_time_is_acted_out_by_the_world_process(tmp_path):
     # while lost r3 is out of the formation, not held by the safety filter (it was 21 s of 20)
     assert s["time_held_by_filter_s"]["r3"] < 5.0
     assert s["closest_to_slots_after_last_event_m"] < 0.05
+    # the RMS split by state, on the true poses: r3 re-joining is off its slot, apart
+    assert s["formation_rms_holding_m"] < s["formation_rms_m"] < s["formation_rms_off_slot_m"]
     # telemetry: r3 out of the formation while lost, in again after it came back
     rows = [r.split(",") for r in (out / "telemetry.csv").read_text().splitlines()]
     head = rows[0]
