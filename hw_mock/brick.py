@@ -364,7 +364,7 @@ class MockBrickServer:
             if self._drain_after_stall:
                 self._drain()
                 return
-            while self._master is not None and self._read():
+            while self._master is not None and self._read(pause_s=0.0):
                 pass
 
     def admit_held(self, t_arrival_ns: int) -> int:
@@ -435,13 +435,14 @@ class MockBrickServer:
                 break
         self._inbuf.clear()
 
-    def _read(self) -> bool:
+    def _read(self, pause_s: float = 0.005) -> bool:
         """Read what the pty has and take the complete telegrams in it; False when it had
-        nothing (or no host end is open)."""
+        nothing, or no host end is open (the server's thread then pauses `pause_s`, so as not
+        to spin; the stepper does not)."""
         with self._rx:
-            return self._read_locked()
+            return self._read_locked(pause_s)
 
-    def _read_locked(self) -> bool:
+    def _read_locked(self, pause_s: float) -> bool:
         if self._master is None:
             return False
         try:
@@ -449,7 +450,7 @@ class MockBrickServer:
         except BlockingIOError:
             return False
         except OSError:
-            time.sleep(0.005)  # no host end open right now: nothing to read
+            time.sleep(pause_s)  # no host end open right now: nothing to read
             return False
         if not data:
             return False
