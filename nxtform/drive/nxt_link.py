@@ -66,6 +66,9 @@ LINK_ERRORS: tuple[type[BaseException], ...] = (
 # A request's reply is late after this long (the link's clock) and a blocking read gives up
 # after it (wall time), unless the link is given other bounds.
 REPLY_TIMEOUT_S = 0.4
+# On held time a reply comes when the world's clock gets there (the set-up moves it in 5 ms
+# steps), however long a loaded machine takes in wall time: a blocking read waits this long.
+HELD_READ_TIMEOUT_S = 5.0
 
 
 class LinkTimeoutError(TimeoutError):
@@ -164,7 +167,6 @@ class NxtLink:
         battery_period_s: float = 10.0,
         heartbeat_s: float = 0.25,
         reply_timeout_s: float = REPLY_TIMEOUT_S,
-        read_timeout_s: float | None = None,
         lease_model: LeaseModel | None = None,
         backoff_s: tuple[float, float] = (0.1, 2.0),
         keep_log: int = 0,
@@ -172,9 +174,7 @@ class NxtLink:
     ) -> None:
         for key, value in (("lease_s", lease_s), ("connect_timeout_s", connect_timeout_s),
                            ("battery_period_s", battery_period_s), ("heartbeat_s", heartbeat_s),
-                           ("reply_timeout_s", reply_timeout_s),
-                           ("read_timeout_s", reply_timeout_s if read_timeout_s is None
-                            else read_timeout_s)):
+                           ("reply_timeout_s", reply_timeout_s)):
             if not (isinstance(value, (int, float)) and value >= 0 and np.isfinite(value)):
                 raise ValueError(
                     f"robot {robot.name}: {key}: expected a number >= 0, got {value!r}")
@@ -191,11 +191,6 @@ class NxtLink:
         self.battery_period_s = float(battery_period_s)
         self.heartbeat_s = float(heartbeat_s)
         self.reply_timeout_s = float(reply_timeout_s)
-        # The longest a blocking read of a reply (the set-up's, in nxt-python) waits in wall
-        # time: the reply deadline on hardware; on held time replies come when the world's
-        # clock gets there, however long that takes a loaded machine, so a dry run gives more.
-        self.read_timeout_s = float(reply_timeout_s if read_timeout_s is None
-                                    else read_timeout_s)
         self._lease_ns = s_to_ns(self.lease_s)
         self._battery_period_ns = s_to_ns(self.battery_period_s)
         self._heartbeat_ns = s_to_ns(self.heartbeat_s)
@@ -309,6 +304,13 @@ class NxtLink:
         """Telegrams written on the current session (0 when there is none)."""
         s = self._session
         return s.counter.telegrams if s is not None else 0
+
+    @property
+    def read_timeout_s(self) -> float:
+        """The longest a blocking read of a reply (the set-up's, in nxt-python) waits, in wall
+        time: the reply deadline on hardware, HELD_READ_TIMEOUT_S on held time (a link paced
+        by commands)."""
+        return HELD_READ_TIMEOUT_S if self.paced_by_commands else self.reply_timeout_s
 
     @property
     def busy(self) -> bool:

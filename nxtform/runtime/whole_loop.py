@@ -130,9 +130,6 @@ CONNECT_WAIT_S = 0.5
 # The flight's set-up (the tracker's first frames) starts this long after the clock was taken,
 # or once the links are up if that is later (connecting takes about 0.4 s of held time).
 HELD_SETUP_NS = 1_000_000_000
-# The wall time a link's blocking read waits for a reply on held time: the reply comes when the
-# world's clock gets to it, in 5 ms steps of the set-up, which a loaded machine makes slow.
-HELD_READ_TIMEOUT_S = 5.0
 
 
 def connect_step(ls: LockstepClock) -> None:
@@ -220,9 +217,7 @@ class WholeLoop:
             t_taken = ls.take()  # links connect on held time, their round trips cost no wall time
         self.links = devices.open_links(
             sc, lambda r: NxtLink(r, connect=devices.brick_connector(r, info), lease_s=LEASE_S,
-                                  lease_model=LEASE_MODEL, clock_ns=self.clock.now_ns,
-                                  read_timeout_s=None if ls is None else HELD_READ_TIMEOUT_S),
-            hosts)
+                                  lease_model=LEASE_MODEL, clock_ns=self.clock.now_ns), hosts)
         self.fps = info.fps if info is not None else 30.0
         if ls is not None:
             ls.links = self.links

@@ -17,7 +17,7 @@ from hw_mock.brick import Applied, BtTiming, MockBrickFarm, MockBrickServer, mak
 from hw_mock.world import LEFT, RIGHT
 from nxtform.config import ConfigError, FleetConfig, mock_fleet
 from nxtform.drive.lease import LeaseModel
-from nxtform.drive.nxt_link import LinkSet, NxtLink, devfile_connector
+from nxtform.drive.nxt_link import HELD_READ_TIMEOUT_S, LinkSet, NxtLink, devfile_connector
 
 
 def sets(server: MockBrickServer) -> list[Applied]:
@@ -445,3 +445,17 @@ def test_on_held_time_a_link_writes_only_with_a_command_so_flush_counts_it_all(f
             assert wait_for(lambda: link.telegrams > counted, timeout=2.0)
         finally:
             links.close_all()
+
+
+def test_a_link_on_held_time_waits_longer_for_a_reply_than_on_hardware(fleet):
+    """A blocking read's wall-time bound is the reply deadline on hardware; paced by commands
+    (held time, where a reply comes only when the world's clock gets there) it is
+    HELD_READ_TIMEOUT_S, for every link the held clock paces (fly's, the first-flight check's)."""
+    links = LinkSet([NxtLink(r, connect=devfile_connector("/nonexistent"), reply_timeout_s=0.4)
+                     for r in fleet.robots[:2]])  # never started: nothing is opened
+    assert [link.read_timeout_s for link in links] == [0.4, 0.4]
+    links.pace_by_commands(True)
+    assert [link.read_timeout_s for link in links] == [HELD_READ_TIMEOUT_S] * 2
+    assert HELD_READ_TIMEOUT_S > 0.4
+    links.pace_by_commands(False)
+    assert [link.read_timeout_s for link in links] == [0.4, 0.4]
