@@ -69,6 +69,13 @@ REPLY_TIMEOUT_S = 0.4
 # On held time a reply comes when the world's clock gets there (the set-up moves it in 5 ms
 # steps), however long a loaded machine takes in wall time: a blocking read waits this long.
 HELD_READ_TIMEOUT_S = 5.0
+# How long (wall time) `LinkSet.flush` waits for the links to write what a tick handed them: on
+# hardware a short bound; on held time nothing may move before they have (a command written
+# after the advance lands a tick late), and a loaded machine (load 10 on 2 cores) kept their
+# threads off the CPU for more than 0.5 s. Under the 2 s after which a world takes its clock
+# back from a controller gone silent (`hw_mock.lockstep`).
+FLUSH_S = 0.5
+HELD_FLUSH_S = 1.5
 
 
 class LinkTimeoutError(TimeoutError):
@@ -643,6 +650,7 @@ class LinkSet:
         self.clock_ns: Callable[[], int] = (self.links[0].clock_ns if self.links
                                             else time.monotonic_ns)
         self.flush_timeouts = 0  # flushes that ended with a link still writing
+        self.paced = False  # on held time: `pace_by_commands`
 
     def __len__(self) -> int:
         return len(self.links)
@@ -688,13 +696,17 @@ class LinkSet:
 
     def pace_by_commands(self, on: bool) -> None:
         """On held time: every link writes only in turns that carry a command (see
-        `NxtLink.paced_by_commands`), so `flush` counts all it wrote."""
+        `NxtLink.paced_by_commands`), so `flush` counts all it wrote, and waits for it longer."""
+        self.paced = on
         for link in self.links:
             link.paced_by_commands = on
 
-    def flush(self, timeout_s: float = 0.5) -> dict[str, int]:
-        """Wait (bounded, wall time) until every up link has written what it was handed;
-        returns each up link's telegrams written on its session, by robot name."""
+    def flush(self, timeout_s: float | None = None) -> dict[str, int]:
+        """Wait (bounded, wall time: by default FLUSH_S, HELD_FLUSH_S when paced) until every
+        up link has written what it was handed; returns each up link's telegrams written on
+        its session, by robot name."""
+        if timeout_s is None:
+            timeout_s = HELD_FLUSH_S if self.paced else FLUSH_S
         t_end = time.monotonic() + timeout_s
         while any(link.up and link.busy for link in self.links):
             if time.monotonic() >= t_end:

@@ -39,12 +39,6 @@ T = TypeVar("T")
 REPLY_TIMEOUT_S = 10.0
 # The world takes its clock back after this long without a request (a stuck controller).
 HANDOVER_S = 2.0
-# How long (wall time) an advance waits for the links to write what the tick handed them: on
-# held time nothing may move before they have (a command written after the advance lands a
-# tick late), and a loaded machine (load 10 on 2 cores) kept their threads off the CPU for
-# more than 0.5 s; one that takes longer is counted (`stats()["flush_timeouts"]`). Under
-# HANDOVER_S, after which the world takes its clock back from a controller gone silent.
-FLUSH_S = 1.5
 # Held time given to the last commands before the clock is handed back: the Bluetooth model
 # delivers a brake within about 30 ms.
 RELEASE_SETTLE_NS = 50_000_000
@@ -130,7 +124,7 @@ class LockstepClock:
             return
         try:
             if self.links is not None:  # the last commands (the brakes) land on held time
-                self._advance(self._t_ns + RELEASE_SETTLE_NS, self.links.flush(FLUSH_S))
+                self._advance(self._t_ns + RELEASE_SETTLE_NS, self.links.flush())
             reply = self._ask({"cmd": "release"})
             self._free = RealClock(int(reply["t_ns"]) - time.monotonic_ns())
         finally:
@@ -158,7 +152,7 @@ class LockstepClock:
             self._free.sleep_until_ns(t_ns, meanwhile)
             return
         if t_ns > self._t_ns or self._events:
-            expect = self.links.flush(FLUSH_S) if self.links is not None else {}
+            expect = self.links.flush() if self.links is not None else {}
             self._advance(max(t_ns, self._t_ns), expect, meanwhile)
         elif meanwhile is not None:
             meanwhile()
