@@ -67,8 +67,7 @@ class BrickAgent:
         return (f"agent {self.cfg.name}: robots {', '.join(self.by_name)}; takes commands on "
                 f"{self.cmd_key} only from controller {n.controller!r}, signed HMAC-SHA256 with "
                 f"the key of {n.key_file}, newer than the last and at most {n.max_age_ms} ms "
-                f"old; state on {self.state_key}; listening on {', '.join(n.listen) or '-'}, "
-                f"connecting to {', '.join(n.connect) or '-'}")
+                f"old; state on {self.state_key}; {n.endpoints()}")
 
     def start(self) -> BrickAgent:
         """Links started, command subscriber, state publisher and liveliness token declared."""

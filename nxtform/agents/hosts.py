@@ -38,6 +38,11 @@ class Link:
     connect: tuple[str, ...]
     max_age_ms: int
 
+    def endpoints(self) -> str:
+        """Where this end listens and what it connects to, as its start line says it."""
+        return (f"listening on {', '.join(self.listen) or '-'}, connecting to "
+                f"{', '.join(self.connect) or '-'}")
+
 
 @dataclass(frozen=True)
 class AgentConfig:

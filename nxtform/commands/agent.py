@@ -51,9 +51,7 @@ def register(sub: Any) -> None:
                    help="part file: an `agent:` section and the robots it holds (a fleet file)")
     b.add_argument("--dry-run", action="store_true",
                    help="mock: bricks are the running world's (NXTFORM_WORLD=<world.json>)")
-    b.add_argument("--duration", type=number("seconds", 0.0, None, lo_open=True),
-                   default=None, metavar="S", help="end after S seconds (default: run until "
-                   "SIGTERM or Ctrl-C)")
+    _duration_option(b)
     b.set_defaults(func=run_bricks)
     c = kinds.add_parser("camera", help="track one camera and publish its poses",
                          formatter_class=HelpFormatter)
@@ -66,15 +64,20 @@ def register(sub: Any) -> None:
                    help="INDEX: a camera device (0, 1, ...); shm:NAME: a frame ring; "
                         "world:CAMERA: that camera of the running dry-run world "
                         "(NXTFORM_WORLD=<world.json>)")
-    c.add_argument("--duration", type=number("seconds", 0.0, None, lo_open=True),
-                   default=None, metavar="S", help="end after S seconds (default: run until "
-                   "SIGTERM or Ctrl-C)")
+    _duration_option(c)
     c.set_defaults(func=run_camera)
     k = kinds.add_parser("key", help="write a new random fleet key (hex, mode 600)",
                          formatter_class=HelpFormatter)
     k.add_argument("file", type=Path, metavar="FILE", help="where to write it (not an existing "
                    "file)")
     k.set_defaults(func=run_key)
+
+
+def _duration_option(p: argparse.ArgumentParser) -> None:
+    """An agent runs until SIGTERM or Ctrl-C, or for --duration."""
+    p.add_argument("--duration", type=number("seconds", 0.0, None, lo_open=True),
+                   default=None, metavar="S", help="end after S seconds (default: run until "
+                   "SIGTERM or Ctrl-C)")
 
 
 def run_key(a: argparse.Namespace) -> int:

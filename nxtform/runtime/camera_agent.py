@@ -49,8 +49,7 @@ class CameraAgent:
         n = self.cfg.net
         return (f"camera agent {self.cfg.name}: tracks {', '.join(self.names)} in {self.device}; "
                 f"publishes each frame's poses on {self.key}, signed HMAC-SHA256 with the key "
-                f"of {n.key_file}; takes nothing from the network; listening on "
-                f"{', '.join(n.listen) or '-'}, connecting to {', '.join(n.connect) or '-'}")
+                f"of {n.key_file}; takes nothing from the network; {n.endpoints()}")
 
     def start(self) -> CameraAgent:
         self._pub = self.session.declare_publisher(self.key, encoding=wire.ENCODING,
