@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import faulthandler
 import os
 import signal
 import sys
@@ -82,6 +83,10 @@ def _clock_start_ns(parser: argparse.ArgumentParser, text: str | None) -> int | 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # A crash in native code (OpenCV, numpy) leaves its Python stacks in the log, and a world
+    # that hangs writes them on SIGUSR1: whoever started it can say why it did not come up.
+    faulthandler.enable()
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     parser = build_parser()
     a = parser.parse_args(argv)
     clock_start_ns = _clock_start_ns(parser, a.clock_start_s)

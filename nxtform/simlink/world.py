@@ -61,6 +61,8 @@ ENV_WORLD = "NXTFORM_WORLD"
 # Where a held world's clock starts unless NXTFORM_WORLD_CLOCK_START_S says otherwise: every
 # --fast run of a scenario starts at the same time, so its floats round the same way.
 HELD_CLOCK_START_S = "0"
+# How long a world that did not start is given to write its threads' stacks to its log.
+STACKS_WAIT_S = 1.0
 
 
 def held_world_args() -> list[str]:
@@ -111,7 +113,7 @@ class WorldLaunch:
             (run_dir / WORLD_FILE).unlink()
         with (run_dir / "world.log").open("wb") as log:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "hw_mock", *args, "--run-dir", str(run_dir),
+                [sys.executable, "-u", "-m", "hw_mock", *args, "--run-dir", str(run_dir),
                  "--parent-pid", str(os.getpid()), "--linger-s", str(linger_s)],
                 stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                 start_new_session=True,
@@ -119,10 +121,12 @@ class WorldLaunch:
         return WorldLaunch(proc, run_dir)
 
     def ready(self, timeout_s: float = 60.0) -> WorldInfo:
-        """Wait for the world.json the world writes once it is up; RuntimeError, with the log's
-        last lines, if it ends or does not write it in time (the process is stopped then)."""
+        """Wait for the world.json the world writes once it is up; RuntimeError, saying whether
+        it ended (its exit code or signal) or hung (its threads' stacks asked into its log), with
+        the log's last lines, if it ends or does not write it in time (it is stopped then)."""
         wfile = self.run_dir / WORLD_FILE
-        t_end = time.monotonic() + timeout_s
+        t_start = time.monotonic()
+        t_end = t_start + timeout_s
         try:
             while time.monotonic() < t_end:
                 if wfile.exists():
@@ -134,13 +138,38 @@ class WorldLaunch:
         except BaseException:  # Ctrl-C while waiting: the world goes too
             self.stop()
             raise
+        code = self.proc.poll()
+        if code is None:
+            how = (f"it wrote no {WORLD_FILE} in {timeout_s:g} s (pid {self.proc.pid}; "
+                   f"where its threads were is in world.log)")
+            self._ask_for_stacks()
+        else:
+            how = f"it ended after {time.monotonic() - t_start:.1f} s, {_exit_status(code)}"
         self.stop()
         log = self.run_dir / "world.log"
         tail = log.read_text(errors="replace").strip().splitlines()[-5:]
-        raise RuntimeError("the simulated world did not start: " + " | ".join(tail))
+        raise RuntimeError(f"the simulated world did not start: {how}: "
+                           + (" | ".join(tail) if tail else "its log is empty"))
+
+    def _ask_for_stacks(self) -> None:
+        """A hung world writes its threads' stacks to its log on SIGUSR1 (`hw_mock.__main__`)."""
+        with contextlib.suppress(ProcessLookupError):
+            self.proc.send_signal(signal.SIGUSR1)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.proc.wait(STACKS_WAIT_S)
 
     def stop(self) -> None:
         stop_world(self.proc)
+
+
+def _exit_status(code: int) -> str:
+    """"exit code N", or "killed by SIGNAME" (a Popen return code below 0)."""
+    if code >= 0:
+        return f"exit code {code}"
+    try:
+        return f"killed by {signal.Signals(-code).name}"
+    except ValueError:
+        return f"killed by signal {-code}"
 
 
 def stop_world(proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> None:
