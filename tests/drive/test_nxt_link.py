@@ -392,8 +392,10 @@ def test_a_socket_without_fd_uses_blocking_heartbeats(fleet):
 def test_lease_is_extended_between_anchors_and_the_motor_never_coasts(farm, fleet):
     # Between anchors (every 0.2 s) a command is SETOUTPUTSTATE alone: the limit adds to the
     # running target, so the motor keeps running where reset + limit on every command made it
-    # reach a zeroed target and coast between the two telegrams.
-    link = link_for(farm, fleet.robots[0], heartbeat_s=60.0, lease_s=0.5)
+    # reach a zeroed target and coast between the two telegrams. The lease is long (2 s) so
+    # that a loaded machine's stall of the link thread is not read as coasting: a lease that
+    # runs out stops the motor, as it should, which this test is not about.
+    link = link_for(farm, fleet.robots[0], heartbeat_s=60.0, lease_s=2.0)
     server = farm.server("r1")
     brick = server.brick
     world = farm.world
