@@ -50,7 +50,8 @@ def _write_fix(path: Path, verdicts: list[Verdict]) -> list[str]:
 def run_check_command(args: argparse.Namespace) -> int:
     """The check: drive, classify, report one line per robot; 0 when every robot is ok, 1
     when one is not (or the check could not run), 2 for bad input."""
-    from nxtform.calibrate.check_rigs import dry_check_rig, hardware_check_rig
+    from nxtform.calibrate.check_rigs import hardware_check_rig
+    from nxtform.calibrate.held_rig import held_world_rig
     from nxtform.commands.calibrate import _select, dry_run_starts
 
     if args.inject_wiring and not args.dry_run:
@@ -75,8 +76,8 @@ def run_check_command(args: argparse.Namespace) -> int:
     try:
         if args.dry_run:
             starts = dry_run_starts(fleet, arena, SweepPlan((plan.power,)))
-            rig_cm = dry_check_rig(fleet, arena, starts, Path(args.camera), plan, args.seed,
-                                   args.inject_wiring)
+            rig_cm = held_world_rig("calibrate motors --check", fleet, arena, starts,
+                                    Path(args.camera), plan, args.seed, args.inject_wiring)
         else:
             rig_cm = hardware_check_rig(fleet, calib, plan, args.camera_index)
         with rig_cm as rig:

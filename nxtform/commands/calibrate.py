@@ -5,8 +5,8 @@ Each calibration target is one sub-subcommand registered from TARGETS; to add on
 `register_<name>(sub)` that adds a parser with `func` and append it (as `motors` is).
 
 The motor sweep and fit live in `nxtform.calibrate` (they see both camera and bricks); the
-dry run's rig (`dry_run_rig`) starts a world process as `fly --dry-run` does and reaches it
-through its devices and control socket, as hardware.
+dry run's rig (`dry_run_rig`) starts a world process on held time as `fly --dry-run --fast`
+does and reaches it through its devices and control socket, as hardware.
 """
 
 from __future__ import annotations
@@ -15,9 +15,7 @@ import argparse
 import contextlib
 import math
 import sys
-import tempfile
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -27,11 +25,9 @@ from nxtform.calibrate.motor_sweep import MARGIN_M, CalibrationError, Rig, Sweep
 from nxtform.cli import UsageError
 from nxtform.config import ArenaConfig, ConfigError, FleetConfig, load_arena, load_fleet
 from nxtform.drive.diffdrive import MotorCalibration
-from nxtform.drive.nxt_link import LinkSet, devfile_connector
 from nxtform.geometry import Array
 from nxtform.vision.calibration import CameraCalibration, default_camera
 from nxtform.vision.camera import frames_of, open_source
-from nxtform.vision.tracker import Tracker
 
 USER_HELP = """\
 Calibrate, in this order: the camera's lens (intrinsics, once per camera), its pose over the
@@ -461,47 +457,16 @@ def dry_run_starts(fleet: FleetConfig, arena: ArenaConfig, plan: SweepPlan) -> A
     return out
 
 
-@contextlib.contextmanager
 def dry_run_rig(fleet: FleetConfig, arena: ArenaConfig, camera: Path, plan: SweepPlan,
-                seed: int) -> Iterator[Rig]:
-    """A world process, started as `fly --dry-run` starts one (`python -m hw_mock --scenario`):
-    a seeded world with the robots in rows, mock bricks on ptys reached by nxt-python, the
-    synthetic camera's frames in shared memory. The sweep reaches it only through those devices
-    and the world's control socket, on the world's clock; the world's files go to a temporary
-    folder, its log's last lines into the error when it does not start."""
-    from nxtform.scenario.wire import WorldScenario
-    from nxtform.simlink.lockstep import world_clock_offset_ns
-    from nxtform.simlink.world import start_world, stop_world, world_request
-    from nxtform.vision.frame_bus import FrameBusReader
+                seed: int) -> contextlib.AbstractContextManager[Rig]:
+    """A held world process, started as `fly --dry-run --fast` starts one: a seeded world with
+    the robots in rows (`dry_run_starts`), mock bricks on ptys reached by nxt-python, the
+    synthetic camera's frames in shared memory, time moving only while the sweep waits for a
+    frame (`nxtform.calibrate.held_rig`): the fit is the same however loaded the machine is."""
+    from nxtform.calibrate.held_rig import held_world_rig
 
-    starts = dry_run_starts(fleet, arena, plan)
-    calib = CameraCalibration.load(camera)
-    with tempfile.TemporaryDirectory(prefix="nxtform-calibrate-") as tmp:
-        try:
-            proc, info = start_world(WorldScenario("calibrate motors", fleet, arena, starts, seed),
-                                     Path(tmp), camera)
-        except RuntimeError as exc:  # its message ends with the world's last log lines
-            raise CalibrationError(str(exc)) from None
-        try:
-            offset = world_clock_offset_ns(info.control)
-
-            def clock_ns() -> int:
-                return time.monotonic_ns() + offset
-
-            def ask(req: dict) -> dict:
-                return world_request(info, req, timeout_s=2.0)
-
-            links = LinkSet(plan.link(r, devfile_connector(info.bricks[r.brick.address]),
-                                      clock_ns) for r in fleet.robots)
-            frames = FrameBusReader(info.shm)
-            try:
-                yield Rig(links.start(), frames, Tracker(fleet, calib),
-                          clock=lambda: clock_ns() / 1e9, ask=ask)
-            finally:
-                links.close_all()
-                frames.close()
-        finally:
-            stop_world(proc)
+    return held_world_rig("calibrate motors", fleet, arena, dry_run_starts(fleet, arena, plan),
+                          camera, plan, seed)
 
 
 def _true_pose(ask: Callable[[dict], dict], name: str) -> str:

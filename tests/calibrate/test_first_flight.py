@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from nxtform.calibrate.check_rigs import dry_check_rig
 from nxtform.calibrate.first_flight import CheckPlan, run_check
 from nxtform.calibrate.fleet_edit import apply_fleet_fix
+from nxtform.calibrate.held_rig import held_world_rig
 from nxtform.calibrate.motor_sweep import SweepPlan
 from nxtform.calibrate.wiring import classify
 from nxtform.cli import main
@@ -35,7 +35,7 @@ def check(*args: str) -> int:
 def test_each_injected_mistake_is_named_and_the_motors_stop_after():
     fleet, arena = load_fleet(FLEET), load_arena(ARENA)
     starts = dry_run_starts(fleet, arena, SweepPlan((CheckPlan().power,)))
-    with dry_check_rig(fleet, arena, starts, CAMERA, CheckPlan(), 1, WIRING) as rig:
+    with held_world_rig("check", fleet, arena, starts, CAMERA, CheckPlan(), 1, WIRING) as rig:
         observations = run_check(rig, fleet, CheckPlan())
         assert rig.ask is not None
         status = rig.ask({"cmd": "status"})

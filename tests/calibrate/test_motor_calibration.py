@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
@@ -266,7 +265,7 @@ class CutShort:
 @pytest.mark.slow
 def test_motors_stop_when_the_sweep_is_cut_short():
     """The dry run's world process, cut mid-segment: its bricks apply the brakes and the
-    robots stand still (true poses from the world over the last 0.2 s)."""
+    robots stand still (true poses from the world over the last 0.2 s of held time)."""
     fleet = FleetConfig(load_fleet(FLEET).robots[:2])
     arena = load_arena(ARENA)
     plan = SweepPlan((30, 40))
@@ -274,7 +273,9 @@ def test_motors_stop_when_the_sweep_is_cut_short():
         source = CutShort(rig.source, rig.ask)
         with pytest.raises(KeyboardInterrupt):
             run_sweep(rig.links, source, rig.tracker, plan, arena, clock=rig.clock)
-        time.sleep(0.5)  # the brakes' Bluetooth latency, then 0.2 s of standing still
+        t_cut = rig.clock()
+        while rig.clock() < t_cut + 0.5:  # held time moves as frames are read: the brakes'
+            rig.source.read(2.0)  # Bluetooth latency, then 0.2 s of standing still
         status = rig.ask({"cmd": "status"})
         now = status["t_ns"]
         a = rig.ask({"cmd": "truth", "t_from_ns": now - 400_000_000,
