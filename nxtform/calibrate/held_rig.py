@@ -11,23 +11,18 @@ from __future__ import annotations
 
 import contextlib
 import tempfile
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Protocol
 
 from nxtform.calibrate.motor_sweep import CalibrationError, Rig
 from nxtform.config import ArenaConfig, FleetConfig, RobotConfig
-from nxtform.drive.nxt_link import DOWN, Connector, LinkSet, NxtLink, devfile_connector
+from nxtform.drive.nxt_link import Connector, LinkSet, NxtLink, devfile_connector
 from nxtform.geometry import Array
 from nxtform.simlink.lockstep import LockstepClock
 from nxtform.vision.calibration import CameraCalibration
 from nxtform.vision.tracker import Tracker
 
-# Held time while the links connect moves in steps this long, each once every link not yet up
-# has its request at its brick or is waiting to retry (wall time for that: CONNECT_WAIT_S).
-CONNECT_STEP_NS = 5_000_000
-CONNECT_WAIT_S = 0.5
 # How long the links get to come up, in held time; a link still down then is a robot with
 # "no link".
 CONNECT_S = 3.0
@@ -43,14 +38,7 @@ class LinkPlan(Protocol):
 def _connect_held(ls: LockstepClock, links: LinkSet, t_end_ns: int) -> None:
     """Move held time on in short steps until every link is up or `t_end_ns` has come."""
     while ls.now_ns() < t_end_ns and not links.up_mask().all():
-        wall_end = time.monotonic() + CONNECT_WAIT_S
-        while time.monotonic() < wall_end:
-            pending = ls.pending()
-            if all(link.up or link.state == DOWN or pending.get(link.name, 0) > 0
-                   for link in links):
-                break
-            time.sleep(0.0005)
-        ls.sleep_until_ns(ls.now_ns() + CONNECT_STEP_NS)
+        ls.connect_step()
 
 
 @contextlib.contextmanager

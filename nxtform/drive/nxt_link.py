@@ -218,6 +218,8 @@ class NxtLink:
         self._session: _Session | None = None
         self._pending: _Pending | None = None
         self._state = IDLE
+        # While the link waits to connect again: when (its clock, ns) it will try; else None.
+        self.retry_at_ns: int | None = None
         self._ever_up = False
         self._next_beat = 0
         self._t_last_cmd = _NEVER
@@ -402,8 +404,12 @@ class NxtLink:
         """Wait `seconds` on the link's clock before the next connect (held time moves only
         with the loop: polled in short wall-time waits), or until the link is closed."""
         t_retry = self.clock_ns() + s_to_ns(seconds)
-        while not self._closing.is_set() and self.clock_ns() < t_retry:
-            self._closing.wait(min(0.02, seconds))
+        self.retry_at_ns = t_retry
+        try:
+            while not self._closing.is_set() and self.clock_ns() < t_retry:
+                self._closing.wait(min(0.02, seconds))
+        finally:
+            self.retry_at_ns = None
 
     def _open_session(self) -> bool:
         """Connect and set up in a worker, within `connect_timeout_s`; True when up."""

@@ -121,28 +121,9 @@ def run_whole_loop(a: argparse.Namespace, sc: Scenario, launch: WorldLaunch | No
     return run(session)
 
 
-# Held time while the links connect moves in steps this long (their Bluetooth round trips are
-# about 77 ms: a step is a fraction of one), each once every link not yet up has its request at
-# its brick (waited for at most CONNECT_WAIT_S of wall time): each request is then admitted at
-# the same held time in every run.
-CONNECT_STEP_NS = 5_000_000
-CONNECT_WAIT_S = 0.5
 # The flight's set-up (the tracker's first frames) starts this long after the clock was taken,
 # or once the links are up if that is later (connecting takes about 0.4 s of held time).
 HELD_SETUP_NS = 1_000_000_000
-
-
-def connect_step(ls: LockstepClock) -> None:
-    """One step of held time while the links connect (see CONNECT_STEP_NS)."""
-    links = ls.links
-    assert links is not None
-    t_end = time.monotonic() + CONNECT_WAIT_S
-    while time.monotonic() < t_end:
-        pending = ls.pending()
-        if all(link.up or pending.get(link.name, 0) > 0 for link in links):
-            break
-        time.sleep(0.0005)
-    ls.sleep_until_ns(ls.now_ns() + CONNECT_STEP_NS)
 
 
 class WholeLoop:
@@ -235,7 +216,7 @@ class WholeLoop:
                 self.frames, Tracker(sc.fleet, self.calib), 1.0 / a.rate,
                 wait_s=FRAME_WAIT * min(1.0 / a.rate, 1.0 / self.fps), clock=now)
         self.sink = LinkSink(self.links, self.source, clock=now)
-        devices.wait_links_up(self.links, None if ls is None else lambda: connect_step(ls),
+        devices.wait_links_up(self.links, None if ls is None else ls.connect_step,
                               devices.LINKS_UP_TIMEOUT_S if hosts is None
                               else devices.AGENT_LINKS_UP_TIMEOUT_S)
         if self.fused:

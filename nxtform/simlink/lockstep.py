@@ -42,6 +42,11 @@ HANDOVER_S = 2.0
 # Held time given to the last commands before the clock is handed back: the Bluetooth model
 # delivers a brake within about 30 ms.
 RELEASE_SETTLE_NS = 50_000_000
+# Held time while the links connect moves in steps this long (their Bluetooth round trips are
+# about 77 ms: a step is a fraction of one), each once every link not yet up has its request
+# at its brick or waits to retry (waited for at most CONNECT_WAIT_S of wall time).
+CONNECT_STEP_NS = 5_000_000
+CONNECT_WAIT_S = 0.5
 
 
 def world_clock_offset_ns(control_path: str, tries: int = 5) -> int:
@@ -110,6 +115,23 @@ class LockstepClock:
     def pending(self) -> dict[str, int]:
         """Requests each brick has read and not yet answered (by brick name)."""
         return dict(self._ask({"cmd": "pending"})["pending"])
+
+    def connect_step(self) -> None:
+        """One step of held time while the links connect: once every link not yet up has its
+        request at its brick, or waits to try again later than now (waited for at most
+        CONNECT_WAIT_S of wall time), time moves CONNECT_STEP_NS: each request is admitted at
+        the same held time in every run, and a robot that cannot connect costs no wall time."""
+        links = self.links
+        assert links is not None
+        t_end = time.monotonic() + CONNECT_WAIT_S
+        while time.monotonic() < t_end:
+            pending, now = self.pending(), self._t_ns
+            if all(link.up or pending.get(link.name, 0) > 0
+                   or (link.retry_at_ns is not None and link.retry_at_ns > now)
+                   for link in links):
+                break
+            time.sleep(0.0005)
+        self.sleep_until_ns(self._t_ns + CONNECT_STEP_NS)
 
     def flight_starts(self) -> None:
         """From here `advances` and their wall times count the flight's; those before (links
