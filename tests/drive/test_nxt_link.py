@@ -461,3 +461,23 @@ def test_a_link_on_held_time_waits_longer_for_a_reply_than_on_hardware(fleet):
     assert HELD_READ_TIMEOUT_S > 0.4
     links.pace_by_commands(False)
     assert [link.read_timeout_s for link in links] == [0.4, 0.4]
+
+
+def test_a_link_that_cannot_connect_says_when_it_will_try_again_on_its_clock(fleet):
+    """While it backs off, a link names the time of its next try (`retry_at_ns`, on its own
+    clock), doubling the wait after each failure: on held time the connect step moves on
+    without waiting for a link that will not try before then."""
+    held = [10**12]
+    link = NxtLink(fleet.robots[0], connect=devfile_connector("/nonexistent/brick"),
+                   clock_ns=lambda: held[0], backoff_s=(0.1, 2.0)).start()
+    try:
+        assert wait_for(lambda: link.retry_at_ns is not None), link.stats()
+        assert link.retry_at_ns == 10**12 + 100_000_000 and not link.up
+        time.sleep(0.1)  # held time stands still: the link does not try again meanwhile
+        assert link.retry_at_ns == 10**12 + 100_000_000 and link.connect_failures == 1
+        held[0] += 100_000_000
+        assert wait_for(lambda: link.retry_at_ns == held[0] + 200_000_000), link.retry_at_ns
+        assert link.connect_failures == 2
+    finally:
+        link.close()
+    assert link.retry_at_ns is None
