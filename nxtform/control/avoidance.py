@@ -508,7 +508,11 @@ class SafetyFilter:
     drives away from the robot: that is following, which resolves itself, and turning away
     would keep the follower from crossing behind it. The bias is chosen on the commands as
     given, then the speed limits are computed again with the turn rates as sent, so the
-    guarantee is for the commands returned.
+    guarantee is for the commands returned. Nor is there a bias for a robot leaving: the
+    heading it steers for (`apply`'s `heading`) does not close on the binding constraint and
+    it already turns toward it at least as fast as the bias would; biased, a robot sent back
+    out of a gap at a wall's corner was turned back into it each time its turn swept across
+    the post, and stayed.
     """
 
     def __init__(
@@ -519,6 +523,7 @@ class SafetyFilter:
         turn_bias: float = 1.5,
         yield_share: float = 0.25,
         ahead_sin: float = 0.26,
+        leaving_turn: bool = True,
     ) -> None:
         if d_margin < 0 or horizon_s <= 0 or not 0.0 <= yield_share <= 0.5:
             raise ValueError("expected d_margin >= 0, horizon_s > 0 and 0 <= yield_share <= 0.5")
@@ -528,6 +533,8 @@ class SafetyFilter:
         self.turn_bias = float(turn_bias)
         self.yield_share = float(yield_share)
         self.ahead_sin = float(ahead_sin)
+        # False biases a leaving robot's turn like any other (comparisons; see `apply`).
+        self.leaving_turn = bool(leaving_turn)
         n = len(self.radius)
         self.pair_min = self.radius[:, None] + self.radius[None, :] + self.d_margin
         self._rows = np.arange(n)
@@ -607,6 +614,7 @@ class SafetyFilter:
         circles: Array | None = None,
         rects: Array | None = None,
         priority: Array | None = None,
+        heading: Array | None = None,
     ) -> tuple[Array, Array, Array]:
         """Filtered (v, w) and a flag per robot whose command the filter changed.
 
@@ -614,8 +622,11 @@ class SafetyFilter:
         an obstacle at its pose, standing still, and its command is returned as zero. A robot
         whose pose is not finite (NaN: not seen) is stopped too and is no obstacle to anyone.
         `priority` (N,): a larger value takes the larger share of the slack (default: index,
-        ties broken by index). Obstacles are validated and laid out again only when their
-        numbers change, so passing the arena's arrays every tick costs nothing extra.
+        ties broken by index). `heading` (N,): the heading each robot is steering for (the
+        field's); a held robot whose desired travel leads away from the constraint that
+        binds it keeps its own turn instead of the bias (default: none is known, the bias
+        applies). Obstacles are validated and laid out again only when their numbers change,
+        so passing the arena's arrays every tick costs nothing extra.
         """
         v_in = np.asarray(v, dtype=float)
         w_in = np.asarray(w, dtype=float)
@@ -675,7 +686,20 @@ class SafetyFilter:
         # No bias behind a neighbour that drives away (its own need toward i is negative): that
         # is following, not a deadlock, and turning away would keep i from getting past it.
         receding = (j < n) & (ratio[np.minimum(j, n - 1), self._rows] < 0.0)
-        w1 = w0 + np.where(receding, 0.0, 1.0 - f) * (side - w0)
+        # Leaving: a held robot whose heading it steers for (`heading`, the field's) does not
+        # close on the binding constraint (cos under ahead_sin: away from it, or along it; a
+        # robot the field sends back out of a gap at a wall's corner) and that turns toward
+        # it at least as fast as the bias would keeps its own turn: turning in place is always
+        # safe, and that turn may sweep across the constraint on the way, where the bias
+        # turned it back, tick after tick, its turn flipping sign (missions 191 and 197 of the
+        # hard sweep). A robot turning slower (one standing head-on, or held on its orbit at
+        # the filter's distance) is biased as before: that is what gets it moving.
+        keep = np.zeros(n, dtype=bool)
+        if heading is not None and self.leaving_turn:
+            zd = uc[self._rows, j] * np.exp(1j * np.asarray(heading, dtype=float))
+            keep = ((zd.real * np.copysign(1.0, v0) < self.ahead_sin)
+                    & (np.abs(w0) >= self.turn_bias))
+        w1 = w0 + np.where(receding | keep, 0.0, 1.0 - f) * (side - w0)
         worst = overrun(w1).max(axis=1)
         # Room 0 (closer than d_min already) leaves a factor of about 1e-300: make it a stop.
         v1 = np.where(worst < 1e250, v0 / np.maximum(worst, 1.0), 0.0)

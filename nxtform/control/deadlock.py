@@ -36,6 +36,7 @@ class DeadlockParams:
     yield_s: float = 3.0  # the robot that yields drops back this far along its route
     yield_range_m: float = 0.6  # two stalled robots this close (centres) are neighbours
     replan_after: int = 3  # stalls without progress before the slot assignment is re-planned
+    block_m: float = 0.03  # a neighbour this close to the safety filter's distance blocks
     sight_step_m: float = 0.04  # a line of sight is checked at points this far apart
 
 
@@ -108,3 +109,25 @@ def yielders(poses: Array, stall: Array, order: Array, range_m: float) -> Array:
     pair = stall[:, None] & stall[None, :] & (d < range_m) & ~np.eye(len(xy), dtype=bool)
     ahead = pair & (order[None, :] > order[:, None])
     return np.where(ahead.any(axis=1), np.where(ahead, d, np.inf).argmin(axis=1), -1)
+
+
+def blockers(poses: Array, refs_xy: Array, stall: Array, present: Array, order: Array,
+             reach_m: float) -> Array:
+    """Per robot `(N,)` bool: a present robot that is in the way of a stalled one and behind
+    it in the passing order, so it makes way. In the way: its centre within `reach_m` of the
+    stalled robot's (the safety filter's distance and `block_m`: it is what holds the
+    stalled robot) and on the stalled robot's side toward its reference.
+
+    The robot held is the one ahead in the passing order; the one holding it may be on its
+    slot, not stalled at all (a robot parked at a corridor's mouth, with a wall's corner or a
+    post on the other side of the way: missions 191 and 197 of the hard sweep), so giving way
+    between stalled robots alone never moved it.
+    """
+    xy = np.asarray(poses, dtype=float)[:, :2]
+    dz = xy[None, :, :] - xy[:, None, :]  # (i, j): from stalled i to j
+    d = np.hypot(dz[..., 0], dz[..., 1])
+    to_ref = np.asarray(refs_xy, dtype=float)[:, :2] - xy
+    ahead = (dz * to_ref[:, None, :]).sum(axis=-1) > 0.0
+    pair = (stall[:, None] & present[None, :] & ~stall[None, :] & (d < reach_m) & ahead
+            & (order[None, :] < order[:, None]) & ~np.eye(len(xy), dtype=bool))
+    return pair.any(axis=0)

@@ -16,6 +16,7 @@ import heapq
 
 import numpy as np
 
+from nxtform.control.avoidance import obstacle_clusters
 from nxtform.geometry import Array
 
 
@@ -39,12 +40,46 @@ def segments_hit(starts: Array, ends: Array, rects: Array) -> Array:
     return (enter <= leave).any(axis=1)
 
 
-class WallRoutes:
-    """The walls of an arena, grown by a robot's radius, and the corners to route by."""
+def closing_posts(walls: Array, posts: Array, gap_m: float) -> Array:
+    """Boxes `(K, 4)` that close the gaps a robot cannot pass between a wall and a post.
 
-    def __init__(self, walls: Array, bounds: Array, radius: float, corner_m: float = 0.12
-                 ) -> None:
+    A post whose surface is closer than `gap_m` to a wall, and every post chained to such a
+    post by gaps under `gap_m` (`obstacle_clusters`), is part of the wall for routing: its
+    bounding box, stretched to the nearest point of the nearest wall, so that no straight
+    way runs through the gap. Without it the way round a wall's corner was laid between the
+    corner and a post 0.24 m from it, where the safety filter held the robot for good
+    (missions 191 and 197 of the hard sweep).
+    """
+    walls = np.asarray(walls, dtype=float).reshape(-1, 4)
+    posts = np.asarray(posts, dtype=float).reshape(-1, 3)
+    if len(walls) == 0 or len(posts) == 0:
+        return np.zeros((0, 4))
+    c = posts[:, None, :2]
+    near = np.minimum(np.maximum(c, walls[None, :, :2]), walls[None, :, 2:])  # (M, W, 2)
+    gap = np.hypot(*(near - c).transpose(2, 0, 1)) - posts[:, 2:3]
+    w = gap.argmin(axis=1)
+    point = near[np.arange(len(posts)), w]
+    label = obstacle_clusters(posts, gap_m)
+    touching = gap.min(axis=1) < gap_m
+    closing = np.isin(label, label[touching])
+    r = posts[:, 2:3]
+    boxes = np.column_stack([np.minimum(posts[:, :2] - r, point),
+                             np.maximum(posts[:, :2] + r, point)])
+    return boxes[closing]
+
+
+class WallRoutes:
+    """The walls of an arena, grown by a robot's radius, and the corners to route by.
+
+    `posts` (M, 3) with `gap_m`: the posts that close a gap to a wall too narrow for a robot
+    (`closing_posts`) count as walls too.
+    """
+
+    def __init__(self, walls: Array, bounds: Array, radius: float, corner_m: float = 0.12,
+                 posts: Array | None = None, gap_m: float = 0.0) -> None:
         walls = np.asarray(walls, dtype=float).reshape(-1, 4)
+        if posts is not None and gap_m > 0.0:
+            walls = np.concatenate([walls, closing_posts(walls, posts, gap_m)])
         self.grown = walls + np.array([-radius, -radius, radius, radius])
         q = radius + corner_m
         corners = np.concatenate([
@@ -54,6 +89,8 @@ class WallRoutes:
             np.column_stack([walls[:, 2] + q, walls[:, 3] + q]),
         ]).reshape(-1, 2)
         x0, y0, x1, y1 = np.asarray(bounds, dtype=float)
+        self.bounds = (float(x0 + radius), float(y0 + radius), float(x1 - radius),
+                       float(y1 - radius))
         inside = ((corners[:, 0] > x0 + radius) & (corners[:, 0] < x1 - radius)
                   & (corners[:, 1] > y0 + radius) & (corners[:, 1] < y1 - radius))
         if len(self.grown):
@@ -87,11 +124,41 @@ class WallRoutes:
         if m == 0:
             return None
         start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
+        if self._inside(start[None]).any():
+            return self._way_out(start)
         from_start = ~segments_hit(np.repeat(start[None], m, 0), self.corners, self.grown)
         to_end = ~segments_hit(self.corners, np.repeat(end[None], m, 0), self.grown)
         d_start = np.where(from_start, np.hypot(*(self.corners - start).T), np.inf)
         d_end = np.where(to_end, np.hypot(*(self.corners - end).T), np.inf)
         return _dijkstra_first(self._dist, d_start, d_end, self.corners)
+
+
+    def _inside(self, pts: Array) -> Array:
+        """`(n, R)`: which grown walls each point `(n, 2)` is strictly inside."""
+        return ((pts[:, None, :] > self.grown[None, :, :2])
+                & (pts[:, None, :] < self.grown[None, :, 2:])).all(axis=2)
+
+    def _way_out(self, start: Array) -> Array | None:
+        """For a robot within a radius of a wall or a closing post's box (a robot in the gap
+        the box closes): the nearest point just outside the boxes it is in, through one of
+        their four faces, that is in no other box and inside the arena; None if there is
+        none. Routed from there on the next ticks, it goes back out the way it came in."""
+        boxes = self.grown[self._inside(start[None])[0]]
+        eps = 1e-6
+        x, y = start
+        exits = np.concatenate([
+            np.column_stack([boxes[:, 0] - eps, np.full(len(boxes), y)]),
+            np.column_stack([boxes[:, 2] + eps, np.full(len(boxes), y)]),
+            np.column_stack([np.full(len(boxes), x), boxes[:, 1] - eps]),
+            np.column_stack([np.full(len(boxes), x), boxes[:, 3] + eps]),
+        ])
+        x0, y0, x1, y1 = self.bounds
+        ok = (~self._inside(exits).any(axis=1) & (exits[:, 0] > x0) & (exits[:, 0] < x1)
+              & (exits[:, 1] > y0) & (exits[:, 1] < y1))
+        if not ok.any():
+            return None
+        d = np.where(ok, np.hypot(*(exits - start).T), np.inf)
+        return exits[int(d.argmin())].copy()
 
 
 def _dijkstra_first(dist: Array, d_start: Array, d_end: Array, corners: Array

@@ -68,6 +68,9 @@ class AvoidanceStage:
         self._stall = np.zeros(n, dtype=int)
         self._limited = np.zeros(n, dtype=bool)
         self.flips = 0
+        # The heading each robot steers for at the last `steer` (the field's), for the
+        # filter: a held robot whose heading leads away from what binds it keeps its turn.
+        self._heading: Array | None = None
 
     def add_obstacle(self, x: float, y: float, r: float) -> None:
         self.circles = np.vstack([self.circles, [x, y, r]])
@@ -107,6 +110,7 @@ class AvoidanceStage:
             theta = theta - flip
         if self.neighbours is not None and len(theta_d) > 1:
             theta, weight = self.neighbours.blend(poses, theta, weight, out.v, active)
+        self._heading = np.asarray(theta, dtype=float)
         if weight.max() <= 0.0:
             return out.v, out.w
         return steer_to_heading(out, poses, theta, weight, self.k_theta)
@@ -136,7 +140,9 @@ class AvoidanceStage:
         self, poses: Array, v: Array, w: Array, active: Array, priority: Array | None = None
     ) -> tuple[Array, Array, Array]:
         """Safety filter: no pair closer than r_i + r_j + margin, no robot into an obstacle."""
+        heading = self._heading if self._heading is not None and len(self._heading) == len(
+            v) else None
         v, w, limited = self.safety.apply(poses, v, w, active, self.circles, self.walls,
-                                          priority)
+                                          priority, heading)
         self._limited = np.asarray(limited, dtype=bool).copy()
         return v, w, limited

@@ -32,6 +32,7 @@ from nxtform.control.avoidance import Obstacles
 from nxtform.control.choice import CandidateSet, FormationChooser, candidate_set
 from nxtform.control.deadlock import (
     DeadlockParams,
+    blockers,
     passing_order,
     pinned,
     rejoin_lag,
@@ -40,9 +41,15 @@ from nxtform.control.deadlock import (
 )
 from nxtform.control.formation import FormationSpec, slot_states
 from nxtform.control.freespace import Candidate, FreeSpace, FreeSpaceParams, target_samples
-from nxtform.control.reference import ReferencePath, TargetState
+from nxtform.control.reference import ReferencePath, TargetState, WaypointPath
 from nxtform.control.route import WallRoutes
 from nxtform.geometry import Array
+
+# The avoidance field's orbit margin (runtime/avoidance_stage.py): a gap narrower than a
+# robot's width plus this on both sides is one a robot does not pass.
+PASS_MARGIN_M = 0.05
+# The safety filter's margin between two robots (AvoidanceStage's d_margin_m).
+AVOID_D_MARGIN_M = 0.03
 
 
 @dataclass
@@ -123,8 +130,10 @@ class Supervisor:
         route_speed_m_s: float = 0.2,
         rejoin_from_behind: bool = False,
         rejoin_speed_m_s: float = 0.28,
+        route_gap_m: float | None = None,
     ) -> None:
         self.path = path
+        self._t_end = path_end_s(path)
         self.formations = formations
         self.planned = formation
         self.current = formation
@@ -157,8 +166,12 @@ class Supervisor:
         self._forced = False
         # A robot with a wall between it and its reference heads for the first corner of the
         # way round (`control.route`), at `route_speed_m_s`.
+        # Posts closer to a wall than `route_gap_m` (default: a robot's width and both orbit
+        # margins of the avoidance field; 0 turns it off) are part of the wall for routing.
+        gap = 2.0 * (robot_radius + PASS_MARGIN_M) if route_gap_m is None else route_gap_m
         self._routes = (WallRoutes(arena.walls_array(), np.array(
-            [arena.x_min, arena.y_min, arena.x_max, arena.y_max]), robot_radius)
+            [arena.x_min, arena.y_min, arena.x_max, arena.y_max]), robot_radius,
+            posts=arena.circles_array(), gap_m=gap)
             if arena is not None and len(arena.walls) else None)
         self.route_speed_m_s = route_speed_m_s
         # A robot taken back enters its slot from behind, along its track, at about the
@@ -194,11 +207,16 @@ class Supervisor:
         refs = slot_states(self.path.state(t), self.offsets)
         if self.deadlock is not None:
             lag = self.deadlock.lag(t)
+            # Back along the route from where the path is: once it has stopped for good, from
+            # its end (held back from a standing slot, a robot still drops back along its way).
+            t_route = min(t, self._t_end)
+            ended = t >= self._t_end
             for i in np.nonzero(lag > 0.0)[0]:
-                refs[i] = slot_states(self.path.state(max(t - lag[i], 0.0)),
+                refs[i] = slot_states(self.path.state(max(t_route - lag[i], 0.0)),
                                       self.offsets[i:i + 1])[0]
                 if not self.deadlock.waiting[i]:  # a waiting entry point moves at the path's pace
-                    refs[i, 3:5] *= 1.0 + self.deadlock.rate[i]
+                    # its time on the route runs at rate (ended) or 1 + rate times the clock's
+                    refs[i, 3:5] *= self.deadlock.rate[i] + (0.0 if ended else 1.0)
         return self._round_walls(refs)
 
     def _round_walls(self, refs: Array) -> Array:
@@ -326,6 +344,14 @@ class Supervisor:
             events.append("robots " + ",".join(map(str, np.nonzero(rest)[0]))
                           + " stalled: slot assignment re-planned")
         else:
+            # Make way: a robot in the way of a stalled one that is ahead of it in the
+            # passing order drops back along its route too, stalled or not (on its slot).
+            block = blockers(poses, self.references(t), rest, self.present, order,
+                             2 * self.robot_radius + AVOID_D_MARGIN_M + p.block_m) & ~give
+            if block.any():
+                dw.hold_back(block, t, lag + p.yield_s)
+                events += [f"robot {i} makes way for a stalled robot ahead of it (passing "
+                           "order)" for i in np.nonzero(block)[0]]
             events += self._rejoin(t, poses, rest, lag)
         for detail in events:
             self.transitions.append(Transition("deadlock", t, detail))
@@ -345,7 +371,8 @@ class Supervisor:
         back = np.arange(0.0, p.route_s, p.route_step_s)
         out: list[str] = []
         for i in idx:  # stalled robots only: the route behind each one's own reference
-            route = target_samples(self.path, np.maximum(t - lag[i] - back, 0.0))
+            route = target_samples(self.path, np.maximum(min(t, self._t_end) - lag[i] - back,
+                                                         0.0))
             pts = slot_points(route, self.offsets[i])
             extra = rejoin_lag(obstacles, poses[i, :2], pts, back, self.robot_radius,
                                p.sight_step_m)
@@ -457,6 +484,14 @@ class Supervisor:
             self._rejoining[:] = False
             if self.deadlock is not None:
                 self.deadlock.count[:] = 0
+
+
+def path_end_s(path: ReferencePath) -> float:
+    """When the path stops for good (a waypoint path that does not loop: its length at its
+    speed); inf for one that never does."""
+    if isinstance(path, WaypointPath) and not path.loop:
+        return float(path.length / path.speed)
+    return math.inf
 
 
 def slot_points(targets: Array, offset: Array) -> Array:

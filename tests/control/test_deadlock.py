@@ -7,6 +7,7 @@ from nxtform.config import ArenaConfig, RectObstacle
 from nxtform.control.avoidance import Obstacles
 from nxtform.control.deadlock import (
     DeadlockParams,
+    blockers,
     clear_sight,
     passing_order,
     pinned,
@@ -85,6 +86,54 @@ def test_the_robot_behind_in_the_passing_order_gives_way():
     assert (yielders(poses, np.array([True, False, True]), order, 0.6) == -1).all()
     held = passing_order(np.array([-0.6, -0.3, 0.0]), np.array([0.0, 5.0, 0.0]), 0.12)
     assert yielders(poses, both, held, 0.6).tolist() == [-1, 0, -1]
+
+
+def test_a_robot_in_the_way_behind_in_the_passing_order_makes_way():
+    # Robot 0 is stalled at (0, 0), its reference ahead at (1, 0); robot 1 holds it at the
+    # filter's distance, between it and its reference, and is behind it in the passing order.
+    refs = np.array([[1.0, 0.0], [0.2, 0.0], [5.0, 5.0]])
+    stall = np.array([True, False, False])
+    present = np.ones(3, dtype=bool)
+    order = np.array([0.0, -0.3, -0.6])
+    reach = 2 * 0.09 + 0.03 + P.block_m
+    poses = np.array([[0.0, 0.0, 0.0], [0.22, 0.02, 0.0], [-0.22, 0.0, 0.0]])
+    # Robot 2 is as close but behind robot 0, away from its reference: not in its way.
+    assert blockers(poses, refs, stall, present, order, reach).tolist() == [False, True, False]
+    # Ahead in the passing order, not present, not close enough: none makes way.
+    assert not blockers(poses, refs, stall, present, np.array([0.0, 0.3, -0.6]), reach).any()
+    assert not blockers(poses, refs, stall, np.array([True, False, True]), order, reach).any()
+    far = poses + np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    assert not blockers(far, refs, stall, present, order, reach).any()
+
+
+def test_after_the_path_ends_a_robot_in_the_way_drops_back_along_its_route():
+    """The path has stopped (its slots stand): robot 0's slot is ahead, beyond robot 1, who
+    stands on its own slot at the filter's distance from it. When robot 0 stalls, robot 1
+    makes way: its reference goes back along its route from the path's end (before, held
+    back 'in time' from a standing path, it stayed on its slot: missions 191 and 197)."""
+    path = WaypointPath([(0.5, 1.5), (2.0, 1.5)], 0.12)  # stops at 12.5 s
+    column = {"column": FormationSpec("column", "column", spacing_m=0.3)}
+    sup = Supervisor(path, column, "column", 2, None)
+    valid = np.ones(2, dtype=bool)
+    t, dt = 0.0, 1 / 30
+    while t < 14.0:
+        sup.update(t, sup.slots(t)[:, :3], valid)
+        t += dt
+    slots = sup.slots(t)
+    lead = int(np.argmax(sup.offsets[:, 0]))
+    back = 1 - lead
+    stuck = slots.copy()[:, :3]
+    stuck[lead, :2] = slots[back, :2] - np.array([0.22, 0.0])  # behind robot `back`
+    t0 = t
+    while t < t0 + P.window_s + 0.2:
+        sup.update(t, stuck, valid)
+        t += dt
+    events = [tr.detail for tr in sup.transitions if tr.kind == "deadlock"]
+    assert f"robot {back} makes way for a stalled robot ahead of it (passing order)" in events
+    ref = sup.references(t)
+    # Dropped back along the line toward its start, by about yield_s at the path's pace.
+    assert ref[back, 0] < slots[back, 0] - 0.25 and ref[back, 1] == pytest.approx(1.5)
+    assert np.allclose(ref[lead, :2], slots[lead, :2])
 
 
 def corridor_supervisor(n=2):
