@@ -77,25 +77,43 @@ def slot_states(target: TargetState, slots: Array) -> Array:
 
     The slot point's velocity in the target frame is (v - w l, w a) for offset (a, l); its
     heading is that velocity's direction, and its turn rate adds the rate of change of that
-    direction (zero while v_t and w_t are constant, so w_i = w_t on a circle).
+    direction (zero while v_t and w_t are constant, so w_i = w_t on a circle: that term's
+    numpy calls are made only for a target whose v or w changes). Called a few times a tick,
+    so written in few numpy calls: at a handful of robots each call's fixed cost is the cost.
     """
     a = slots[:, 0]
     lat = slots[:, 1]
     c, s = math.cos(target.theta), math.sin(target.theta)
     out = np.empty((len(slots), 5))
-    out[:, 0] = target.x + c * a - s * lat
-    out[:, 1] = target.y + s * a + c * lat
-    u = target.v - target.w * lat
+    x, y, th, u, w = out.T  # views of the columns, written in place
+    np.multiply(a, c, out=x)
+    x += target.x
+    x -= s * lat
+    np.multiply(a, s, out=y)
+    y += target.y
+    y += c * lat
+    np.multiply(lat, -target.w, out=u)
+    u += target.v  # v - w l
     q = target.w * a
-    speed2 = u * u + q * q
+    speed2 = u * u
+    speed2 += q * q
     moving = speed2 > 1e-12
-    psi = np.where(moving, np.arctan2(q, u), 0.0)
-    du = target.dv - target.dw * lat
-    dq = target.dw * a
-    dpsi = np.where(moving, (dq * u - q * du) / np.where(moving, speed2, 1.0), 0.0)
-    out[:, 2] = np.mod(target.theta + psi + np.pi, 2 * np.pi) - np.pi
-    out[:, 3] = np.sqrt(speed2)
-    out[:, 4] = target.w + dpsi
+    psi = np.arctan2(q, u)
+    if not moving.all():
+        psi[~moving] = 0.0
+    negative_zero = target.w == 0.0 and math.copysign(1.0, target.w) < 0.0
+    if target.dv != 0.0 or target.dw != 0.0 or negative_zero:
+        du = target.dv - target.dw * lat
+        dq = target.dw * a
+        dpsi = np.where(moving, (dq * u - q * du) / np.where(moving, speed2, 1.0), 0.0)
+        np.add(dpsi, target.w, out=w)
+    else:  # w_t + a zero dpsi is w_t (a w_t of -0.0 could keep its sign: done above)
+        w.fill(target.w)
+    psi += target.theta
+    psi += np.pi
+    np.mod(psi, 2 * np.pi, out=th)
+    th -= np.pi
+    np.sqrt(speed2, out=u)
     return out
 
 

@@ -8,6 +8,7 @@ and a waypoint path made of straight segments joined by arcs, optionally looped.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -164,7 +165,10 @@ class WaypointPath:
         self.loop = loop
         self.segments = self._build(pts, corner_radius, loop)
         self.length = sum(s.length for s in self.segments)
-        self._starts = np.cumsum([0.0] + [s.length for s in self.segments])
+        # Where each segment starts along the path, as Python floats: `state` finds its
+        # segment with `bisect`, a tenth of np.searchsorted's fixed cost (the path is sampled
+        # one instant at a time, some 10 times a tick and 41 more for each look-ahead).
+        self._starts: list[float] = np.cumsum([0.0] + [s.length for s in self.segments]).tolist()
 
     @staticmethod
     def _build(pts: list[np.ndarray], r: float, loop: bool) -> list[_Segment]:
@@ -213,7 +217,7 @@ class WaypointPath:
             s = s % self.length
         elif s >= self.length:
             s, moving = self.length, False
-        i = int(np.searchsorted(self._starts, s, side="right") - 1)
+        i = bisect.bisect_right(self._starts, s) - 1
         i = min(max(i, 0), len(self.segments) - 1)
         seg = self.segments[i]
         u = s - self._starts[i]

@@ -65,6 +65,20 @@ def _offsets(poses: Array, refs: Array) -> tuple[Array, Array, Array, Array]:
     return c * ex + s * ey, -s * ex + c * ey, ex, ey
 
 
+def _travel_frame(backwards: Array, poses: Array, refs: Array, dx: Array, dy: Array
+                  ) -> tuple[Array | None, Array, Array, Array, Array, Array]:
+    """A target moving backwards is followed in the travel frame (heading + pi): the sign
+    per robot (None when no target moves backwards: the numpy calls of the flip are then
+    left out, the values being the same), theta_t, theta_c, |v_t| and the offsets in it
+    (rotated by pi when flipped)."""
+    if not backwards.any():
+        return None, refs[:, THETA], poses[:, 2], refs[:, V], dx, dy
+    flip = np.where(backwards, np.pi, 0.0)
+    sign = np.where(backwards, -1.0, 1.0)
+    return (sign, refs[:, THETA] + flip, poses[:, 2] + flip, np.abs(refs[:, V]), sign * dx,
+            sign * dy)
+
+
 @dataclass
 class VectorFieldController:
     """The seed's vector-field law.
@@ -131,6 +145,12 @@ class VectorFieldController:
     def compute(
         self, poses: Array, refs: Array, dt: float | Array | None = None
     ) -> ControlOutput:
+        """Every robot's command from its pose and its slot reference.
+
+        The rare cases (a target moving backwards, a follower at the centre of rotation, a
+        standing target) cost their extra numpy calls only on a tick that has one: each call
+        has a fixed cost (about a microsecond) that dominates at a handful of robots, and
+        the values are the same either way (tests/control/test_small_team_paths.py)."""
         n = len(poses)
         if self.u_w.shape != (n,):
             self.u_w, self.u_v, self.dwell = np.zeros(n), np.zeros(n), np.zeros(n)
@@ -140,32 +160,26 @@ class VectorFieldController:
         # A target moving backwards is followed in the travel frame (heading + pi); the robot
         # then drives backwards too (the seed's "minus pi when v_t < 0").
         backwards = v_t < 0.0
-        flip = np.where(backwards, np.pi, 0.0)
-        theta_t = refs[:, THETA] + flip
-        theta_c = poses[:, 2] + flip
-        speed_t = np.abs(v_t)
-        # Offsets in the travel frame: rotated by pi when flipped.
-        sign = np.where(backwards, -1.0, 1.0)
-        dxt, dyt = sign * dx, sign * dy
+        sign, theta_t, theta_c, speed_t, dxt, dyt = _travel_frame(backwards, poses, refs, dx, dy)
         kappa = vectorfield.curvature(speed_t, w_t)
         f = vectorfield.field(dxt, dyt, theta_t, kappa, self.k_r)
 
-        # V1: distance to the target point and the bearing phi from follower to target.
+        # V1: distance to the target point (and, for the seed's law and parking, the bearing
+        # phi from follower to target).
         e_l = np.hypot(ex, ey)
-        near = e_l < 1e-6  # phi undefined: take the target's own heading
-        phi = np.where(near, theta_t, np.arctan2(-ey, -ex))
-        q_t = theta_t - phi
-        q_c = theta_c - phi
         # Arc length from the target to the follower about the common centre (> 0: ahead).
         curved = np.abs(kappa) > 1e-9
         s_arc = np.where(curved, f.tau / np.where(curved, kappa, 1.0), dxt)
         standing = speed_t < vectorfield.V_STILL
+        stands = bool(standing.any())
+        phi = self._bearing(theta_t, e_l, ex, ey) if stands or self.speed_law == "seed" else None
         e_theta = wrap(theta_c - f.theta_d)
-        u_v = self.u_v * ~standing if self.integral else 0.0
+        u_v = (self.u_v * ~standing if stands else self.u_v) if self.integral else 0.0
         if self.speed_law == "seed":
-            cq = np.cos(q_c)
+            assert phi is not None
+            cq = np.cos(theta_c - phi)
             inv_cos = cq / np.maximum(cq * cq, self.cos_floor**2)
-            v_c = (speed_t * np.cos(q_t) + self.k_l * e_l) * inv_cos + u_v
+            v_c = (speed_t * np.cos(theta_t - phi) + self.k_l * e_l) * inv_cos + u_v
         else:
             # The follower's concentric circle is D times the target's, so it must go D times
             # faster.
@@ -176,33 +190,54 @@ class VectorFieldController:
         if not self.reverse_allowed:
             off = np.minimum(1.0, np.abs(f.e_y) / self.creep_offset_m)
             floor = speed_t * (self.creep + (1.0 - self.creep) * off)
-            floored = ~standing & (v_c < floor)
-            v_c = np.where(standing, v_c, np.maximum(v_c, floor))
+            below = v_c < floor
+            if stands:
+                floored = ~standing & below
+                v_c = np.where(standing, v_c, np.maximum(v_c, floor))
+            else:
+                floored = below
+                v_c = np.maximum(v_c, floor)
 
         # V2: heading error to the field, and the field's rate along the robot's motion.
         rel = theta_c - theta_t
         ddx = v_c * np.cos(rel) - speed_t + w_t * dyt
         ddy = v_c * np.sin(rel) - w_t * dxt
         dtheta_d = w_t + f.dtheta_ddx * ddx + f.dtheta_ddy * ddy
-        dtheta_d = np.where(f.at_centre, 0.0, dtheta_d)
+        if f.at_centre.any():
+            dtheta_d = np.where(f.at_centre, 0.0, dtheta_d)
         w_c = dtheta_d - self.k_theta * e_theta
         if self.integral:
-            w_c = w_c + self.u_w * ~standing
+            w_c = w_c + (self.u_w * ~standing if stands else self.u_w)
             if dt is not None:  # after use: this tick's errors act from the next tick
                 self._integrate(dt, e_theta, s_arc, f.e_y, standing | f.at_centre, floored)
-        v_c = sign * v_c
-        if standing.any():
-            # A standing target (the end of a path) is a point to park on, where a field that
-            # needs motion to pull a robot onto the line cannot: drive to the point, forwards
-            # or backwards whichever faces it, then turn to the target's heading.
-            toward = np.cos(poses[:, 2] - phi)
-            face = np.where(toward >= 0.0, phi, phi + np.pi)
-            far = e_l > self.park_tol_m
-            e_park = wrap(poses[:, 2] - np.where(far, face, refs[:, THETA]))
-            v_c = np.where(standing, self.k_l * e_l * toward * far, v_c)
-            w_c = np.where(standing, w_t - self.k_theta * e_park, w_c)
-            e_theta = np.where(standing, e_park, e_theta)
-        return ControlOutput(v_c, w_c, e_l, e_theta, sign * f.e_y, standing)
+        e_y = f.e_y
+        if sign is not None:
+            v_c = sign * v_c
+            e_y = sign * e_y
+        if stands:
+            assert phi is not None
+            v_c, w_c, e_theta = self._park(poses, refs, standing, phi, e_l, v_c, w_c, e_theta)
+        return ControlOutput(v_c, w_c, e_l, e_theta, e_y, standing)
+
+    def _park(self, poses: Array, refs: Array, standing: Array, phi: Array, e_l: Array,
+              v_c: Array, w_c: Array, e_theta: Array) -> tuple[Array, Array, Array]:
+        """(v, w, e_theta) with the robots of a standing target (the end of a path) parking:
+        it is a point to park on, where a field that needs motion to pull a robot onto the
+        line cannot. Drive to the point, forwards or backwards whichever faces it, then turn
+        to the target's heading."""
+        toward = np.cos(poses[:, 2] - phi)
+        face = np.where(toward >= 0.0, phi, phi + np.pi)
+        far = e_l > self.park_tol_m
+        e_park = wrap(poses[:, 2] - np.where(far, face, refs[:, THETA]))
+        v_c = np.where(standing, self.k_l * e_l * toward * far, v_c)
+        w_c = np.where(standing, refs[:, W] - self.k_theta * e_park, w_c)
+        return v_c, w_c, np.where(standing, e_park, e_theta)
+
+    @staticmethod
+    def _bearing(theta_t: Array, e_l: Array, ex: Array, ey: Array) -> Array:
+        """The bearing phi from each follower to its target; the target's own heading where
+        they coincide (phi undefined)."""
+        return np.where(e_l < 1e-6, theta_t, np.arctan2(-ey, -ex))
 
     def _integrate(
         self, dt: float | Array, e_theta: Array, s_arc: Array, e_y: Array, off: Array,
@@ -210,18 +245,19 @@ class VectorFieldController:
     ) -> None:
         """One step of the integrators, for the robots near their slot (conditional
         integration: far from the slot the vector field's own convergence rules)."""
-        step = np.clip(np.broadcast_to(np.asarray(dt, dtype=float), e_theta.shape),
-                       0.0, self.i_dt_max)
+        # min(max(...)), not np.clip: the same values at a third of the fixed cost.
+        step = np.minimum(np.maximum(dt, 0.0), self.i_dt_max)
         near = (
             ~off & (np.abs(e_y) < self.i_gate_m) & (np.abs(s_arc) < self.i_gate_m)
             & (np.abs(e_theta) < self.i_gate_rad)
         )
         self.dwell = np.where(near, self.dwell + step, 0.0)
         step = np.where(near & (self.dwell >= self.i_dwell_s), step, 0.0)
-        self.u_w = np.clip(self.u_w - self.k_i_theta * e_theta * step,
-                           -self.i_w_max, self.i_w_max)
+        self.u_w = np.minimum(np.maximum(self.u_w - self.k_i_theta * e_theta * step,
+                                         -self.i_w_max), self.i_w_max)
         step_v = np.where(floored, 0.0, step)
-        self.u_v = np.clip(self.u_v - self.k_i_s * s_arc * step_v, -self.i_v_max, self.i_v_max)
+        self.u_v = np.minimum(np.maximum(self.u_v - self.k_i_s * s_arc * step_v,
+                                         -self.i_v_max), self.i_v_max)
 
 
 @dataclass

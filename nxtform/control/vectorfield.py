@@ -54,28 +54,37 @@ def curvature(v: Array, w: Array) -> Array:
 
 
 def field(dx: Array, dy: Array, theta_t: Array, kappa: Array, k_r: float) -> FieldSample:
-    """Evaluate the field for followers at offsets (dx, dy) in their targets' frames."""
+    """Evaluate the field for followers at offsets (dx, dy) in their targets' frames.
+
+    The centre-of-rotation case costs its `np.where`s only on a tick where some follower is
+    there (rare): each numpy call has a fixed cost that dominates at a handful of robots, and
+    the values are the same either way (tests/control/test_small_team_paths.py)."""
     a = kappa * dx
     b = 1.0 - kappa * dy
-    d2 = a * a + b * b
-    d = np.sqrt(d2)
+    d = np.sqrt(a * a + b * b)
     at_centre = d < D_CENTRE
-    d_safe = np.where(at_centre, 1.0, d)
+    centre = bool(at_centre.any())
+    d_safe = np.where(at_centre, 1.0, d) if centre else d
     d2_safe = d_safe * d_safe
     tau = np.arctan2(a, b)
     e_y = (2.0 * dy - kappa * (dx * dx + dy * dy)) / (1.0 + d)  # 1 + d >= 1: always safe
     theta_d = theta_t + tau - np.arctan(k_r * e_y)
     # Partial derivatives (docs/control.md): d tau / d(dx, dy) and d e_y / d(dx, dy).
-    gain = k_r / (1.0 + (k_r * e_y) ** 2)
+    ke = k_r * e_y
+    gain = k_r / (1.0 + ke * ke)
     dtau_dx = kappa * b / d2_safe
     dtau_dy = kappa * a / d2_safe
     dey_dx = -a / d_safe
     dey_dy = b / d_safe
-    # At the centre the follower heads for its target (bearing), whose rate is not fed forward.
-    bearing = np.arctan2(-dy, -dx) + theta_t
-    theta_d = np.where(at_centre, bearing, theta_d)
-    dtheta_ddx = np.where(at_centre, 0.0, dtau_dx - gain * dey_dx)
-    dtheta_ddy = np.where(at_centre, 0.0, dtau_dy - gain * dey_dy)
+    dtheta_ddx = dtau_dx - gain * dey_dx
+    dtheta_ddy = dtau_dy - gain * dey_dy
+    if centre:
+        # At the centre the follower heads for its target (bearing), whose rate is not fed
+        # forward.
+        bearing = np.arctan2(-dy, -dx) + theta_t
+        theta_d = np.where(at_centre, bearing, theta_d)
+        dtheta_ddx = np.where(at_centre, 0.0, dtheta_ddx)
+        dtheta_ddy = np.where(at_centre, 0.0, dtheta_ddy)
     return FieldSample(theta_d, e_y, dtheta_ddx, dtheta_ddy, at_centre, tau, d)
 
 

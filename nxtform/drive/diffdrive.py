@@ -60,9 +60,16 @@ class DriveBases:
         return DriveBases.of([DriveBase(r.wheel_radius_m, r.track_m) for r in fleet.robots])
 
     def wheel_speeds(self, v: Array, w: Array) -> Array:
-        """`(N, 2)` left/right wheel angular speeds, rad/s."""
+        """`(N, 2)` left/right wheel angular speeds, rad/s.
+
+        Written into one array in place (no np.stack): called twice a tick, where at a
+        handful of robots each numpy call's fixed cost is the cost."""
         half = 0.5 * self.track_m * w
-        return np.stack([(v - half), (v + half)], axis=1) / self.wheel_radius_m[:, None]
+        out = np.empty((len(half), 2))
+        np.subtract(v, half, out=out[:, LEFT])
+        np.add(v, half, out=out[:, RIGHT])
+        out /= self.wheel_radius_m[:, None]
+        return out
 
     def body_velocity(self, wheels: Array) -> tuple[Array, Array]:
         r = self.wheel_radius_m
@@ -78,8 +85,11 @@ class DriveBases:
 
         Returns the scaled v, w and the factor (1 where nothing was limited).
         """
-        wheels = self.wheel_speeds(v, w)
-        peak = np.abs(wheels).max(axis=1)
+        # The larger wheel speed, |v| + |w| track / 2 over the radius, as the wheels' (no
+        # (N, 2) array and no reduction over its rows: the same values, fewer numpy calls).
+        half = 0.5 * self.track_m * w
+        peak = np.maximum(np.abs((v - half) / self.wheel_radius_m),
+                          np.abs((v + half) / self.wheel_radius_m))
         scale = np.minimum(1.0, wheel_max_rad_s / np.maximum(peak, 1e-12))
         if v_max is not None:
             scale = np.minimum(scale, v_max / np.maximum(np.abs(v), 1e-12))
@@ -113,7 +123,9 @@ class MotorCalibration:
         dps = np.rad2deg(wheels_rad_s)
         mag = self.deadband_power + np.abs(dps) / self.gain_dps_per_power
         p = np.where(np.abs(dps) < self.min_speed_dps, 0.0, np.sign(dps) * mag)
-        return np.clip(np.rint(p), -self.max_power, self.max_power).astype(np.int64)
+        # min(max(...)), not np.clip: the same values at a third of the fixed cost.
+        return np.minimum(np.maximum(np.rint(p), -self.max_power),
+                          self.max_power).astype(np.int64)
 
     def wheel_speeds(self, powers: Array) -> Array:
         """The inverse: expected wheel speed in rad/s for integer powers."""
