@@ -109,17 +109,29 @@ class FreeSpace:
 
     def hard_intrusion(self, pts: Array) -> Array:
         """Intrusion `(...)` of points `(..., 2)` into the bounds' and rectangles' margins."""
-        x, y = pts[..., 0], pts[..., 1]
+        return self._hard_xy(pts[..., 0], pts[..., 1])
+
+    def _hard_xy(self, x: Array, y: Array) -> Array:
+        """`hard_intrusion` of the points with coordinates `x`, `y` (any one shape).
+
+        A rectangle's signed distance is max(dx, dy), the per-axis gaps, except beyond one
+        of its corners (both gaps > 0), where it is their hypot: the hypot, the costly call,
+        is taken only there. One rectangle at a time, on arrays of the points' shape, and
+        the intrusion is the margin less the nearest rectangle's distance: the same values
+        as the (points x rectangles) broadcast, in a third of the time (the look-ahead's
+        bulk, tests/control/test_small_team_paths.py)."""
         b, q = self.bounds, self.q
         out = np.maximum(np.maximum(b[0] + q - x, x - (b[2] - q)),
                          np.maximum(b[1] + q - y, y - (b[3] - q)))
-        if len(self.rects):
-            r = self.rects
-            dx = np.maximum(r[:, 0] - x[..., None], x[..., None] - r[:, 2])
-            dy = np.maximum(r[:, 1] - y[..., None], y[..., None] - r[:, 3])
-            outside = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
-            signed = outside + np.minimum(np.maximum(dx, dy), 0.0)
-            out = np.maximum(out, (q - signed).max(axis=-1))
+        nearest: Array | None = None
+        for x0, y0, x1, y1 in self.rects.tolist():
+            dx = np.maximum(x0 - x, x - x1)
+            dy = np.maximum(y0 - y, y - y1)
+            signed = np.maximum(dx, dy)
+            np.hypot(dx, dy, out=signed, where=(dx > 0.0) & (dy > 0.0))
+            nearest = signed if nearest is None else np.minimum(nearest, signed, out=nearest)
+        if nearest is not None:
+            out = np.maximum(out, q - nearest)
         return out
 
     def in_narrows(self, pts: Array, half_width: float) -> bool:
@@ -139,8 +151,13 @@ class FreeSpace:
         """Intrusion `(S, K, n)` of slot points `(S, K, n, 2)` into the margins of circles
         `(C, 3)` that a robot could not pass: for each instant k (path normal `normals[k]`)
         a circle is passable when a robot's centre fits beside it on either side."""
+        return self._circle_xy(pts[..., 0], pts[..., 1], circles, normals)
+
+    def _circle_xy(self, x: Array, y: Array, circles: Array, normals: Array) -> Array:
+        """`circle_intrusion` of the points with coordinates `x`, `y` `(S, K, n)`; a circle
+        that blocks at no instant is skipped, the others measured one at a time."""
         if len(circles) == 0:
-            return np.full(pts.shape[:-1], -math.inf)
+            return np.full(x.shape, -math.inf)
         reach = circles[:, 2] + self.q  # (C,)
         side = normals[:, None, :] * reach[None, :, None]  # (K, C, 2)
         centre = circles[None, :, :2]
@@ -151,9 +168,12 @@ class FreeSpace:
             own = np.eye(len(circles), dtype=bool)[None, None]
             clear &= np.all((d >= circles[:, 2] + self.q) | own, axis=-1)
         blocking = ~clear.any(axis=0)  # (K, C)
-        d = np.linalg.norm(pts[..., None, :] - circles[:, :2], axis=-1)  # (S, K, n, C)
-        intr = np.where(blocking[None, :, None, :], reach - d, -math.inf)
-        return intr.max(axis=-1)
+        out = np.full(x.shape, -math.inf)
+        for c in np.nonzero(blocking.any(axis=0))[0]:
+            ddx, ddy = x - circles[c, 0], y - circles[c, 1]
+            intr = reach[c] - np.sqrt(ddx * ddx + ddy * ddy)
+            np.maximum(out, np.where(blocking[None, :, None, c], intr, -math.inf), out=out)
+        return out
 
     def weigh(self, targets: Array, offsets: Array, lost: Array | None = None) -> Array:
         """Largest intrusion `(S, K)` of each candidate's slots at each instant.
@@ -162,17 +182,17 @@ class FreeSpace:
         each candidate's slots (already scaled); `lost` `(L, 2)`: where lost robots stand."""
         c, s = np.cos(targets[:, 2]), np.sin(targets[:, 2])
         a, lat = offsets[:, None, :, 0], offsets[:, None, :, 1]  # (S, 1, n)
-        px = targets[None, :, None, 0] + c[None, :, None] * a - s[None, :, None] * lat
-        py = targets[None, :, None, 1] + s[None, :, None] * a + c[None, :, None] * lat
-        pts = np.stack([px, py], axis=-1)  # (S, K, n, 2)
-        intr = self.hard_intrusion(pts)
+        cc, ss = c[None, :, None], s[None, :, None]
+        px = targets[None, :, None, 0] + cc * a - ss * lat  # (S, K, n)
+        py = targets[None, :, None, 1] + ss * a + cc * lat
+        intr = self._hard_xy(px, py)
         circles = self.circles
         if lost is not None and len(lost):
             circles = np.vstack([circles, np.column_stack([lost, np.full(len(lost),
                                                                          self.radius)])])
         if len(circles):
             normals = np.column_stack([-s, c])
-            intr = np.maximum(intr, self.circle_intrusion(pts, circles, normals))
+            intr = np.maximum(intr, self._circle_xy(px, py, circles, normals))
         return intr.max(axis=-1)
 
 
@@ -220,7 +240,7 @@ def scales_for(slots: Array, robot_radius: float, params: FreeSpaceParams) -> Ar
 
 def target_samples(path: ReferencePath, times: Array) -> Array:
     """The target's x, y, theta `(K, 3)` at the given times."""
-    states = [path.state(float(t)) for t in times]
+    states = [path.state(t) for t in np.asarray(times, dtype=float).tolist()]
     return np.array([(s.x, s.y, s.theta) for s in states]).reshape(-1, 3)
 
 

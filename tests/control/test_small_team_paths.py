@@ -1,7 +1,8 @@
 """The per-tick code's shortcuts for small teams give the values of the general numpy path, bit
 for bit, on random inputs: the rare cases' numpy calls left out of a tick without them (the
 law, the field), the constant-motion slot states, the predictor's walk back from its newest
-command, the saturation without the (N, 2) wheel array."""
+command, the saturation without the (N, 2) wheel array, the look-ahead's free-space test a
+rectangle and a circle at a time."""
 
 import math
 
@@ -165,3 +166,67 @@ def test_saturation_equals_the_wheel_array_definition():
                                         + np.abs(np.rad2deg(wheels)) / motors.gain_dps_per_power))
         expect = np.clip(np.rint(p), -motors.max_power, motors.max_power).astype(np.int64)
         assert same(motors.powers(wheels), expect)
+
+
+def broadcast_hard(space, pts: np.ndarray) -> np.ndarray:
+    """The bounds' and rectangles' intrusion as one (points x rectangles) broadcast."""
+    x, y = pts[..., 0], pts[..., 1]
+    b, q = space.bounds, space.q
+    out = np.maximum(np.maximum(b[0] + q - x, x - (b[2] - q)),
+                     np.maximum(b[1] + q - y, y - (b[3] - q)))
+    if len(space.rects):
+        r = space.rects
+        dx = np.maximum(r[:, 0] - x[..., None], x[..., None] - r[:, 2])
+        dy = np.maximum(r[:, 1] - y[..., None], y[..., None] - r[:, 3])
+        outside = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
+        signed = outside + np.minimum(np.maximum(dx, dy), 0.0)
+        out = np.maximum(out, (q - signed).max(axis=-1))
+    return out
+
+
+def broadcast_circles(space, pts, circles, normals) -> np.ndarray:
+    """The circles' intrusion as one (points x circles) broadcast."""
+    if len(circles) == 0:
+        return np.full(pts.shape[:-1], -math.inf)
+    reach = circles[:, 2] + space.q
+    side = normals[:, None, :] * reach[None, :, None]
+    centre = circles[None, :, :2]
+    beside = np.stack([centre + side, centre - side])
+    clear = broadcast_hard(space, beside) <= 0.0
+    if len(circles) > 1:
+        d = np.linalg.norm(beside[..., None, :] - circles[None, None, None, :, :2], axis=-1)
+        own = np.eye(len(circles), dtype=bool)[None, None]
+        clear &= np.all((d >= circles[:, 2] + space.q) | own, axis=-1)
+    blocking = ~clear.any(axis=0)
+    d = np.linalg.norm(pts[..., None, :] - circles[:, :2], axis=-1)
+    return np.where(blocking[None, :, None, :], reach - d, -math.inf).max(axis=-1)
+
+
+def test_free_space_test_equals_the_broadcast():
+    """The look-ahead's rectangle-at-a-time test gives the broadcast's values, on random
+    arenas (walls, a corridor, posts) and points inside, outside and on the walls' corners."""
+    from nxtform.config import ArenaConfig, CircleObstacle, RectObstacle
+    from nxtform.control.freespace import FreeSpace
+
+    rng = np.random.default_rng(12)
+    for i in range(60):
+        walls = tuple(RectObstacle(x, y, x + w, y + h) for x, y, w, h in
+                      rng.uniform([0.0, 0.0, 0.1, 0.1], [3.5, 2.5, 1.0, 1.0],
+                                  (int(rng.integers(0, 5)), 4)))
+        posts = tuple(CircleObstacle(*p) for p in
+                      rng.uniform([0.3, 0.3, 0.05], [3.7, 2.7, 0.2], (int(rng.integers(0, 4)), 3)))
+        corridors = (RectObstacle(2.4, 1.2, 2.8, 1.8),) if i % 2 else ()
+        space = FreeSpace(ArenaConfig(0.0, 0.0, 4.0, 3.0, posts, walls, corridors=corridors),
+                          0.09)
+        pts = rng.uniform(-0.5, 4.5, (3, 7, 5, 2))
+        if len(space.rects):  # exactly on corners and edges too
+            pts[0, 0, :4] = np.column_stack([space.rects[0][[0, 2, 0, 2]],
+                                             space.rects[0][[1, 3, 3, 1]]])
+        assert same(space.hard_intrusion(pts), broadcast_hard(space, pts))
+        theta = rng.uniform(-math.pi, math.pi, 7)
+        normals = np.column_stack([-np.sin(theta), np.cos(theta)])
+        circles = space.circles
+        if i % 3 == 0:
+            circles = np.vstack([circles, [[2.0, 1.5, 0.09]]])
+        assert same(space.circle_intrusion(pts, circles, normals),
+                    broadcast_circles(space, pts, circles, normals))
