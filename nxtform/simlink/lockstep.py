@@ -37,8 +37,11 @@ T = TypeVar("T")
 
 # Each request gets this long (wall time) for its reply; an advance draws a frame or two.
 REPLY_TIMEOUT_S = 10.0
-# The world takes its clock back after this long without a request (a stuck controller).
-HANDOVER_S = 2.0
+# The world takes its clock back after this long without a request (a stuck controller; a
+# killed one closes the connection and is noticed at once). As long as a reply's own bound: a
+# live controller on a loaded machine was silent for over 2 s between two advances, and lost
+# its clock mid-run; on held time nothing moves while it is silent, so waiting costs nothing.
+HANDOVER_S = 10.0
 # Held time given to the last commands before the clock is handed back: the Bluetooth model
 # delivers a brake within about 30 ms.
 RELEASE_SETTLE_NS = 50_000_000
