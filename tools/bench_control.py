@@ -5,7 +5,7 @@ the formation, the vector-field law, saturation and wheel power. The baseline co
 law robot by robot with `math` (as a straightforward port would); both results are compared
 so the figures are for the same work.
 
-    python tools/bench_control.py [--repeat 2000]
+    python tools/bench_control.py [--repeat 2000] [--cpu]
 
 The avoidance layer (obstacle field + safety filter, tools/bench_avoidance.py's busy scene)
 is timed for 4, 20 and 50 robots too, against the usual alternative: a barrier-certificate
@@ -26,12 +26,25 @@ The references the loop asks for twice a tick are timed with the routes round wa
 robot's way to its reference tested against the walls, one robot routed through the
 passage) and without, in the same run.
 
+The whole per-tick stack is timed for 4, 20 and 50 robots as the loop runs it: `Flight.tick`
+as `fly --sim direct` builds it (the corridor arena, wedge then column, avoidance on), each
+robot near its slot, the telemetry writers off: the supervisor's update (with the look-ahead
+every 6th tick and the deadlock check), the prediction, the references, the law, the
+avoidance stage, the saturation, the safety filter, the powers. Its parts (law, avoidance,
+look-ahead, deadlock check, the rest) are read in the same ticks, and the barrier QP is timed
+on the team's poses in the same run (the goals: 4 robots under 0.2 ms; at least 5x faster
+than the QP at every N). `--cpu` reads every figure on the process's CPU time instead of wall
+time: on a machine whose cores other jobs share it leaves out the waits for a core.
+
 Last line: {"bench": "control", "us_per_tick": {...}, "baseline_us_per_tick": {...},
             "avoidance_ms_per_tick": {...}, "qp_baseline_ms_per_tick": {...},
             "lookahead_ms_per_call": {...}, "lookahead_loop_ms_per_call": {...},
             "deadlock_ms_per_tick": {...}, "deadlock_resolve_ms": {...},
             "lookahead_plus_deadlock_ms_per_tick": {...},
-            "references_routes_ms_per_call": {...}, "references_no_routes_ms_per_call": {...}}
+            "references_routes_ms_per_call": {...}, "references_no_routes_ms_per_call": {...},
+            "stack_ms_per_tick": {...}, "stack_parts_ms_per_tick": {"law": {...}, ...},
+            "stack_qp_ms_per_tick": {...}, "qp_over_stack": {...}, "busy_qp_over_stack": {...},
+            "clock": "wall" | "cpu"}
 """
 
 from __future__ import annotations
@@ -50,6 +63,7 @@ from nxtform.control.formation import FormationSpec, slot_states
 from nxtform.control.reference import CirclePath
 from nxtform.control.tracking import VectorFieldController
 from nxtform.drive.diffdrive import DriveBases, MotorCalibration
+from nxtform.reading import PoseReading
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_avoidance  # the avoidance scene and its tick
@@ -269,20 +283,172 @@ def route_figures(sup, n: int, repeat: int) -> None:
           f"without {without:.4f} ms/call")
 
 
+class _Replay:
+    """The whole-stack tick's pose source and command sink: the reading for the next tick is
+    set before it, outside the timed call (the tracker's work is not the stack's)."""
+
+    def __init__(self, n: int) -> None:
+        self.reading = PoseReading(np.zeros((n, 3)), 0.0, np.ones(n, dtype=bool))
+        self._up = np.ones(n, dtype=bool)
+
+    def read(self, t: float) -> PoseReading:
+        return self.reading
+
+    def send(self, powers, t: float) -> None:
+        pass
+
+    def up_mask(self):
+        return self._up
+
+    def stop_all(self) -> None:
+        pass
+
+
+# The clock every figure is read on: wall time (the default), or with --cpu the process's CPU
+# time, which leaves out the time the process waits for a core shared with other jobs (the
+# figures under load are then near the quiet machine's wall-clock ones; all threads counted,
+# so a solver using several is not flattered).
+CLOCK = [time.perf_counter]
+
+STACK_DT = 1 / 30  # the loop's tick
+STACK_SPAN_S = 20.0  # a flight is restarted after this much mission time (the wedge, its
+# switch to the column before the corridor, the column into it)
+
+
+def _stack_flight(n: int, arena, formations, path):
+    """A Flight as `fly --sim direct` builds it (supervisor on the corridor arena, the
+    vector-field law, the avoidance stage), fed by a `_Replay`; the look-ahead's period a
+    hair under 0.2 s so that it runs on exactly every 6th tick (the loop's own 30 Hz ticks
+    land on the 6th or the 7th, by float rounding)."""
+    from nxtform.control.freespace import FreeSpaceParams
+    from nxtform.runtime.avoidance_stage import AvoidanceStage
+    from nxtform.runtime.flight import Flight, FlightParts
+    from nxtform.runtime.supervisor import Supervisor
+
+    radius = np.full(n, 0.09)
+    sup = Supervisor(path, formations, "wedge", n, arena, "column", 0.09,
+                     freespace=FreeSpaceParams(period_s=0.2 - 1e-6))
+    replay = _Replay(n)
+    ctrl = VectorFieldController()
+    parts = FlightParts(supervisor=sup, controller=ctrl,
+                        bases=DriveBases(np.full(n, 0.028), np.full(n, 0.12)),
+                        motors=MotorCalibration.nominal(n), source=replay, sink=replay,
+                        avoidance=AvoidanceStage(radius, arena, ctrl.k_theta))
+    return Flight(parts, [f"r{i}" for i in range(n)], 0.0), sup, replay
+
+
+STACK_PARTS = ("law", "avoidance", "look-ahead", "deadlock check")
+
+
+def _timed_parts(flight, sup, spent: dict[str, float]) -> None:
+    """Wrap the calls a tick makes for each part of the stack so that their time adds up in
+    `spent` (seconds): the law (`compute`), the avoidance stage (`steer`, `guard`), the
+    look-ahead (the supervisor's `_choose`) and the deadlock check (`_watch`, its references
+    included). The rest of a tick (the roster, the prediction, the loop's references, the
+    saturation, the powers, the tick's record) is the whole less these."""
+    def timed(obj, name: str, part: str) -> None:
+        inner = getattr(obj, name)
+
+        def call(*args, **kwargs):
+            t0 = CLOCK[0]()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                spent[part] += CLOCK[0]() - t0
+        setattr(obj, name, call)
+
+    timed(flight.p.controller, "compute", "law")
+    timed(flight.p.avoidance, "steer", "avoidance")
+    timed(flight.p.avoidance, "guard", "avoidance")
+    timed(sup, "_choose", "look-ahead")
+    timed(sup, "_watch", "deadlock check")
+
+
+def stack_figures(blocks: int) -> tuple[dict[str, float], dict[str, dict[str, float]],
+                                        dict[str, float]]:
+    """ms a tick for 4, 20, 50 robots of the whole per-tick stack as the loop runs it
+    (`Flight.tick`: the supervisor's update with the look-ahead when due and the deadlock
+    check, the prediction, the references, the law, the avoidance stage's field, the
+    saturation, the safety filter, the powers; the telemetry writers off), on the corridor
+    arena with each robot near its slot, its parts (`_timed_parts`, in the same ticks), and
+    the barrier QP on the same poses (the team's, halfway through a flight).
+
+    Each tick is timed alone (the next reading set outside the timing: the robots on their
+    slots plus noise); a sample is 6 ticks in a row, so it holds one look-ahead; a figure
+    is the median sample over 6."""
+    from nxtform.config import load_arena
+    from nxtform.control.formation import load_formations
+    from nxtform.control.reference import WaypointPath
+
+    root = Path(__file__).resolve().parents[1]
+    arena = load_arena(root / "tests/scenario/missions/corridor_arena.yaml")
+    formations = load_formations(root / "configs/formations.yaml")
+    path = WaypointPath([(0.4, 1.5), (3.35, 1.5), (3.35, 2.6)], 0.12)
+    rng = np.random.default_rng(2)
+    ours: dict[str, float] = {}
+    parts: dict[str, dict[str, float]] = {p: {} for p in (*STACK_PARTS, "rest")}
+    qp: dict[str, float] = {}
+    for n in (4, 20, 50):
+        samples = np.empty((blocks, len(STACK_PARTS) + 1))
+        noise = rng.normal(0.0, [0.01, 0.01, 0.05], (n, 3))
+        spent = dict.fromkeys(STACK_PARTS, 0.0)
+        k, got, mid = 0, -1, None
+        flight = None
+        while got < blocks:
+            if flight is None or k * STACK_DT > STACK_SPAN_S:
+                flight, sup, replay = _stack_flight(n, arena, formations, path)
+                _timed_parts(flight, sup, spent)
+                k = 0
+            total = 0.0
+            for key in spent:
+                spent[key] = 0.0
+            for _ in range(6):
+                t = k * STACK_DT
+                replay.reading = PoseReading(sup.slots(t)[:, :3] + noise, t - STACK_DT,
+                                             replay._up)
+                t0 = CLOCK[0]()
+                flight.tick(t)
+                total += CLOCK[0]() - t0
+                k += 1
+                if mid is None and t >= STACK_SPAN_S / 2:
+                    mid = replay.reading.poses.copy()
+            if got >= 0:  # the first block of the run warms up
+                samples[got] = [total, *spent.values()]
+            got += 1
+        ms = np.median(samples, axis=0) / 6 * 1e3
+        ours[str(n)] = round(float(ms[0]), 4)
+        for i, part in enumerate(STACK_PARTS):
+            parts[part][str(n)] = round(float(ms[i + 1]), 4)
+        rest = np.median(samples[:, 0] - samples[:, 1:].sum(axis=1)) / 6 * 1e3
+        parts["rest"][str(n)] = round(float(rest), 4)
+        assert mid is not None
+        qp[str(n)] = round(time_it(functools.partial(qp_barrier, mid, np.full(n, 0.12), 0.21),
+                                   max(5, blocks // 100)) / 1e3, 3)
+        print(f"{n:4d} robots: whole stack (Flight.tick) {ours[str(n)]:7.4f} ms/tick = "
+              + ", ".join(f"{p} {parts[p][str(n)]:.4f}" for p in (*STACK_PARTS, "rest"))
+              + f"; barrier QP on its poses {qp[str(n)]:7.3f} ms/tick "
+              f"({qp[str(n)] / ours[str(n)]:.1f}x the stack)")
+    return ours, parts, qp
+
+
 def time_it(fn, repeat: int) -> float:
     """Median of `repeat` calls, microseconds (median: robust to the other core's load)."""
     samples = np.empty(repeat)
     for i in range(repeat):
-        t0 = time.perf_counter()
+        t0 = CLOCK[0]()
         fn()
-        samples[i] = time.perf_counter() - t0
+        samples[i] = CLOCK[0]() - t0
     return float(np.median(samples) * 1e6)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=2000)
+    ap.add_argument("--cpu", action="store_true",
+                    help="time on the process's CPU time, not wall time (a loaded machine)")
     args = ap.parse_args()
+    if args.cpu:
+        CLOCK[0] = time.process_time
     ctrl = VectorFieldController()
     path = CirclePath((0.0, 0.0), 3.0, 0.15)
     rng = np.random.default_rng(0)
@@ -314,13 +480,22 @@ def main() -> None:
     ours, qp = avoidance_figures(args.repeat)
     look, look_loop = lookahead_figures(args.repeat)
     dead, dead_resolve, both = deadlock_figures(args.repeat, look)
+    stack, stack_parts, stack_qp = stack_figures(max(50, args.repeat // 4))
+    for n in stack:
+        print(f"{n:>4} robots: the QP over the whole stack: {stack_qp[n] / stack[n]:.1f}x on the "
+              f"stack's poses, {qp[n] / stack[n]:.1f}x on the avoidance row's busy scene")
     print(json.dumps({"bench": "control", **result, "avoidance_ms_per_tick": ours,
                       "qp_baseline_ms_per_tick": qp, "lookahead_ms_per_call": look,
                       "lookahead_loop_ms_per_call": look_loop, "deadlock_ms_per_tick": dead,
                       "deadlock_resolve_ms": dead_resolve,
                       "lookahead_plus_deadlock_ms_per_tick": both,
                       "references_routes_ms_per_call": ROUTES["with"],
-                      "references_no_routes_ms_per_call": ROUTES["without"]}))
+                      "references_no_routes_ms_per_call": ROUTES["without"],
+                      "stack_ms_per_tick": stack, "stack_parts_ms_per_tick": stack_parts,
+                      "stack_qp_ms_per_tick": stack_qp,
+                      "qp_over_stack": {k: round(stack_qp[k] / stack[k], 2) for k in stack},
+                      "busy_qp_over_stack": {k: round(qp[k] / stack[k], 2) for k in stack},
+                      "clock": "cpu" if args.cpu else "wall"}))
 
 
 if __name__ == "__main__":
