@@ -10,6 +10,8 @@ an agent that dies, or whose controller falls silent, leaves its robots stopping
 
 from __future__ import annotations
 
+import gc
+import sys
 import threading
 import time
 from collections import deque
@@ -19,6 +21,7 @@ import numpy as np
 
 from nxtform.agents import wire
 from nxtform.agents.hosts import AgentConfig
+from nxtform.agents.session import direct
 from nxtform.config import RobotConfig
 from nxtform.drive.lease import LeaseModel
 from nxtform.drive.nxt_link import LinkSet, NxtLink
@@ -29,6 +32,23 @@ STATE_PERIOD_S = 0.1
 # and why): a robot held by an agent stops as soon after silence as one held by the controller.
 LEASE_S = 0.25
 LEASE_MODEL = LeaseModel(min_deg=4)
+
+
+# How long a thread of an agent's process may hold the GIL while another waits for it (Python's
+# default: 5 ms). A command arrives on Zenoh's thread and needs the GIL at once; the state
+# publisher (links' statistics, JSON, MAC: about 2 ms of Python 10 times a second) would make it
+# wait out the default whole when they meet.
+GIL_SWITCH_S = 0.0005
+
+
+def tune_process() -> str:
+    """The agent's process set for short waits on the command path: the GIL handed over after
+    `GIL_SWITCH_S`, and what start-up allocated frozen out of the garbage collector's sweeps
+    (a sweep runs on whichever thread allocates: a command's, for instance). Call once the
+    agent has started; returns what was done, for the start line."""
+    sys.setswitchinterval(GIL_SWITCH_S)
+    gc.freeze()
+    return f"GIL switch {GIL_SWITCH_S * 1e3:g} ms, start-up frozen out of GC"
 
 
 def agent_links(robots: tuple[RobotConfig, ...], connector: Any) -> LinkSet:
@@ -73,14 +93,15 @@ class BrickAgent:
         """Links started, command subscriber, state publisher and liveliness token declared."""
         self.links.start()
         self._pub = self.session.declare_publisher(self.state_key, encoding=wire.ENCODING)
-        self._sub = self.session.declare_subscriber(self.cmd_key, self._on_command)
+        self._sub = self.session.declare_subscriber(self.cmd_key, direct(self._on_command))
         self._token = self.session.liveliness().declare_token(
             wire.alive_key(self.cfg.net.fleet, self.cfg.name))
         self._thread.start()
         return self
 
     def _on_command(self, sample: Any) -> None:
-        """Zenoh's callback: a command, checked, to the links' mailboxes (never blocks)."""
+        """Zenoh's callback, on the thread that received the command (`session.direct`): the
+        command checked, to the links' mailboxes (never blocks)."""
         att = sample.attachment
         body = self.guard.open(self.cmd_key, sample.payload.to_bytes(),
                                att.to_bytes() if att is not None else None)

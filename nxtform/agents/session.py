@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import socket
+from collections.abc import Callable
 from typing import Any
 
 from nxtform.errors import ConfigError
@@ -41,6 +42,19 @@ def open_session(listen: tuple[str, ...], connect: tuple[str, ...], who: str) ->
                           f"{', '.join(connect) or 'nothing'}: expected free, reachable "
                           f"endpoints ({str(exc).split(' at /')[0] or 'ZError'})"
                           ) from None
+
+
+def direct(callback: Callable[[Any], None]) -> Any:
+    """`callback` as a Zenoh handler run on the thread that received the sample.
+
+    zenoh-python's default hands each sample to a Python thread of its own first: one more
+    thread to wake (and schedule on a loaded machine) between the network and the callback,
+    on the path of every command and every camera's poses. A direct callback must not block:
+    ours only check a message and file it, or leave it in a link's mailbox.
+    """
+    import zenoh
+
+    return zenoh.handlers.Callback(callback, indirect=False)
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:

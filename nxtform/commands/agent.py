@@ -115,7 +115,7 @@ def _connector(dry_run: bool) -> Any:
 
 
 def run_bricks(a: argparse.Namespace) -> int:
-    from nxtform.agents.agent import BrickAgent, agent_links
+    from nxtform.agents.agent import BrickAgent, agent_links, tune_process
     from nxtform.agents.hosts import load_agent
     from nxtform.agents.session import open_session
     from nxtform.rt import raise_priority
@@ -131,7 +131,9 @@ def run_bricks(a: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     try:
         agent.start()
-        print(f"nxtform {agent.accepts()}; scheduling {scheduling}", file=sys.stderr, flush=True)
+        tuned = tune_process()
+        print(f"nxtform {agent.accepts()}; scheduling {scheduling}; {tuned}", file=sys.stderr,
+              flush=True)
         why = _serve(agent, stop, parent, a.duration)
     finally:
         agent.close()  # every motor braked first
