@@ -110,6 +110,7 @@ class ControlServer:
         handover_s = float(req.get("handover_s", 2.0))
         stepper = Stepper(self.wp, int(req.get("host_delay_ns", s_to_ns(self.wp.host_delay_s))))
         why = "released"
+        busy = True
         try:
             conn.sendall(json.dumps(stepper.begin()).encode() + b"\n")
             conn.settimeout(handover_s)
@@ -131,8 +132,11 @@ class ControlServer:
                     if cmd == "advance":
                         reply = stepper.advance(int(r["to_ns"]), dict(r.get("expect", {})),
                                                 list(r.get("events", [])))
-                    elif cmd == "release":
-                        conn.sendall(json.dumps({"t_ns": stepper.end()}).encode() + b"\n")
+                    elif cmd == "release":  # free for the next controller before it hears
+                        t_end = stepper.end()
+                        self._lockstep_busy.release()
+                        busy = False
+                        conn.sendall(json.dumps({"t_ns": t_end}).encode() + b"\n")
                         return
                     else:
                         reply = self.handle(r)
@@ -142,11 +146,12 @@ class ControlServer:
         except OSError as exc:
             why = f"connection lost ({exc})"
         finally:
-            if self.wp.clock.held:
-                t = ns_to_s(stepper.end())
-                print(f"lockstep ended at world time {t:.3f}: {why}; the world runs free",
-                      flush=True)
-            self._lockstep_busy.release()
+            t_end_ns = stepper.end() if self.wp.clock.held else None
+            if busy:  # the clock is free: so is the lockstep, for whoever asks next
+                self._lockstep_busy.release()
+            if t_end_ns is not None:
+                print(f"lockstep ended at world time {ns_to_s(t_end_ns):.3f}: {why}; the world "
+                      "runs free", flush=True)
 
     # -------------------------------------------------------------------- requests
 

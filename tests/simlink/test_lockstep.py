@@ -27,7 +27,13 @@ from hw_mock.bt_timing import BtTiming
 from hw_mock.clock import WorldClock
 from nxtform.config import load_fleet
 from nxtform.drive.nxt_link import LinkSet, NxtLink, devfile_connector
-from nxtform.simlink.lockstep import LockstepClock, LockstepFrames, world_clock_offset_ns
+from nxtform.simlink.client import JsonLinesClient
+from nxtform.simlink.lockstep import (
+    HANDOVER_S,
+    LockstepClock,
+    LockstepFrames,
+    world_clock_offset_ns,
+)
 from nxtform.simlink.world import stop_world, world_request
 from nxtform.timebase import NS_PER_S, ns_to_s
 from nxtform.vision.frame_bus import FrameBusReader
@@ -161,6 +167,27 @@ def test_a_second_controller_cannot_take_a_held_clock(world):
     finally:
         first.release()
     assert not world_request(info, {"cmd": "status"})["lockstep"]
+
+
+def test_a_silent_controller_loses_the_clock_after_its_handover_and_the_world_runs_free(world):
+    """A controller that holds the clock and then says nothing for `handover_s` of wall time
+    (stuck, not killed: its connection stays open) has the clock taken back; the world runs free
+    from the held time, and the next controller can take it. nxtform asks for HANDOVER_S, long
+    enough for a live controller on a loaded machine."""
+    info, _ = world
+    assert HANDOVER_S >= 10.0
+    with JsonLinesClient(info.control, 5.0) as silent:
+        t_held = int(silent.ask({"cmd": "lockstep", "handover_s": 0.5})["t_ns"])
+        time.sleep(0.2)
+        assert world_request(info, {"cmd": "status"})["lockstep"]
+        assert wait_for(lambda: not world_request(info, {"cmd": "status"})["lockstep"], 5.0)
+        t_free = int(world_request(info, {"cmd": "clock"})["t_ns"])
+        assert t_free >= t_held
+        time.sleep(0.05)
+        assert int(world_request(info, {"cmd": "clock"})["t_ns"]) > t_free  # it runs
+    nxt = LockstepClock(info.control)
+    nxt.take()
+    nxt.release()
 
 
 def fly(args: list[str], out: Path, env_world: Path | None = None,
