@@ -12,10 +12,19 @@ back: the freshest wins. The robot's track is its name, not a camera's: a robot 
 from one view to the next is measured by both in the overlap and keeps its pose, and it is valid
 while some camera saw it within `coast_s`. Zenoh's callback only files what came (a lock, no
 work); a read's wait is bounded.
+
+The loop is phased to the cameras as the one-camera loop is to its camera
+(`TrackerPoseSource.phase_to_camera`): `phase_to_cameras` measures the cameras' period and how
+long after capture each one's messages are filed, and starts the loop just before the last of a
+round of them is due; a read then waits (at most `wait_s`, only when a capture is due within
+it) until every camera alive has filed a capture newer than the last read's, so each tick takes
+a fresh capture of every camera rather than reusing one. Counted: `reads`, `stale_reads` (a
+tick that found no newer capture: one reused), `partial_reads` (some camera had none newer).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 import time
@@ -28,11 +37,16 @@ import numpy as np
 from nxtform.agents import wire
 from nxtform.agents.hosts import Link
 from nxtform.agents.poses import PoseFrame, Sighting, camera_alive_key, poses_key
+from nxtform.agents.session import direct
 from nxtform.reading import PoseReading
 from nxtform.timebase import NS_PER_S, ns_to_s
 from nxtform.vision.fusion import fuse, fuse_rates
 
 KEEP_FRAMES = 64  # capture times kept for `at_capture` (about 2 s at 30 fps)
+PHASE_FRAMES = 8  # each camera's frames `phase_to_cameras` measures (as the tracker's warm-up)
+# The loop starts this long before the due time of the last message of a round, so that its
+# read finds that message the moment it is filed rather than the message waiting for a tick.
+PHASE_LEAD_NS = 1_000_000
 
 
 class FusedPoseSource:
@@ -41,7 +55,7 @@ class FusedPoseSource:
     def __init__(self, net: Link, cameras: list[str], names: list[str], session: Any,
                  coast_s: float = 0.5, sync_ns: int = NS_PER_S // 60,
                  clock_ns: Callable[[], int] = time.monotonic_ns,
-                 close_session: bool = True) -> None:
+                 close_session: bool = True, wait_s: float = 0.0) -> None:
         self.net, self.cameras, self.names, self.session = net, list(cameras), list(names), session
         self.coast_s, self.sync_ns = coast_s, int(sync_ns)
         self.index = {n: i for i, n in enumerate(self.names)}
@@ -71,10 +85,24 @@ class FusedPoseSource:
         self.unseen_robot_ticks = 0
         self.last_image: Any = None
         self.last: Any = None
+        # Phasing (`phase_to_cameras`): the cameras' period, each one's filing lag after capture
+        # (ns), the longest a read waits for a due capture (s; 0: never waits), what each
+        # camera's newest capture was at the last read, and each camera's last (capture, filed).
+        self.wait_s = float(wait_s)
+        self.camera_period_ns: int | None = None
+        self.lag_ns: dict[str, int] = {}
+        self.newest_by_camera: dict[str, int] = {}
+        self._used: dict[str, int] = {}
+        self._filed: dict[str, deque[tuple[int, int]]] = {c: deque(maxlen=2 * PHASE_FRAMES)
+                                                          for c in cameras}
+        self.reads = 0
+        self.partial_reads = 0
+        self.wait_ms: deque[float] = deque(maxlen=4096)
 
     def start(self) -> FusedPoseSource:
         fleet = self.net.fleet
-        self._subs.append(self.session.declare_subscriber(poses_key(fleet, "*"), self._on_poses))
+        self._subs.append(self.session.declare_subscriber(poses_key(fleet, "*"),
+                                                           direct(self._on_poses)))
         self._subs.append(self.session.liveliness().declare_subscriber(
             camera_alive_key(fleet, "*"), self._on_alive, history=True))
         return self
@@ -125,7 +153,11 @@ class FusedPoseSource:
         self.last_frame[pf.camera] = max(self.last_frame[pf.camera], pf.frame)
         if self.newest_ns is None or pf.t_capture_ns > self.newest_ns:
             self.newest_ns = pf.t_capture_ns
-        self.age_ms[pf.camera].append((self.clock_ns() - pf.t_capture_ns) / 1e6)
+        if pf.t_capture_ns > self.newest_by_camera.get(pf.camera, -1):
+            self.newest_by_camera[pf.camera] = pf.t_capture_ns
+        now = self.clock_ns()
+        self.age_ms[pf.camera].append((now - pf.t_capture_ns) / 1e6)
+        self._filed[pf.camera].append((pf.t_capture_ns, now))
         self._cond.notify_all()
 
     def wait_frame(self, k: int, timeout_s: float, cameras: list[str] | None = None) -> bool:
@@ -164,15 +196,82 @@ class FusedPoseSource:
                 out[name] = (blend([s for _, s in seen]), tuple(c for c, _ in seen))
         return out
 
+    def phase_to_cameras(self, lead_ns: int, wait_s: float, timeout_s: float = 2.0) -> int:
+        """The loop's start (ns on the capture times' clock, at least `lead_ns` from now): just
+        before the last camera of a round is due to be filed, measured over each camera's
+        last `PHASE_FRAMES` frames (waited for, bounded by `timeout_s`). From then a read
+        waits up to `wait_s` for a capture that is due (`read`)."""
+        t_end = time.monotonic() + timeout_s
+        with self._cond:
+            while (any(len(self._filed[c]) < PHASE_FRAMES for c in self.cameras if self.alive[c])
+                   and time.monotonic() < t_end):
+                self._cond.wait(max(0.0, t_end - time.monotonic()))
+            filed = {c: list(self._filed[c]) for c in self.cameras if len(self._filed[c]) > 1}
+        self.wait_s = float(wait_s)
+        earliest_ns = self.clock_ns() + lead_ns
+        gaps = [b[0] - a[0] for f in filed.values() for a, b in itertools.pairwise(f)
+                if b[0] > a[0]]
+        if not gaps:
+            return earliest_ns
+        period = int(np.median(gaps))
+        self.camera_period_ns = period
+        self.lag_ns = {c: int(np.percentile([fn - cn for cn, fn in f], 25))
+                       for c, f in filed.items()}
+        # Each camera's due time, as a phase of the period; the round's last is the one before
+        # the widest gap between them (one camera, or cameras on one grid: that camera's).
+        due = {c: f[-1][0] + self.lag_ns[c] for c, f in filed.items()}
+        ref = min(due.values())
+        phases = sorted((d - ref) % period for d in due.values())
+        widest = max(range(len(phases)),
+                     key=lambda k: (phases[(k + 1) % len(phases)] - phases[k]) % period
+                     or period)
+        start = ref + phases[widest] - PHASE_LEAD_NS
+        if start < earliest_ns:
+            start += -(-(earliest_ns - start) // period) * period
+        return start
+
+    def _wait_fresh(self) -> None:
+        """Wait (at most `wait_s`, only when one is due within it) until every camera alive has
+        filed a capture newer than at the last read. Recorded: how long it waited (ms)."""
+        period = self.camera_period_ns
+        if self.wait_s <= 0 or period is None:
+            return
+        w0 = time.monotonic()
+        with self._cond:
+            def behind() -> list[str]:
+                return [c for c in self.cameras if self.alive[c]
+                        and self.newest_by_camera.get(c, -1) <= self._used.get(c, -1)]
+
+            late = behind()
+            if not late:
+                return
+            now = self.clock_ns()
+            due = max(self.newest_by_camera.get(c, now) + period + self.lag_ns.get(c, 0)
+                      for c in late)
+            # Not due within the wait, or overdue by more than a period (a camera that stalls
+            # is not waited for every tick): no wait.
+            if due - now > self.wait_s * NS_PER_S or now - due > period:
+                return
+            t_end = w0 + self.wait_s
+            while behind() and time.monotonic() < t_end:
+                self._cond.wait(max(0.0, t_end - time.monotonic()))
+        self.wait_ms.append((time.monotonic() - w0) * 1e3)
+
     def read(self, t: float) -> PoseReading:
         """Every robot's freshest blend, at the newest capture time of them all (a robot last
         seen earlier is predicted there with its blended velocity, as the tracker predicts a
         coasting one); valid while seen within `coast_s` of `t` (seconds on the capture
-        times' clock)."""
+        times' clock). Once phased, first waits (bounded) for a capture that is due."""
         n = len(self.names)
         poses, valid = np.zeros((n, 3)), np.zeros(n, bool)
+        self._wait_fresh()
+        self.reads += 1
         with self._cond:
             latest = [list(d.values()) for d in self._latest]
+            if any(self.alive[c] and self.newest_by_camera.get(c, -1) <= self._used.get(c, -1)
+                   for c in self.cameras):
+                self.partial_reads += 1
+            self._used = dict(self.newest_by_camera)
         newest = [max((tn for tn, _ in got), default=None) for got in latest]
         seen_at = [tn for tn in newest if tn is not None]
         if not seen_at:
@@ -236,7 +335,21 @@ class FusedPoseSource:
                 "pose_age_ms": self.ages(), "rejected": self.rejected(),
                 "last_frame": dict(self.last_frame), "unknown_robots": self.unknown_robots,
                 "frames_used": self.frames_used, "stale_ticks": self.stale_reads,
-                "unseen_robot_ticks": self.unseen_robot_ticks}
+                "unseen_robot_ticks": self.unseen_robot_ticks, "phasing": self.phasing()}
+
+    def phasing(self) -> dict[str, Any]:
+        """How the loop met the cameras: ticks (reads), captures reused (ticks with no newer
+        capture) and their share, ticks some camera had none newer, the wait for a due one."""
+        w = list(self.wait_ms)
+        return {"reads": self.reads, "captures_reused": self.stale_reads,
+                "reused_per_tick": round(self.stale_reads / self.reads, 4) if self.reads else None,
+                "partial_reads": self.partial_reads,
+                "camera_period_ms": (None if self.camera_period_ns is None
+                                     else self.camera_period_ns / 1e6),
+                "lag_ms": {c: v / 1e6 for c, v in self.lag_ns.items()},
+                "wait_s": self.wait_s,
+                "waited_ms": {"n": len(w), "p50": float(np.percentile(w, 50)) if w else None,
+                              "p99": float(np.percentile(w, 99)) if w else None}}
 
     def ages(self) -> dict[str, dict[str, float | int | None]]:
         """Each camera's pose age (capture -> filed here, ms): count, p50, p99."""

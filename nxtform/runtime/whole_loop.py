@@ -97,8 +97,9 @@ FRAME_WAIT = 0.4
 # 25-38 ms with the world process busy on the other core).
 CV_THREADS = 1
 # Flying on camera agents (`--hosts` with cameras, `fly --dry-run --agents N --cameras N`): the
-# flight starts this long after their first poses, and a tick's work before its commands is a
-# read of the fused poses (no tracking on this process): about this many ms.
+# flight starts at least this long after their first poses (phased to them), and a tick's work
+# before its commands is a read of the fused poses (no tracking on this process): about this
+# many ms.
 FUSED_START_NS = 50_000_000
 FUSED_TICK_MS = 1.0
 
@@ -278,7 +279,7 @@ class WholeLoop:
 
     def _wait_cameras(self) -> tuple[int, float]:
         """Every camera agent's first frame (bounded), and a word on robots none of them sees;
-        the flight starts at once after (not phased to a camera: there are several).
+        the flight starts just before the cameras' next round of poses is due.
         Returns (start ns, the tick's own ms before the commands: a read, no tracking)."""
         src = self.source
         if not src.wait_first(devices.AGENT_LINKS_UP_TIMEOUT_S):
@@ -289,7 +290,11 @@ class WholeLoop:
         if missing:
             print(f"nxtform fly: not in view of any camera: {', '.join(missing)} (they stay "
                   "stopped until seen)", file=sys.stderr)
-        return self.clock.now_ns() + FUSED_START_NS, FUSED_TICK_MS
+        # Phased to the cameras as the one-camera loop is to its camera (a tick then takes a
+        # fresh capture of each: `FusedPoseSource.phase_to_cameras`).
+        wait_s = FRAME_WAIT * min(1.0 / self.a.rate, 1.0 / self.fps)
+        return (src.phase_to_cameras(FUSED_START_NS, wait_s),
+                FUSED_TICK_MS)
 
     def _build_flight(self, warm_ms: float) -> None:
         a, sc, info = self.a, self.sc, self.info
