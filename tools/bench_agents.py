@@ -10,14 +10,19 @@ hand when filed: a read only blends what was filed). The two run side by side fo
 moment is in both figures alike (alternating would give each other seconds' load; the price is
 that each tracker is load for the other: two trackers share the 2 cores). Robots stand while
 it is measured (before any command, in view on their starts).
-Command age: commands at 30 Hz for --seconds, first through the controller's own `LinkSet`
-(in process), then through 2 brick agents (`nxtform agent bricks`, Zenoh on loopback) over the
-same bricks; age = issue (the controller's hand-over) -> the last telegram written by the link
-that holds the robot (`send_delay_ms` of NxtLink: for an agent the network's share is in it,
-the agent stamps each command with its age on arrival). These run one after the other (the
-links are the same bricks'). Last line: JSON.
+Command age: commands at 30 Hz, through the controller's own `LinkSet` (in process), and
+through 2 brick agents (`nxtform agent bricks`, Zenoh on loopback) over the same bricks; age =
+issue (the controller's hand-over) -> the last telegram written by the link that holds the
+robot (`send_delay_ms` of NxtLink: for an agent the network's share is in it, the agent stamps
+each command with its age on arrival). The two cannot hold the bricks at once: they take turns,
+--cycles times (in process, then agents started afresh), --seconds split between the cycles,
+and each side's figure is the median over its cycles (each cycle's pair is in `cmd_cycles`):
+a load that comes and goes in the machine falls on both, not on one phase. The process runs as
+fly's controller does (`rt.raise_priority`: nice -20, inherited by the links' and Zenoh's
+threads) and the commands are issued from a thread at SCHED_RR as fly's loop
+(`rt.realtime_thread`), so the controller's side is scheduled as in a flight. Last line: JSON.
 
-    .venv/bin/python tools/bench_agents.py [--seconds 15] [--pose-seconds 10]
+    .venv/bin/python tools/bench_agents.py [--seconds 15] [--pose-seconds 10] [--cycles 3]
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -41,6 +47,7 @@ from nxtform.agents.launch import DryRunAgents  # noqa: E402
 from nxtform.agents.remote import AgentLinks  # noqa: E402
 from nxtform.agents.session import open_session  # noqa: E402
 from nxtform.drive.nxt_link import LinkSet, NxtLink, devfile_connector  # noqa: E402
+from nxtform.rt import raise_priority, realtime_thread  # noqa: E402
 from nxtform.runtime.fused_source import FusedPoseSource  # noqa: E402
 from nxtform.scenario.resolve import ScenarioOptions, resolve  # noqa: E402
 from nxtform.scenario.world_file_cameras import CameraRing, write_camera_rings  # noqa: E402
@@ -57,7 +64,15 @@ WARM_FRAMES = 15  # frames tracked by both before the measurement (first searche
 
 
 def drive(links, seconds: float) -> None:
-    """Commands at RATE_HZ on a fixed grid, powers changing so each is a new one."""
+    """Commands at RATE_HZ on a fixed grid, powers changing so each is a new one, from a
+    thread scheduled as fly's loop is (`rt.realtime_thread`)."""
+    t = threading.Thread(target=_drive, args=(links, seconds), name="bench-drive", daemon=True)
+    t.start()
+    t.join(seconds + 10.0)
+
+
+def _drive(links, seconds: float) -> None:
+    realtime_thread()
     period = 1.0 / RATE_HZ
     t0 = time.monotonic()
     k = 0
@@ -144,8 +159,8 @@ def pose_ages(tmp: Path, sc, info, seconds: float) -> tuple[dict, dict]:
         reader.close()
 
 
-def command_ages(tmp: Path, sc, info, seconds: float) -> tuple[dict, dict]:
-    """(in process, through 2 brick agents): command age figures, one after the other."""
+def _local_phase(sc, info, seconds: float) -> dict:
+    """Commands through the controller's own `LinkSet` for `seconds`: its figures."""
     own = LinkSet([NxtLink(r, connect=devfile_connector(info.bricks[r.brick.address]),
                            lease_s=LEASE_S, lease_model=LEASE_MODEL)
                    for r in sc.fleet.robots])
@@ -154,12 +169,16 @@ def command_ages(tmp: Path, sc, info, seconds: float) -> tuple[dict, dict]:
         while not own.up_mask().all() and time.monotonic() < t_end:
             time.sleep(0.05)
         drive(own, seconds)
-        local = figures(own.stats())
-    print(f"commands in process: {local}", flush=True)
+        return figures(own.stats())
+
+
+def _agents_phase(tmp: Path, sc, seconds: float) -> dict:
+    """Commands through 2 brick agents (started here, stopped after) for `seconds`."""
+    tmp.mkdir()
     agents = DryRunAgents.prepare(tmp, sc.fleet, 2)
     links = AgentLinks(agents.hosts, sc.names, open_session(
         agents.hosts.net.listen, (), "bench")).start()
-    agents.start(tmp / "world" / "world.json")
+    agents.start(tmp.parent / "world" / "world.json")
     try:
         t_end = time.monotonic() + 30
         while not links.up_mask().all() and time.monotonic() < t_end:
@@ -171,11 +190,37 @@ def command_ages(tmp: Path, sc, info, seconds: float) -> tuple[dict, dict]:
         net = [s["agent"]["net_age_ms"] for s in st.values()]
         remote["net_age_p50_ms"] = round(float(np.median([n["p50"] for n in net])), 3)
         remote["net_age_p99_ms"] = round(float(np.max([n["p99"] for n in net])), 3)
-        print(f"commands through 2 agents: {remote}", flush=True)
+        return remote
     finally:
         links.close_all()
         agents.stop()
-    return local, remote
+
+
+def command_ages(tmp: Path, sc, info, seconds: float, cycles: int
+                 ) -> tuple[dict, dict, list[dict]]:
+    """(in process, through 2 brick agents, each cycle's pair): command age figures.
+
+    The two cannot hold the same bricks at once, so they take turns, `cycles` times, each
+    `seconds / cycles` long: a pair's two phases are seconds apart, and the figures are the
+    medians over the cycles (one cycle hit by another job's burst moves them little)."""
+    each = seconds / cycles
+    pairs = []
+    for k in range(cycles):
+        local = _local_phase(sc, info, each)
+        remote = _agents_phase(tmp / f"agents-{k}", sc, each)
+        print(f"cycle {k + 1}/{cycles}: commands in process {local}, through 2 agents "
+              f"{remote}, load {os.getloadavg()[0]:.2f}", flush=True)
+        pairs.append({"in_process": local, "through_agents": remote,
+                      "added_cmd_age_p99_ms": added(remote, local, "cmd_age_p99_ms")})
+
+    def med(side: str) -> dict:
+        rows = [p[side] for p in pairs]
+        out = {k: round(float(np.median([r[k] for r in rows])), 3) for k in rows[0]
+               if k not in ("sent", "dropped")}
+        return {**out, "sent": sum(r["sent"] for r in rows),
+                "dropped": sum(r["dropped"] for r in rows)}
+
+    return med("in_process"), med("through_agents"), pairs
 
 
 def added(remote: dict, local: dict, key: str) -> float | None:
@@ -189,7 +234,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=15.0, help="each command-age phase")
     ap.add_argument("--pose-seconds", type=float, default=10.0, help="the pose-age phase")
+    ap.add_argument("--cycles", type=int, default=3,
+                    help="turns of in process, then agents, that --seconds is split into")
     a = ap.parse_args()
+    # As fly runs its controller: every thread at nice -20 (the links', Zenoh's), and the
+    # thread that issues the commands (fly's loop) at SCHED_RR, when permitted.
+    scheduling = raise_priority()
     tmp = Path(tempfile.mkdtemp(prefix="bench_agents-"))
     sc = resolve(ScenarioOptions(robots=ROBOTS, seed=1, fleet=ROOT / "configs/fleet.yaml",
                                  arena=ROOT / "configs/arena.yaml",
@@ -200,7 +250,7 @@ def main() -> None:
         pose_local, pose_remote = pose_ages(tmp, sc, info, a.pose_seconds)
         print(f"poses in process: {pose_local}\nposes through a camera agent: {pose_remote}",
               flush=True)
-        cmd_local, cmd_remote = command_ages(tmp, sc, info, a.seconds)
+        cmd_local, cmd_remote, cycles = command_ages(tmp, sc, info, a.seconds, a.cycles)
     finally:
         stop_world(wproc)
     local, remote = {**cmd_local, **pose_local}, {**cmd_remote, **pose_remote}
@@ -211,6 +261,7 @@ def main() -> None:
                       **{f"added_{k}": added(remote, local, k)
                          for k in ("cmd_age_p50_ms", "cmd_age_p99_ms", "pose_age_p50_ms",
                                    "pose_age_p99_ms")},
+                      "cmd_cycles": cycles, "scheduling": scheduling,
                       "load_avg_1m": round(os.getloadavg()[0], 2)}))
     subprocess.run(["rm", "-rf", str(tmp)], check=False)
 
