@@ -14,6 +14,7 @@ calibration). It integrates only when `compute` is given `dt`; `reset(mask)` zer
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -154,6 +155,8 @@ class VectorFieldController:
         n = len(poses)
         if self.u_w.shape != (n,):
             self.u_w, self.u_v, self.dwell = np.zeros(n), np.zeros(n), np.zeros(n)
+        if n <= SMALL_TEAM:
+            return _small_team_law(self, poses, refs, dt)
         dx, dy, ex, ey = _offsets(poses, refs)
         v_t = refs[:, V]
         w_t = refs[:, W]
@@ -258,6 +261,190 @@ class VectorFieldController:
         step_v = np.where(floored, 0.0, step)
         self.u_v = np.minimum(np.maximum(self.u_v - self.k_i_s * s_arc * step_v,
                                          -self.i_v_max), self.i_v_max)
+
+
+# Up to this many robots `VectorFieldController.compute` runs `_small_team_law`: the same law
+# on Python floats, three numpy calls in all instead of some 90 (each about a microsecond
+# whatever the team's size); beyond it the numpy law is the faster (measured on CPU time: 35
+# against 62 us at 4 robots, 56 against 65 at 8, the two even at 10).
+SMALL_TEAM = 8
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap1(a: float) -> float:
+    """`geometry.wrap` of one angle, the same expression on a Python float."""
+    return (a + math.pi) % _TWO_PI - math.pi
+
+
+def _small_team_law(law: VectorFieldController, poses: Array, refs: Array,
+                    dt: float | Array | None) -> ControlOutput:
+    """`VectorFieldController.compute` for a handful of robots: each step of the numpy law
+    written on Python floats, in the same order of operations and with the same team-wide
+    choices of the rare cases (a target moving backwards, a follower at the centre of
+    rotation, a standing target), and the transcendental functions whose numpy results are
+    not libm's (arctan2, arctan, hypot) taken by numpy for all robots at once. The result is
+    the numpy law's bit for bit (tests/control/test_small_team_paths.py)."""
+    team = _SmallTeam(law, poses.tolist(), refs.tolist())
+    n = len(team.P)
+    dts = None if dt is None else np.broadcast_to(np.asarray(dt, dtype=float), (n,)).tolist()
+    u_w, u_v, dwell = law.u_w.tolist(), law.u_v.tolist(), law.dwell.tolist()
+    rows = [team.robot(i, u_w, u_v, dwell, dts) for i in range(n)]
+    if law.integral and dts is not None:
+        law.u_w, law.u_v, law.dwell = np.array(u_w), np.array(u_v), np.array(dwell)
+    v, w, e_theta, e_y = zip(*rows, strict=True)
+    return ControlOutput(np.array(v), np.array(w), np.array(team.e_l), np.array(e_theta),
+                         np.array(e_y), np.array(team.standing, dtype=bool))
+
+
+class _SmallTeam:
+    """`_small_team_law`'s per-robot values before the law proper: the offsets in the travel
+    frame, the field's geometry, and the results of the batched numpy calls."""
+
+    def __init__(self, law: VectorFieldController, P: list[list[float]],
+                 R: list[list[float]]) -> None:
+        self.law, self.P, self.R = law, P, R
+        n = len(P)
+        ex = [P[i][0] - R[i][X] for i in range(n)]
+        ey = [P[i][1] - R[i][Y] for i in range(n)]
+        self.flipped = any(r[V] < 0.0 for r in R)
+        self.dxt: list[float] = []
+        self.dyt: list[float] = []
+        self.theta_t: list[float] = []
+        self.theta_c: list[float] = []
+        self.speed_t: list[float] = []
+        self.sign: list[float] = []
+        self.kappa: list[float] = []
+        self.a: list[float] = []
+        self.b: list[float] = []
+        self.d: list[float] = []
+        for i in range(n):
+            self._frame(P[i], R[i], ex[i], ey[i])
+        self.at_centre = [d < vectorfield.D_CENTRE for d in self.d]
+        self.standing = [sp < vectorfield.V_STILL for sp in self.speed_t]
+        self.stands = any(self.standing)
+        # One numpy call for every arctan2 (the field's tau; the bearing phi where the seed's
+        # law or parking needs it; the bearing at the centre), one for the hypot, one for the
+        # arctan.
+        need_phi = self.stands or law.speed_law == "seed"
+        centre = [i for i in range(n) if self.at_centre[i]]
+        ys = self.a + ([-v for v in ey] if need_phi else []) + [-self.dyt[i] for i in centre]
+        xs = self.b + ([-v for v in ex] if need_phi else []) + [-self.dxt[i] for i in centre]
+        atan2 = np.arctan2(ys, xs).tolist()
+        self.tau = atan2[:n]
+        self.e_l: list[float] = np.hypot(ex, ey).tolist()
+        self.e_y = [(2.0 * self.dyt[i] - self.kappa[i] * (self.dxt[i] * self.dxt[i]
+                                                           + self.dyt[i] * self.dyt[i]))
+                    / (1.0 + self.d[i]) for i in range(n)]
+        self.ke = [law.k_r * e for e in self.e_y]
+        self.atan_ke = np.arctan(self.ke).tolist()
+        self.phi = ([self.theta_t[i] if self.e_l[i] < 1e-6 else atan2[n + i] for i in range(n)]
+                    if need_phi else [])
+        self.bearing = dict(zip(centre, atan2[len(atan2) - len(centre):], strict=True))
+
+    def _frame(self, p: list[float], r: list[float], ex: float, ey: float) -> None:
+        """One robot's offsets in its target's travel frame (`_offsets`, `_travel_frame`),
+        curvature and the field's a, b, D."""
+        c, s = math.cos(r[THETA]), math.sin(r[THETA])
+        dx, dy = c * ex + s * ey, -s * ex + c * ey
+        if self.flipped:
+            back = r[V] < 0.0
+            flip = math.pi if back else 0.0
+            sign = -1.0 if back else 1.0
+            self.theta_t.append(r[THETA] + flip)
+            self.theta_c.append(p[2] + flip)
+            speed = abs(r[V])
+            dx, dy = sign * dx, sign * dy
+            self.sign.append(sign)
+        else:
+            self.theta_t.append(r[THETA])
+            self.theta_c.append(p[2])
+            speed = r[V]
+        self.speed_t.append(speed)
+        self.dxt.append(dx)
+        self.dyt.append(dy)
+        k = 0.0 if abs(speed) < vectorfield.V_STILL else r[W] / speed
+        self.kappa.append(k)
+        a, b = k * dx, 1.0 - k * dy
+        self.a.append(a)
+        self.b.append(b)
+        self.d.append(math.sqrt(a * a + b * b))
+
+    def robot(self, i: int, u_w: list[float], u_v: list[float], dwell: list[float],
+              dts: list[float] | None) -> tuple[float, float, float, float]:
+        """Robot i's (v, w, e_theta, e_y); its integrators in the lists stepped by dts[i]."""
+        law, cos = self.law, math.cos
+        sp, k, d, st, centre = (self.speed_t[i], self.kappa[i], self.d[i], self.standing[i],
+                                self.at_centre[i])
+        w_t, theta_t, theta_c, tau = self.R[i][W], self.theta_t[i], self.theta_c[i], self.tau[i]
+        # The field's heading and its partial derivatives (vectorfield.field).
+        d_safe = 1.0 if centre else d
+        d2_safe = d_safe * d_safe
+        theta_d = theta_t + tau - self.atan_ke[i]
+        gain = law.k_r / (1.0 + self.ke[i] * self.ke[i])
+        a, b = self.a[i], self.b[i]
+        dth_dx = k * b / d2_safe - gain * (-a / d_safe)
+        dth_dy = k * a / d2_safe - gain * (b / d_safe)
+        if centre:
+            theta_d = self.bearing[i] + theta_t
+            dth_dx = dth_dy = 0.0
+        # V1: the speed.
+        s_arc = tau / k if abs(k) > 1e-9 else self.dxt[i]
+        e_theta = _wrap1(theta_c - theta_d)
+        keep = 0.0 if st else 1.0
+        uv = (u_v[i] * keep if self.stands else u_v[i]) if law.integral else 0.0
+        if law.speed_law == "seed":
+            cq = cos(theta_c - self.phi[i])
+            inv_cos = cq / max(cq * cq, law.cos_floor**2)
+            v_c = (sp * cos(theta_t - self.phi[i]) + law.k_l * self.e_l[i]) * inv_cos + uv
+        else:
+            cq = cos(theta_c - theta_t - tau)
+            inv_cos = cq / max(cq * cq, law.cos_floor**2)
+            v_c = d * (sp - law.k_l * s_arc + uv) * inv_cos
+        floored = False
+        if not law.reverse_allowed:
+            off = min(1.0, abs(self.e_y[i]) / law.creep_offset_m)
+            floor = sp * (law.creep + (1.0 - law.creep) * off)
+            floored = v_c < floor and not st
+            if not st:
+                v_c = max(v_c, floor)
+        # V2: the turn rate.
+        rel = theta_c - theta_t
+        ddx = v_c * cos(rel) - sp + w_t * self.dyt[i]
+        ddy = v_c * math.sin(rel) - w_t * self.dxt[i]
+        w_c = (0.0 if centre else w_t + dth_dx * ddx + dth_dy * ddy) - law.k_theta * e_theta
+        if law.integral:
+            w_c = w_c + (u_w[i] * keep if self.stands else u_w[i])
+            if dts is not None:
+                self._integrate(i, dts[i], e_theta, s_arc, floored, u_w, u_v, dwell)
+        e_y = self.e_y[i]
+        if self.flipped:
+            v_c, e_y = self.sign[i] * v_c, self.sign[i] * e_y
+        if st:
+            v_c, w_c, e_theta = self._park(i)
+        return v_c, w_c, e_theta, e_y
+
+    def _integrate(self, i: int, dt: float, e_theta: float, s_arc: float, floored: bool,
+                   u_w: list[float], u_v: list[float], dwell: list[float]) -> None:
+        """`VectorFieldController._integrate` for robot i."""
+        law = self.law
+        step = min(max(dt, 0.0), law.i_dt_max)
+        near = (not (self.standing[i] or self.at_centre[i]) and abs(self.e_y[i]) < law.i_gate_m
+                and abs(s_arc) < law.i_gate_m and abs(e_theta) < law.i_gate_rad)
+        dwell[i] = dwell[i] + step if near else 0.0
+        step = step if near and dwell[i] >= law.i_dwell_s else 0.0
+        u_w[i] = min(max(u_w[i] - law.k_i_theta * e_theta * step, -law.i_w_max), law.i_w_max)
+        step_v = 0.0 if floored else step
+        u_v[i] = min(max(u_v[i] - law.k_i_s * s_arc * step_v, -law.i_v_max), law.i_v_max)
+
+    def _park(self, i: int) -> tuple[float, float, float]:
+        """`VectorFieldController._park` for robot i (its target stands)."""
+        law, th, phi, e_l = self.law, self.P[i][2], self.phi[i], self.e_l[i]
+        toward = math.cos(th - phi)
+        face = phi if toward >= 0.0 else phi + math.pi
+        far = e_l > law.park_tol_m
+        e_park = _wrap1(th - (face if far else self.R[i][THETA]))
+        return (law.k_l * e_l * toward * (1.0 if far else 0.0),
+                self.R[i][W] - law.k_theta * e_park, e_park)
 
 
 @dataclass

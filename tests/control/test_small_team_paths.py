@@ -1,8 +1,8 @@
 """The per-tick code's shortcuts for small teams give the values of the general numpy path, bit
-for bit, on random inputs: the rare cases' numpy calls left out of a tick without them (the
-law, the field), the constant-motion slot states, the predictor's walk back from its newest
-command, the saturation without the (N, 2) wheel array, the look-ahead's free-space test a
-rectangle and a circle at a time."""
+for bit, on random inputs: the law on Python floats up to SMALL_TEAM robots, the rare cases'
+numpy calls left out of a tick without them (the law, the field), the constant-motion slot
+states, the predictor's walk back from its newest command, the saturation without the (N, 2)
+wheel array, the look-ahead's free-space test a rectangle and a circle at a time."""
 
 import math
 
@@ -44,12 +44,49 @@ def random_scene(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarr
     return poses, refs
 
 
+LAWS = [dict(speed_law=law, reverse_allowed=rev, integral=integral)
+        for law in ("arc", "seed") for rev in (False, True) for integral in (True, False)]
+
+
+def assert_same_output(one, out, rows=slice(None)) -> None:
+    for name in ("v", "w", "e_l", "e_theta", "e_y", "standing"):
+        assert same(getattr(one, name), getattr(out, name)[rows]), name
+
+
+@pytest.mark.parametrize("params", LAWS)
+def test_small_team_law_equals_the_numpy_law(params, monkeypatch):
+    """`_small_team_law` (Python floats, up to SMALL_TEAM robots) gives the numpy law's
+    commands and integrator states bit for bit, over ticks, every rare case mixed in."""
+    import nxtform.control.tracking as tracking
+
+    rng = np.random.default_rng(6)
+    for _ in range(25):
+        n = int(rng.integers(1, tracking.SMALL_TEAM + 1))
+        poses, refs = random_scene(rng, n)
+        small, big = VectorFieldController(**params), VectorFieldController(**params)
+        for step in range(20):
+            dt = (None if step == 0 else 0.03 if step % 3 == 0
+                  else np.where(rng.uniform(size=n) < 0.2, 0.0, 0.04))
+            out_small = small.compute(poses, refs, dt=dt)
+            monkeypatch.setattr(tracking, "SMALL_TEAM", 0)
+            out_big = big.compute(poses, refs, dt=dt)
+            monkeypatch.undo()
+            assert_same_output(out_small, out_big)
+            for state in ("u_w", "u_v", "dwell"):
+                assert same(getattr(small, state), getattr(big, state)), state
+            poses = poses + rng.normal(0.0, 0.01, (n, 3))
+
+
 @pytest.mark.parametrize("speed_law", ["arc", "seed"])
 @pytest.mark.parametrize("reverse_allowed", [False, True])
-def test_law_for_a_team_equals_the_law_for_each_robot_alone(speed_law, reverse_allowed):
-    """The team's tick takes the general path (its rare cases mixed in); each robot alone
-    takes the shortcuts its own case allows. Over ticks, so that the integrators' state is
-    compared too."""
+def test_law_for_a_team_equals_the_law_for_each_robot_alone(speed_law, reverse_allowed,
+                                                           monkeypatch):
+    """The numpy law: the team's tick takes the general path (its rare cases mixed in); each
+    robot alone takes the shortcuts its own case allows. Over ticks, so that the
+    integrators' state is compared too."""
+    import nxtform.control.tracking as tracking
+
+    monkeypatch.setattr(tracking, "SMALL_TEAM", 0)
     rng = np.random.default_rng(7)
     for _ in range(25):
         n = int(rng.integers(2, 9))
@@ -63,8 +100,7 @@ def test_law_for_a_team_equals_the_law_for_each_robot_alone(speed_law, reverse_a
             for i, law in enumerate(alone):
                 one = law.compute(poses[i:i + 1], refs[i:i + 1],
                                   dt=None if dt is None else dt[i:i + 1])
-                for name in ("v", "w", "e_l", "e_theta", "e_y", "standing"):
-                    assert same(getattr(one, name), getattr(out, name)[i:i + 1]), name
+                assert_same_output(one, out, slice(i, i + 1))
                 assert same(law.u_w, team.u_w[i:i + 1]) and same(law.u_v, team.u_v[i:i + 1])
                 assert same(law.dwell, team.dwell[i:i + 1])
             poses = poses + rng.normal(0.0, 0.01, (n, 3))
