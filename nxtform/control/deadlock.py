@@ -111,12 +111,15 @@ def yielders(poses: Array, stall: Array, order: Array, range_m: float) -> Array:
     return np.where(ahead.any(axis=1), np.where(ahead, d, np.inf).argmin(axis=1), -1)
 
 
-def blockers(poses: Array, refs_xy: Array, stall: Array, present: Array, order: Array,
+def blockers(poses: Array, refs: Array, stall: Array, present: Array, order: Array,
              reach_m: float) -> Array:
     """Per robot `(N,)` bool: a present robot that is in the way of a stalled one and behind
     it in the passing order, so it makes way. In the way: its centre within `reach_m` of the
     stalled robot's (the safety filter's distance and `block_m`: it is what holds the
-    stalled robot) and on the stalled robot's side toward its reference.
+    stalled robot) and on the stalled robot's side toward its reference. `refs` `(N, 5)`
+    are the references (x, y, heading, v, w). Only where dropping back along its own route
+    (against its reference's direction of travel) does not close on the stalled robot:
+    one that would back into it (a robot trying to pass a team from behind) stays.
 
     The robot held is the one ahead in the passing order; the one holding it may be on its
     slot, not stalled at all (a robot parked at a corridor's mouth, with a wall's corner or a
@@ -126,8 +129,13 @@ def blockers(poses: Array, refs_xy: Array, stall: Array, present: Array, order: 
     xy = np.asarray(poses, dtype=float)[:, :2]
     dz = xy[None, :, :] - xy[:, None, :]  # (i, j): from stalled i to j
     d = np.hypot(dz[..., 0], dz[..., 1])
-    to_ref = np.asarray(refs_xy, dtype=float)[:, :2] - xy
+    refs = np.asarray(refs, dtype=float)
+    to_ref = refs[:, :2] - xy
     ahead = (dz * to_ref[:, None, :]).sum(axis=-1) > 0.0
+    # j's way back along its route, against its reference's travel
+    back = -np.copysign(1.0, refs[:, 3])[:, None] * np.column_stack(
+        [np.cos(refs[:, 2]), np.sin(refs[:, 2])])
+    clear = (-dz * back[None, :, :]).sum(axis=-1) <= 0.0  # (i, j): j backing off closes on i?
     pair = (stall[:, None] & present[None, :] & ~stall[None, :] & (d < reach_m) & ahead
-            & (order[None, :] < order[:, None]) & ~np.eye(len(xy), dtype=bool))
+            & clear & (order[None, :] < order[:, None]) & ~np.eye(len(xy), dtype=bool))
     return pair.any(axis=0)

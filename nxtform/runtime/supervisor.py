@@ -128,7 +128,7 @@ class Supervisor:
         freespace: FreeSpaceParams | None = None,
         deadlock: DeadlockParams | None = DeadlockParams(),  # noqa: B008 (frozen)
         route_speed_m_s: float = 0.2,
-        rejoin_from_behind: bool = False,
+        rejoin_from_behind: bool = True,
         rejoin_speed_m_s: float = 0.28,
         route_gap_m: float | None = None,
     ) -> None:
@@ -174,8 +174,9 @@ class Supervisor:
             posts=arena.circles_array(), gap_m=gap)
             if arena is not None and len(arena.walls) else None)
         self.route_speed_m_s = route_speed_m_s
-        # A robot taken back enters its slot from behind, along its track, at about the
-        # speed its motors allow (`_enter_from_behind`); off by default (docs/control.md 5b).
+        # A robot taken back enters its slot from behind, along its track, at about the speed
+        # its motors allow (`_enter_from_behind`, docs/control.md 5b); False: it heads
+        # straight for its slot, through the team if that is the way.
         self.rejoin_from_behind = rejoin_from_behind
         self.rejoin_speed_m_s = rejoin_speed_m_s
         self.entry_m = 0.3

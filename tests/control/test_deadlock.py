@@ -89,28 +89,35 @@ def test_the_robot_behind_in_the_passing_order_gives_way():
 
 
 def test_a_robot_in_the_way_behind_in_the_passing_order_makes_way():
-    # Robot 0 is stalled at (0, 0), its reference ahead at (1, 0); robot 1 holds it at the
-    # filter's distance, between it and its reference, and is behind it in the passing order.
-    refs = np.array([[1.0, 0.0], [0.2, 0.0], [5.0, 5.0]])
+    # Robot 0 is stalled at (0, 0), its reference up and ahead at (0.3, 0.3); robot 1 holds
+    # it at the filter's distance, above it, and is behind it in the passing order. The
+    # routes run along +x, so robot 1 drops back (-x) past robot 0, not into it.
+    refs = np.array([[0.3, 0.3, 0.0, 0.1, 0.0], [0.0, 0.3, 0.0, 0.1, 0.0],
+                     [5.0, 5.0, 0.0, 0.1, 0.0]])
     stall = np.array([True, False, False])
     present = np.ones(3, dtype=bool)
     order = np.array([0.0, -0.3, -0.6])
     reach = 2 * 0.09 + 0.03 + P.block_m
-    poses = np.array([[0.0, 0.0, 0.0], [0.22, 0.02, 0.0], [-0.22, 0.0, 0.0]])
-    # Robot 2 is as close but behind robot 0, away from its reference: not in its way.
+    poses = np.array([[0.0, 0.0, 0.0], [-0.03, 0.22, 0.0], [0.0, -0.22, 0.0]])
+    # Robot 2 is as close but below robot 0, away from its reference: not in its way.
     assert blockers(poses, refs, stall, present, order, reach).tolist() == [False, True, False]
     # Ahead in the passing order, not present, not close enough: none makes way.
     assert not blockers(poses, refs, stall, present, np.array([0.0, 0.3, -0.6]), reach).any()
     assert not blockers(poses, refs, stall, np.array([True, False, True]), order, reach).any()
-    far = poses + np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    far = poses + np.array([[0.0, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.0]])
     assert not blockers(far, refs, stall, present, order, reach).any()
+    # Routes along +y: robot 1 would drop back (-y) onto robot 0, so it stays (it would only
+    # close the way more: a robot catching up with a team from behind).
+    up = refs.copy()
+    up[:, 2] = np.pi / 2
+    assert not blockers(poses, up, stall, present, order, reach).any()
 
 
 def test_after_the_path_ends_a_robot_in_the_way_drops_back_along_its_route():
-    """The path has stopped (its slots stand): robot 0's slot is ahead, beyond robot 1, who
-    stands on its own slot at the filter's distance from it. When robot 0 stalls, robot 1
-    makes way: its reference goes back along its route from the path's end (before, held
-    back 'in time' from a standing path, it stayed on its slot: missions 191 and 197)."""
+    """The path has stopped (its slots stand): the lead's slot is ahead, past the other robot,
+    who stands on its own slot at the filter's distance beside it (mission 197's mouth). When
+    the lead stalls, the other makes way: its reference goes back along its route from the
+    path's end (before, held back 'in time' from a standing path, it stayed on its slot)."""
     path = WaypointPath([(0.5, 1.5), (2.0, 1.5)], 0.12)  # stops at 12.5 s
     column = {"column": FormationSpec("column", "column", spacing_m=0.3)}
     sup = Supervisor(path, column, "column", 2, None)
@@ -123,7 +130,7 @@ def test_after_the_path_ends_a_robot_in_the_way_drops_back_along_its_route():
     lead = int(np.argmax(sup.offsets[:, 0]))
     back = 1 - lead
     stuck = slots.copy()[:, :3]
-    stuck[lead, :2] = slots[back, :2] - np.array([0.22, 0.0])  # behind robot `back`
+    stuck[lead, :2] = slots[back, :2] + np.array([0.03, -0.22])  # beside robot `back`
     t0 = t
     while t < t0 + P.window_s + 0.2:
         sup.update(t, stuck, valid)

@@ -61,7 +61,19 @@ def test_a_robot_taken_back_enters_from_behind_at_the_rejoin_speed():
     assert np.allclose(sup.references(t)[2], sup.slots(t)[2])
 
 
-def test_off_by_default_a_robot_taken_back_heads_for_its_slot():
+def test_on_by_default_and_off_a_robot_taken_back_heads_for_its_slot():
     path = LinePath((0.5, 1.5), 0.0, V)
-    sup = Supervisor(path, COLUMN, "column", 3, None)
-    assert not sup.rejoin_from_behind
+    assert Supervisor(path, COLUMN, "column", 3, None).rejoin_from_behind
+    sup = Supervisor(path, COLUMN, "column", 3, None, rejoin_from_behind=False)
+    t, dt = 0.0, 0.1
+    valid = np.ones(3, dtype=bool)
+    lost = np.array([True, True, False])
+    while t < 20.0:
+        sup.update(t, sup.slots(t)[:, :3], valid if t < 1.0 else lost)
+        t += dt
+    while not sup.present[2]:
+        poses = sup.slots(t)[:, :3]
+        poses[2, :2] = poses[0, :2] + [0.0, 0.5]  # beside the head: through the team
+        sup.update(t, poses, valid)
+        t += dt
+    assert np.allclose(sup.references(t)[2], sup.slots(t)[2])
