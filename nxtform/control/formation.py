@@ -81,6 +81,10 @@ def slot_states(target: TargetState, slots: Array) -> Array:
     numpy calls are made only for a target whose v or w changes). Called a few times a tick,
     so written in few numpy calls: at a handful of robots each call's fixed cost is the cost.
     """
+    negative_zero = target.w == 0.0 and math.copysign(1.0, target.w) < 0.0
+    rate = target.dv != 0.0 or target.dw != 0.0 or negative_zero
+    if len(slots) <= SMALL_TEAM:
+        return _small_slot_states(target, slots, rate)
     a = slots[:, 0]
     lat = slots[:, 1]
     c, s = math.cos(target.theta), math.sin(target.theta)
@@ -101,8 +105,7 @@ def slot_states(target: TargetState, slots: Array) -> Array:
     psi = np.arctan2(q, u)
     if not moving.all():
         psi[~moving] = 0.0
-    negative_zero = target.w == 0.0 and math.copysign(1.0, target.w) < 0.0
-    if target.dv != 0.0 or target.dw != 0.0 or negative_zero:
+    if rate:
         du = target.dv - target.dw * lat
         dq = target.dw * a
         dpsi = np.where(moving, (dq * u - q * du) / np.where(moving, speed2, 1.0), 0.0)
@@ -115,6 +118,38 @@ def slot_states(target: TargetState, slots: Array) -> Array:
     th -= np.pi
     np.sqrt(speed2, out=u)
     return out
+
+
+# Up to this many slots `slot_states` runs `_small_slot_states` (Python floats, one numpy
+# call): 5 against 12 us at 4 slots on CPU time, 10 against 12 at 10, the two even at 13.
+SMALL_TEAM = 10
+
+
+def _small_slot_states(target: TargetState, slots: Array, rate: bool) -> Array:
+    """`slot_states` for a handful of slots: each step on Python floats in the numpy path's
+    order of operations, the arctan2 (whose numpy results are not libm's) by numpy for all
+    slots at once, so the states are the numpy path's bit for bit
+    (tests/control/test_small_team_paths.py). `rate`: the heading's rate term is needed."""
+    c, s = math.cos(target.theta), math.sin(target.theta)
+    tx, ty, tv, tw, dv, dw = target.x, target.y, target.v, target.w, target.dv, target.dw
+    pts = slots.tolist()
+    us = [lat * -tw + tv for _, lat in pts]
+    qs = [tw * a for a, _ in pts]
+    psis = np.arctan2(qs, us).tolist()
+    rows = []
+    for (a, lat), u, q, psi in zip(pts, us, qs, psis, strict=True):
+        speed2 = u * u + q * q
+        moving = speed2 > 1e-12
+        w = tw
+        if rate:
+            dpsi = (dw * a * u - q * (dv - dw * lat)) / speed2 if moving else 0.0
+            w = dpsi + tw
+        th = ((psi if moving else 0.0) + target.theta + math.pi) % _TWO_PI - math.pi
+        rows.append((tx + c * a - s * lat, ty + s * a + c * lat, th, math.sqrt(speed2), w))
+    return np.array(rows, dtype=float).reshape(-1, 5)
+
+
+_TWO_PI = 2 * math.pi
 
 
 def min_slot_distance(slots: Array) -> float:

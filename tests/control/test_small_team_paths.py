@@ -147,7 +147,7 @@ def test_slot_states_equal_the_general_expression():
     rng = np.random.default_rng(9)
     pick = [0.0, -0.0, 0.12, -0.12, 1e-7, 0.3]
     for i in range(1500):
-        n = int(rng.integers(0, 9))
+        n = int(rng.integers(0, 13))  # the Python-float path up to SMALL_TEAM, numpy beyond
         v, w, dv, dw = (float(rng.choice(pick)) for _ in range(4))
         target = TargetState(*rng.uniform(-4.0, 4.0, 3), v, w, dv * (i % 3 == 0),
                              dw * (i % 4 == 0))
