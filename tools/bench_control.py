@@ -34,7 +34,8 @@ avoidance stage, the saturation, the safety filter, the powers. Its parts (law, 
 look-ahead, deadlock check, the rest) are read in the same ticks, and the barrier QP is timed
 on the team's poses in the same run (the goals: 4 robots under 0.2 ms; at least 5x faster
 than the QP at every N). `--cpu` reads every figure on the process's CPU time instead of wall
-time: on a machine whose cores other jobs share it leaves out the waits for a core.
+time: on a machine whose cores other jobs share it leaves out the waits for a core. BLAS runs
+one thread (OPENBLAS_NUM_THREADS, unless set): the stack runs on one core, and so the QP.
 
 Last line: {"bench": "control", "us_per_tick": {...}, "baseline_us_per_tick": {...},
             "avoidance_ms_per_tick": {...}, "qp_baseline_ms_per_tick": {...},
@@ -48,6 +49,14 @@ Last line: {"bench": "control", "us_per_tick": {...}, "baseline_us_per_tick": {.
 """
 
 from __future__ import annotations
+
+import os
+
+# One BLAS thread, before numpy loads: nxtform's stack runs on one core, and the QP's solver
+# with a thread per core spun on cores other jobs held (its 50-robot figure went from 15 ms
+# to 70-2400 ms a call, and its 20-robot one from 0.8 to 4-8 ms, on a loaded machine).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse
 import functools
