@@ -93,7 +93,8 @@ class BrickAgent:
         """Links started, command subscriber, state publisher and liveliness token declared."""
         self.links.start()
         self._pub = self.session.declare_publisher(self.state_key, encoding=wire.ENCODING)
-        self._sub = self.session.declare_subscriber(self.cmd_key, direct(self._on_command))
+        self._sub = self.session.declare_subscriber(self.cmd_key, direct(self._on_command,
+                                                                      raise_network=True))
         self._token = self.session.liveliness().declare_token(
             wire.alive_key(self.cfg.net.fleet, self.cfg.name))
         self._thread.start()

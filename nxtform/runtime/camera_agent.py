@@ -19,6 +19,7 @@ import numpy as np
 
 from nxtform.agents import wire
 from nxtform.agents.poses import CameraAgentConfig, PoseFrame, Sighting, camera_alive_key, poses_key
+from nxtform.agents.session import realtime_network_threads
 from nxtform.errors import UsageError
 from nxtform.timebase import s_to_ns
 from nxtform.vision.calibration import CameraCalibration
@@ -40,6 +41,7 @@ class CameraAgent:
         self.key = poses_key(cfg.net.fleet, cfg.name)
         self.seq = wire.SeqClock()
         self.published = 0
+        self._network_raised = False
         self.track_ms: deque[float] = deque(maxlen=512)
         self._pub: Any = None
         self._token: Any = None
@@ -88,6 +90,10 @@ class CameraAgent:
         payload = wire.encode(pf.body())
         self._pub.put(payload, attachment=wire.sign(self.cfg.net.key, self.key, payload))
         self.published += 1
+        # Zenoh's thread that sends the poses exists once a peer is linked: raised as a brick
+        # agent's are (`session.realtime_network_threads`), looked for once a second until then.
+        if not self._network_raised and self.published % 30 == 1:
+            self._network_raised = any(n.startswith("tx-") for n in realtime_network_threads())
 
     def serve(self, stop: threading.Event, t_end: float | None = None) -> str:
         """Frames until `stop` or the monotonic time `t_end`; says why it ended."""
