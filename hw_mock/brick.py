@@ -301,6 +301,11 @@ class MockBrickServer:
                     os.close(fd)
         self._master = self._slave = None
         self._inbuf.clear()
+        # No link now: nothing read on it is waiting for an answer (a request read just before
+        # the brick was switched off is never answered, and a held controller waiting for its
+        # reconnecting link's next request must not take that one for it).
+        self.frames_in_session = 0
+        self.requests_in_session = self.replies_in_session = 0
         with self._io:
             self._held_frames.clear()
             self._deliveries.clear()

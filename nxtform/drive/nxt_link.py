@@ -308,6 +308,12 @@ class NxtLink:
     def up(self) -> bool:
         return self._state == UP
 
+    def overdue(self, now_ns: int) -> bool:
+        """A request is out whose reply deadline `now_ns` (the link's clock) has passed: the
+        link's thread is about to give the session up."""
+        pending = self._pending
+        return pending is not None and now_ns > pending.deadline_ns
+
     @property
     def telegrams(self) -> int:
         """Telegrams written on the current session (0 when there is none)."""

@@ -25,7 +25,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from nxtform.clocks import Meanwhile, RealClock
-from nxtform.drive.nxt_link import LinkSet
+from nxtform.drive.nxt_link import CLOSED, LinkSet, NxtLink
 from nxtform.scenario.mission import MissionEvent
 from nxtform.simlink.client import JsonLinesClient, WorldLinkError
 from nxtform.simlink.events import event_request
@@ -47,9 +47,10 @@ HANDOVER_S = 10.0
 RELEASE_SETTLE_NS = 50_000_000
 # Held time while the links connect moves in steps this long (their Bluetooth round trips are
 # about 77 ms: a step is a fraction of one), each once every link not yet up has its request
-# at its brick or waits to retry (waited for at most CONNECT_WAIT_S of wall time).
+# at its brick or waits to retry (waited for at most CONNECT_WAIT_S of wall time, as long as
+# the flush's held-time bound: a link thread of a loaded machine is slow to write).
 CONNECT_STEP_NS = 5_000_000
-CONNECT_WAIT_S = 0.5
+CONNECT_WAIT_S = 1.5
 
 
 def world_clock_offset_ns(control_path: str, tries: int = 5) -> int:
@@ -120,21 +121,31 @@ class LockstepClock:
         return dict(self._ask({"cmd": "pending"})["pending"])
 
     def connect_step(self) -> None:
-        """One step of held time while the links connect: once every link not yet up has its
-        request at its brick, or waits to try again later than now (waited for at most
-        CONNECT_WAIT_S of wall time), time moves CONNECT_STEP_NS: each request is admitted at
-        the same held time in every run, and a robot that cannot connect costs no wall time."""
-        links = self.links
-        assert links is not None
+        """One step of held time while the links connect (`settle_connecting`, then
+        CONNECT_STEP_NS): each request is admitted at the same held time in every run, and a
+        robot that cannot connect costs no wall time."""
+        self.sleep_until_ns(self._t_ns + CONNECT_STEP_NS)
+
+    def settle_connecting(self) -> None:
+        """Before and after held time moves: wait (at most CONNECT_WAIT_S of wall time) until
+        every link that is connecting, at the start or again after a loss, has its next request
+        at its brick or waits to try again later than now, and every link whose reply is
+        overdue has given its session up. What a link does of its own then falls at the same
+        held times in every run, however its thread was scheduled (a link that is up otherwise
+        writes only with a tick's commands, which the flush counts)."""
+        if self.links is None:
+            return
+        now = self._t_ns
+        moving = [link for link in self.links
+                  if (not link.up and link.state != CLOSED) or link.overdue(now)]
+        if not moving:
+            return
         t_end = time.monotonic() + CONNECT_WAIT_S
         while time.monotonic() < t_end:
-            pending, now = self.pending(), self._t_ns
-            if all(link.up or pending.get(link.name, 0) > 0
-                   or (link.retry_at_ns is not None and link.retry_at_ns > now)
-                   for link in links):
-                break
+            pending = self.pending()
+            if all(_settled(link, pending.get(link.name, 0), now) for link in moving):
+                return
             time.sleep(0.0005)
-        self.sleep_until_ns(self._t_ns + CONNECT_STEP_NS)
 
     def flight_starts(self) -> None:
         """From here `advances` and their wall times count the flight's; those before (links
@@ -172,13 +183,18 @@ class LockstepClock:
 
     def sleep_until_ns(self, t_ns: int, meanwhile: Meanwhile | None = None) -> None:
         """Flush the links, then step the world to t_ns (no-op for a time already past);
-        `meanwhile` runs while the world steps."""
+        `meanwhile` runs while the world steps. Connecting links are settled on both sides of
+        the step: before it, so their requests go with it; after it, so that what it delivered
+        to them (a reply, a link up) is what the next tick sees of them."""
         if self._client is None:
             self._free.sleep_until_ns(t_ns, meanwhile)
             return
         if t_ns > self._t_ns or self._events:
+            self.settle_connecting()
             expect = self.links.flush() if self.links is not None else {}
+            self.settle_connecting()  # a link that gave its session up in its command's turn
             self._advance(max(t_ns, self._t_ns), expect, meanwhile)
+            self.settle_connecting()
         elif meanwhile is not None:
             meanwhile()
 
@@ -191,6 +207,10 @@ class LockstepClock:
         w0 = time.perf_counter()
         events, self._events = self._events, []
         req = {"cmd": "advance", "to_ns": int(t_ns), "expect": expect, "events": events}
+        # The links' threads read the time it moves to from now on: what they do with what the
+        # world delivers on the way (a reply, a session up) is stamped with that time, whether
+        # they run before or after its reply comes back.
+        self._t_ns = max(self._t_ns, int(t_ns))
         if meanwhile is None:
             self._moved(self._ask(req), w0)
             return
@@ -232,6 +252,16 @@ class LockstepClock:
                 "advance_p50_ms": float(np.median(a)),
                 "advance_p99_ms": float(np.percentile(a, 99)),
                 "host_delay_s": self.modelled_delay_s}
+
+
+def _settled(link: NxtLink, pending: int, now_ns: int) -> bool:
+    """The link will do nothing of its own before held time moves past `now_ns`: it is up
+    and not overdue, closed, waiting for the reply to a request its brick has (`pending`), or
+    waiting to connect again later than now."""
+    if link.up:
+        return not link.overdue(now_ns)
+    return (link.state == CLOSED or pending > 0
+            or (link.retry_at_ns is not None and link.retry_at_ns > now_ns))
 
 
 class LockstepFrames:

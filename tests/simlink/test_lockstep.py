@@ -272,6 +272,39 @@ def test_a_fast_run_is_the_same_every_time(tmp_path):
 
 
 @pytest.mark.slow
+def test_a_mission_that_loses_and_restores_a_robot_is_the_same_every_time(tmp_path):
+    """A lost robot's link drops and reconnects on its own thread, with back-off; on held time
+    time moves only once every such link has its request in or waits to retry later, and a
+    reply overdue has been given up on, so the reconnect falls at the same held times in every
+    run (one of them beside two busy processes) and so does everything after it."""
+    mission = tmp_path / "lose_restore.yaml"
+    mission.write_text("name: lose_restore\nrobots: 4\nformation: wedge\nduration_s: 12\n"
+                       "path: circle\nevents:\n  - {at_s: 3, lose: r3}\n"
+                       "  - {at_s: 6, restore: r3}\n")
+    outs = [tmp_path / "a", tmp_path / "b"]
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        for k, out in enumerate(outs):
+            if k == 1:
+                for b in busy:
+                    b.kill()
+                    b.wait()
+            code, err = finish(fly(["--mission", str(mission), "--seed", "3"], out), 180)
+            assert code == 0, err[-3000:]
+    finally:
+        for b in busy:
+            b.kill()
+            b.wait()
+    for name in ("truth.csv", "telemetry.csv"):
+        a, b = ((out / name).read_bytes() for out in outs)
+        assert len(a) > 1000 and a == b, name
+    s = json.loads((outs[0] / "summary.json").read_text())
+    r3 = s["links"]["r3"]
+    assert r3["errors"] >= 1 and r3["reconnects"] == 1 and r3["connect_failures"] >= 1, r3
+    assert s["lockstep"]["flush_timeouts"] == s["lockstep"]["barrier_timeouts"] == 0
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("start_s", ["0", "2444.2", "100000", "10000000"])
 def test_fast_dry_run_completes_whatever_the_world_clock_started_at(tmp_path, start_s):
     """A world started at any time (a machine up for seconds or for months) flies on held time
