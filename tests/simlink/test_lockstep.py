@@ -240,24 +240,20 @@ def test_fast_dry_run_holds_the_wedge_through_pixels_and_ptys(tmp_path):
     assert np.percentile(err, 95) < 0.003
 
 
-@pytest.mark.slow
-def test_a_fast_run_is_the_same_every_time(tmp_path):
-    """The world starts held at the same time, the links connect step by step with each
-    request in before time moves, and the flight starts at the same held time: two runs of one
-    scenario give the same true poses and telemetry, byte for byte, however the machine
-    scheduled the two processes' threads (one of them runs beside two busy processes, one a
-    core: a loaded machine once kept the links' threads from writing a tick's commands for
-    0.5 s, and the world's bricks from reading them, and each then moved time on without them)."""
+def fly_twice_beside_busy_processes(tmp_path: Path, args: list[str], timeout_s: float
+                                    ) -> list[Path]:
+    """Fly `args` on held time twice, the first run beside two busy processes (one a core),
+    the second on its own; both complete and give the same truth.csv and telemetry.csv, byte
+    for byte. Their output folders."""
     outs = [tmp_path / "a", tmp_path / "b"]
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:
         for k, out in enumerate(outs):
-            if k == 1:  # the first run beside the busy processes, the second on its own
+            if k == 1:
                 for b in busy:
                     b.kill()
                     b.wait()
-            code, err = finish(fly(["--formation", "wedge", "--robots", "4", "--duration", "5",
-                                    "--seed", "2"], out), 120)
+            code, err = finish(fly(args, out), timeout_s)
             assert code == 0, err[-3000:]
     finally:
         for b in busy:
@@ -266,6 +262,20 @@ def test_a_fast_run_is_the_same_every_time(tmp_path):
     for name in ("truth.csv", "telemetry.csv"):
         a, b = ((out / name).read_bytes() for out in outs)
         assert len(a) > 1000 and a == b, name
+    return outs
+
+
+@pytest.mark.slow
+def test_a_fast_run_is_the_same_every_time(tmp_path):
+    """The world starts held at the same time, the links connect step by step with each
+    request in before time moves, and the flight starts at the same held time: two runs of one
+    scenario give the same true poses and telemetry, byte for byte, however the machine
+    scheduled the two processes' threads (one of them runs beside two busy processes, one a
+    core: a loaded machine once kept the links' threads from writing a tick's commands for
+    0.5 s, and the world's bricks from reading them, and each then moved time on without them)."""
+    outs = fly_twice_beside_busy_processes(
+        tmp_path, ["--formation", "wedge", "--robots", "4", "--duration", "5", "--seed", "2"],
+        120)
     s = json.loads((outs[0] / "summary.json").read_text())
     assert s["lockstep"]["setup_advances"] > 0  # the links did connect on held time
     assert s["lockstep"]["flush_timeouts"] == s["lockstep"]["barrier_timeouts"] == 0
@@ -281,23 +291,8 @@ def test_a_mission_that_loses_and_restores_a_robot_is_the_same_every_time(tmp_pa
     mission.write_text("name: lose_restore\nrobots: 4\nformation: wedge\nduration_s: 12\n"
                        "path: circle\nevents:\n  - {at_s: 3, lose: r3}\n"
                        "  - {at_s: 6, restore: r3}\n")
-    outs = [tmp_path / "a", tmp_path / "b"]
-    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
-    try:
-        for k, out in enumerate(outs):
-            if k == 1:
-                for b in busy:
-                    b.kill()
-                    b.wait()
-            code, err = finish(fly(["--mission", str(mission), "--seed", "3"], out), 180)
-            assert code == 0, err[-3000:]
-    finally:
-        for b in busy:
-            b.kill()
-            b.wait()
-    for name in ("truth.csv", "telemetry.csv"):
-        a, b = ((out / name).read_bytes() for out in outs)
-        assert len(a) > 1000 and a == b, name
+    outs = fly_twice_beside_busy_processes(tmp_path, ["--mission", str(mission), "--seed", "3"],
+                                           180)
     s = json.loads((outs[0] / "summary.json").read_text())
     r3 = s["links"]["r3"]
     assert r3["errors"] >= 1 and r3["reconnects"] == 1 and r3["connect_failures"] >= 1, r3
