@@ -225,6 +225,7 @@ class ObstacleField:
         self.cluster_side = np.zeros((len(self.robot_radius), len(roots)))
         # Per robot: blends left during which a side forced by `flip` is not renewed.
         self._hold = np.zeros(len(self.robot_radius), dtype=int)
+        self._rows = np.arange(len(self.robot_radius))
 
     def reset(self) -> None:
         """Forget every pair's chosen side (e.g. after robots were moved by hand)."""
@@ -305,8 +306,10 @@ class ObstacleField:
         # member (all members carry the centre's cross when grouped).
         wm = np.where(self.member[None, :, :], weight[:, :, None], -1.0)  # (N, J, C)
         strongest = wm.argmax(axis=1)  # (N, C)
-        w_c = np.take_along_axis(weight, strongest, axis=1)
-        cross_cl = np.take_along_axis(cross, strongest, axis=1)
+        # Plain fancy indexing: the same elements as np.take_along_axis, at a quarter the cost.
+        rows = self._rows[:, None]
+        w_c = weight[rows, strongest]
+        cross_cl = cross[rows, strongest]
         prev = self.cluster_side
         renew = (prev * cross_cl < -self.side_hysteresis) | (prev == 0.0)
         held = self._hold > 0
@@ -405,17 +408,25 @@ class NeighbourField:
         if not pair.any():
             self.side[:] = 0.0
             return theta.copy(), np.asarray(weight, dtype=float)
-        z = np.where(ok, p[:, 0] + 1j * p[:, 1], 0.0)
+        everyone = bool(ok.all())
+        if everyone:
+            # Every robot flown and seen: the masks below would keep every value as it is.
+            z = p[:, 0] + 1j * p[:, 1]
+            speed = np.asarray(speed, dtype=float)
+            heading_j = p[:, 2]
+        else:
+            z = np.where(ok, p[:, 0] + 1j * p[:, 1], 0.0)
+            speed = np.where(ok, np.asarray(speed, dtype=float), 0.0)
+            heading_j = np.where(ok, p[:, 2], 0.0)
         dz = z[None, :] - z[:, None]  # from i to j
         d = np.abs(dz)
         u = np.where(pair & (d > 1e-12), dz / np.where(d > 1e-12, d, 1.0), 1.0)
         e = d - self._orbit
         h = np.exp(1j * theta)
-        speed = np.where(ok, np.asarray(speed, dtype=float), 0.0)
         # Closing rate of i on j: (v_i - v_j) . u, with v_i along i's desired heading (the
         # way it is about to go) and v_j along j's pose heading (all that i can know of j).
         vel_i = speed * h
-        vel_j = speed * np.exp(1j * np.where(ok, p[:, 2], 0.0))
+        vel_j = speed * np.exp(1j * heading_j)
         vrel = vel_i[:, None] - vel_j[None, :]
         closing = (vrel * u.conj()).real
         # Closest approach if both hold these velocities: at t* = dz . vrel / |vrel|^2, with
@@ -425,13 +436,28 @@ class NeighbourField:
         v2 = (vrel * vrel.conj()).real
         t_star = np.where(v2 > 1e-12, (dz * vrel.conj()).real / np.maximum(v2, 1e-12), np.inf)
         miss = np.abs(dz - vrel * np.where(np.isfinite(t_star), t_star, 0.0))
-        conflict = _smoothstep((self._orbit + self.miss_band_m - miss) * (1.0 / self.miss_band_m))
-        soon = _smoothstep(2.0 - t_star * (2.0 / self.horizon_s))
         zh = u * h.conj()[:, None]  # real: cos(bearing of j from h); imag: h x u
+        # The smoothsteps' arguments: each factor of a pair's weight is 0 exactly where its
+        # argument is <= 0 (a NaN argument makes the weight NaN, whatever the others).
+        a_orbit = 1.0 - e * (1.0 / self.influence_m)
+        a_closing = closing * (1.0 / self.closing_ref)
+        a_ahead = zh.real * (1.0 / self.release_band)
+        a_miss = (self._orbit + self.miss_band_m - miss) * (1.0 / self.miss_band_m)
+        a_soon = 2.0 - t_star * (2.0 / self.horizon_s)
+        # Exact early exit (most ticks): no pair has every factor positive and no argument is
+        # NaN (their sum is NaN then, or where +inf meets -inf: the full path runs), so every
+        # weight is 0 and the result is the `big.max() <= 0` branch's below.
+        if not (pair & (a_orbit > 0.0) & (a_closing > 0.0) & (a_ahead > 0.0) & (a_miss > 0.0)
+                & (a_soon > 0.0)).any() and not np.isnan(
+                    a_orbit + a_closing + a_ahead + a_miss + a_soon).any():
+            self.side[:] = 0.0
+            return theta.copy(), np.asarray(weight, dtype=float)
+        conflict = _smoothstep(a_miss)
+        soon = _smoothstep(a_soon)
         wgt = (
-            _smoothstep(1.0 - e * (1.0 / self.influence_m))
-            * _smoothstep(closing * (1.0 / self.closing_ref))
-            * _smoothstep(zh.real * (1.0 / self.release_band))
+            _smoothstep(a_orbit)
+            * _smoothstep(a_closing)
+            * _smoothstep(a_ahead)
             * conflict
             * soon
             * pair
@@ -539,6 +565,10 @@ class SafetyFilter:
         self.pair_min = self.radius[:, None] + self.radius[None, :] + self.d_margin
         self._rows = np.arange(n)
         self._inv_share_by_index = self._shares(self._rows.astype(float))
+        # The last priority's shares, by its bytes: the supervisor's priority changes only
+        # when the passing order does, so most ticks reuse them.
+        self._share_key: bytes | None = None
+        self._share_cache = self._inv_share_by_index
         self._obstacle_key: tuple[bytes, bytes] | None = None
         self._set_obstacles(Obstacles(None, None))
 
@@ -557,6 +587,14 @@ class SafetyFilter:
         first = prio[:, None] > prio[None, :]
         share = np.where(first, 1.0 - self.yield_share, self.yield_share)
         return 1.0 / np.maximum(share, 1e-300)
+
+    def _shares_for(self, priority: Array) -> Array:
+        """`_shares` of this priority (ties broken by index), kept until the priority changes."""
+        key = priority.tobytes()
+        if key != self._share_key:
+            self._share_cache = self._shares(priority + 1e-9 * self._rows)
+            self._share_key = key
+        return self._share_cache
 
     def _obstacles_for(self, circles: Array | None, rects: Array | None) -> None:
         """Use these obstacles; rebuilt (and validated) only when their numbers change."""
@@ -649,9 +687,8 @@ class SafetyFilter:
         # Fast exit: nobody can use up even a yielding share of its smallest slack.
         if (room.min(axis=1) * self.yield_share > reach).all():
             return v0, w0, (v0 != v_in) | (w0 != w_in)
-        inv_share = self._inv_share_by_index if priority is None else self._shares(
-            np.asarray(priority, dtype=float) + 1e-9 * self._rows
-        )
+        inv_share = (self._inv_share_by_index if priority is None
+                     else self._shares_for(np.asarray(priority, dtype=float)))
         inv_room = 1.0 / (room + 1e-300)
         th = poses[:, 2]
         # Travel direction (heading, or heading + pi when reversing), against each u:

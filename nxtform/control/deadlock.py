@@ -62,6 +62,13 @@ def pinned(obstacles: Obstacles, refs_xy: Array, radius: float) -> Array:
     if obstacles.n == 0:
         return np.zeros(len(refs_xy), dtype=bool)
     pts = np.ascontiguousarray(np.asarray(refs_xy, dtype=float)[:, :2])
+    if radius > 1e-9:
+        # The surface distance without the unit vectors `nearest` also builds: the same
+        # verdict. Where every point is outside every box (d > 1e-12) it is `nearest`'s own
+        # d - rad. A point within 1e-12 of a box, which `nearest` gives minus its depth,
+        # gets d - rad <= 1e-12 here and at most about 1e-12 - rad there: both under a
+        # radius above 1e-9, so its row is pinned either way.
+        return (np.abs(obstacles.offsets(pts)) - obstacles.rad).min(axis=1) < radius
     return obstacles.nearest(pts)[1].min(axis=1) < radius
 
 

@@ -58,6 +58,11 @@ class AvoidanceStage:
         self.neighbours = NeighbourField(self.radius) if neighbours else None
         self._field: ObstacleField | None = None
         self._field_key: bytes | None = None
+        # `_map`'s circles while no robot is lost, and the `self.circles` they were built
+        # from; the (map, walls) arrays `_field_key` was last computed from.
+        self._map_cache: Array = np.zeros((0, 3))
+        self._map_of: Array | None = None
+        self._key_of: tuple[Array, Array] | None = None
         # Deadlock breaker: a robot off its slot by more than `progress_m`, held by the safety
         # filter for `stall_ticks` ticks in which its slot error did not fall by `progress_m`,
         # passes the obstacles it is engaged with on their other side.
@@ -76,10 +81,19 @@ class AvoidanceStage:
         self.circles = np.vstack([self.circles, [x, y, r]])
 
     def _map(self, poses: Array, active: Array) -> Array:
-        """Circles of the map plus inactive robots as circles at their poses."""
+        """Circles of the map plus inactive robots as circles at their poses.
+
+        With no robot lost it is the map's circles alone, built once per `self.circles`
+        (`add_obstacle` replaces that array, never writes into it): most ticks reuse it.
+        """
         lost = ~active
+        if not lost.any() and self._map_of is self.circles:
+            return self._map_cache
         robots = np.column_stack([poses[lost, 0], poses[lost, 1], self.radius[lost]])
-        return np.vstack([self.circles, robots])
+        circles = np.vstack([self.circles, robots])
+        if not lost.any():
+            self._map_cache, self._map_of = circles, self.circles
+        return circles
 
     def steer(self, poses: Array, out: ControlOutput, active: Array) -> tuple[Array, Array]:
         """(v, w) with each robot's heading bent around obstacles and other robots near it."""
@@ -87,7 +101,12 @@ class AvoidanceStage:
         theta, weight = theta_d, np.zeros(len(theta_d))
         circles = self._map(poses, active)
         if len(circles) or len(self.walls):
-            key = np.round(circles, 3).tobytes() + self.walls.tobytes()
+            # The same arrays as last tick (`_map`'s cached circles): the same key.
+            same = (self._key_of is not None and circles is self._key_of[0]
+                    and self.walls is self._key_of[1])
+            key = self._field_key if same else (np.round(circles, 3).tobytes()
+                                                + self.walls.tobytes())
+            self._key_of = (circles, self.walls)
             if key != self._field_key:
                 self._field = ObstacleField(circles, self.walls, self.radius,
                                             margin_m=self.margin_m,
@@ -129,7 +148,10 @@ class AvoidanceStage:
         self._best = np.where(progressed, e, self._best)
         held = self._limited & (e > self.progress_m)
         self._stall = np.where(progressed, 0, self._stall + held)
-        stuck = (self._stall >= self.stall_ticks) & (np.abs(self._field.cluster_side) > 0).any(1)
+        due = self._stall >= self.stall_ticks
+        if not due.any():
+            return  # nobody has stalled long enough: no side to look at
+        stuck = due & (np.abs(self._field.cluster_side) > 0).any(1)
         if stuck.any():
             self._field.flip(stuck, hold=self.stall_ticks)
             self._stall[stuck] = 0
