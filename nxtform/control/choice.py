@@ -8,10 +8,14 @@ at full spacing. The rule (docs/control.md, "Free space decides"):
   intrudes by more than `keep_m`, the hysteresis) and another does, unless the flying one is
   recovering (its worst intrusion is the present one: it only gets better ahead, as when the
   team forms up at the start of a path whose first metres leave the slots outside). The one
-  taken is the first that fits `lasting` horizons ahead if one does (else the first that fits
-  one), more preferred or not: the choice lasts rather than shrinking a step each time the
-  stretch moves on (a wedge that no longer fits went to a column that fitted only 10 s
-  instead of the smaller wedge that lasted, and back 5 s later);
+  taken is the first that fits `lasting` horizons ahead if one does, more preferred or not:
+  the choice lasts rather than shrinking a step each time the stretch moves on (a wedge that
+  no longer fits went to a column that fitted only 10 s instead of the smaller wedge that
+  lasted, and back 5 s later). If none does, of those that fit one horizon the most
+  preferred whose intrusion over the `lasting` horizons is within `closest_tol_m` of the
+  least: the shape that comes closest to lasting, in one switch (before, the first that
+  fitted one horizon: near the arena's edge a wide wedge went down a spacing step every half
+  second, each a switch of its own);
 - up (back to a more preferred candidate) only once the team has settled the last change
   (every robot on its slot: a switch costs a reshuffle, and one begun before the last one
   ended made the edge missions flap from shape to shape, never settled) and that candidate
@@ -122,7 +126,9 @@ class FormationChooser:
             self._better_since = None
             if known and v.worst_m[cur] <= v.now_m[cur] + 1e-9:
                 return None
-            return lasting if lasting is not None else want
+            if lasting is not None:
+                return lasting
+            return v.closest_lasting(self.space.params.closest_tol_m) or want
         if want.rank > cur or lasting is None or lasting.rank >= cur or not settled:
             self._better_since = None  # nothing better, better only briefly, or the team is
             return None  # still re-forming: wait

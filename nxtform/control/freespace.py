@@ -58,6 +58,12 @@ class FreeSpaceParams:
     # the edge of fitting does not flip between fitting and not with each sample.
     keep_m: float = 0.01
     hold_s: float = 1.5  # a more preferred candidate must fit this long before switching up
+    # When the flown candidate will not fit and none fits `lasting` horizons, the one taken is
+    # the most preferred of those fitting one horizon whose intrusion over the `lasting` ones
+    # is within this of the least (m): the spacing that comes closest to lasting, at once,
+    # not the least shrink that fits one horizon (near the arena's edge a wide shape went
+    # down a step each time the stretch moved on: 13 switches in 60 s).
+    closest_tol_m: float = 0.01
     period_s: float = 0.2  # the look-ahead runs at most this often (the stretch moves ~2 cm)
     refuse_after_s: float = 3.0  # a mission with nothing fitting for longer is refused
 
@@ -93,6 +99,16 @@ class Verdict:
         """The most preferred candidate that fits the longer stretch too, or None."""
         ok = np.nonzero(self.lasting_m <= 0.0)[0]
         return self.candidates[int(ok[0])] if len(ok) else None
+
+    def closest_lasting(self, tol_m: float) -> Candidate | None:
+        """Of the candidates that fit the stretch, the most preferred whose intrusion over the
+        longer one is within `tol_m` of the least, or None when none fits the stretch: where
+        nothing lasts, the shape that comes closest is taken at once, not a step at a time."""
+        ok = np.nonzero(self.fits)[0]
+        if len(ok) == 0:
+            return None
+        near = self.lasting_m[ok] <= float(self.lasting_m[ok].min()) + tol_m
+        return self.candidates[int(ok[np.nonzero(near)[0][0]])]
 
 
 class FreeSpace:

@@ -13,7 +13,7 @@ from nxtform.control.freespace import (
     corridor_flanks,
     scales_for,
 )
-from nxtform.control.reference import WaypointPath
+from nxtform.control.reference import CirclePath, WaypointPath
 from nxtform.scenario.flyable import longest_unfit
 
 ARENA = ArenaConfig(0.0, 0.0, 4.0, 3.0)
@@ -150,9 +150,15 @@ def test_chooser_leaves_a_shape_that_no_longer_fits_for_the_one_that_lasts():
     _fixed_verdict(chooser, cs, worst=[-0.1, 0.05, -0.1], lasting=[0.2, 0.1, -0.05])
     got = chooser.decide(10.0, cs, cands[1])
     assert got == cands[2]
-    # with nothing lasting, the first that fits the horizon
+    # with nothing lasting, of those that fit the horizon the one closest to lasting (before:
+    # A@1, the first that fitted the horizon, gone a few steps later)
     _fixed_verdict(chooser, cs, worst=[-0.1, 0.05, -0.1], lasting=[0.2, 0.1, 0.05])
-    assert chooser.decide(10.2, cs, cands[1]) == cands[0]
+    assert chooser.decide(10.2, cs, cands[1]) == cands[2]
+    # ... and the more preferred when it is within closest_tol_m of the closest
+    tol = space.params.closest_tol_m
+    _fixed_verdict(chooser, cs, worst=[-0.1, 0.05, -0.1],
+                   lasting=[0.05 + tol / 2, 0.1, 0.05])
+    assert chooser.decide(10.4, cs, cands[1]) == cands[0]
 
 
 def test_chooser_keeps_a_shape_within_the_hysteresis():
@@ -165,3 +171,28 @@ def test_chooser_keeps_a_shape_within_the_hysteresis():
     assert chooser.decide(10.0, cs, cands[0]) is None
     _fixed_verdict(chooser, cs, worst=[2 * keep, -0.1], lasting=[2 * keep, -0.1])
     assert chooser.decide(10.2, cs, cands[0]) == cands[1]
+
+
+def test_near_the_edge_a_wide_wedge_goes_to_the_spacing_that_fits_in_one_switch():
+    # The hard sweep's mission 199: five robots in a wedge on a circle 1.065 m round the
+    # centre of a 4 x 3 m arena, its outer slots nearing the edge. No candidate fits two
+    # horizons; before, the first that fitted one was taken, and the wedge went down a
+    # spacing step about every half second (1.0, 0.90, 0.79, 0.69, 0.59, then a column at
+    # 1.0 and down again: 13 switches in 60 s). Now the one closest to lasting is taken at
+    # once: from 16 s to 30 s, one switch per formation.
+    space = FreeSpace(ARENA, 0.09)
+    path = CirclePath((2.0, 1.5), 1.065, 0.109)
+    specs = {"wedge": FormationSpec("wedge", "wedge", 0.3),
+             "column": FormationSpec("column", "column", 0.3),
+             "echelon": FormationSpec("echelon", "echelon", 0.3)}
+    chooser = FormationChooser(space, path)
+    cs = candidate_set(specs, ["wedge", "column", "echelon"], 5, 0.09, space)
+    flying, switches = Candidate("wedge", 1.0, 0), []
+    for t in np.arange(16.0, 30.0, space.params.period_s):
+        got = chooser.decide(float(t), cs, flying, settled=False)
+        if got is not None:
+            switches.append((round(float(t), 1), got.formation, round(got.scale, 2)))
+            flying = got
+    formations = [f for _, f, _ in switches]
+    assert switches and switches[0][1] == "wedge" and switches[0][2] < 0.7, switches
+    assert len(switches) == len(set(formations)) <= 2, switches
