@@ -65,7 +65,12 @@ class JsonDecoders(DecoderFactory):
         return None
 
 
-DECODERS = [ProtobufDecoders(), JsonDecoders()]
+def decoders() -> list[DecoderFactory]:
+    """Fresh decoder factories for one file: mcap-protobuf-support's caches a message class by
+    schema id, and the ids a run's file gives its schemas follow which of its threads logged
+    first, so a factory shared between two files decoded one file's poses as the other's
+    transforms (AttributeError: poses), now and then."""
+    return [ProtobufDecoders(), JsonDecoders()]
 
 
 def fly(out: Path, *args: str, env: dict[str, str] | None = None, **kw: Any):
@@ -84,7 +89,7 @@ def read_mcap(path: Path) -> tuple[dict[str, list[tuple[Message, Any]]], Any, di
     section, and its metadata records by name."""
     by_topic: dict[str, list[tuple[Message, Any]]] = defaultdict(list)
     with path.open("rb") as f:
-        reader = make_reader(f, decoder_factories=DECODERS)
+        reader = make_reader(f, decoder_factories=decoders())
         summary = reader.get_summary()
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         for _schema, channel, message, decoded in reader.iter_decoded_messages(
@@ -316,7 +321,7 @@ def recovered(path: Path) -> tuple[list[tuple[Any, Channel, Message, Any]], int,
     ended."""
     got: list[tuple[Any, Channel, Message, Any]] = []
     with path.open("rb") as f:
-        reader = NonSeekingReader(f, validate_crcs=True, decoder_factories=DECODERS)
+        reader = NonSeekingReader(f, validate_crcs=True, decoder_factories=decoders())
         try:
             for schema, channel, message, decoded in reader.iter_decoded_messages(
                     log_time_order=False):
