@@ -71,11 +71,12 @@ REPLY_TIMEOUT_S = 0.4
 HELD_READ_TIMEOUT_S = 5.0
 # How long (wall time) `LinkSet.flush` waits for the links to write what a tick handed them: on
 # hardware a short bound; on held time nothing may move before they have (a command written
-# after the advance lands a tick late), and a loaded machine (load 10 on 2 cores) kept their
-# threads off the CPU for more than 0.5 s. Under the 2 s after which a world takes its clock
-# back from a controller gone silent (`hw_mock.lockstep`).
+# after the advance lands a tick late), and a loaded machine kept their threads off the CPU
+# for more than 0.5 s at load 10 on 2 cores and more than 1.5 s at load 15. As long as the
+# held read's bound, under the 10 s after which a world takes its clock back from a
+# controller gone silent (`nxtform.simlink.lockstep.HANDOVER_S`).
 FLUSH_S = 0.5
-HELD_FLUSH_S = 1.5
+HELD_FLUSH_S = 5.0
 
 
 class LinkTimeoutError(TimeoutError):

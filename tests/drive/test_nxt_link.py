@@ -404,16 +404,19 @@ def test_lease_is_extended_between_anchors_and_the_motor_never_coasts(farm, flee
         assert wait_for(lambda: brick.ports[1].running)
         n0 = len(server.applied_log())
         idle_seen = 0
+        t_start = time.monotonic()
         for _ in range(50):
             link.command(60, 60)
             time.sleep(0.02)
             world.advance_to(time.monotonic())
             idle_seen += int(world.power[0, LEFT] == 0.0 or world.power[0, RIGHT] == 0.0)
+        took_s = time.monotonic() - t_start  # 1 s, longer on a loaded machine
         log = server.applied_log()[n0:]
         resets = sum(a.opcode == 0x21 for a in log)
         limits = [a.tacho_limit for a in log if a.opcode == 0x04]
         assert len(limits) >= 80  # two motors, nearly every command applied
-        assert resets <= 2 * (1.0 / 0.2 + 2)  # anchors only, not one per command
+        assert resets <= 2 * (took_s / 0.2 + 2)  # anchors only (one a motor each 0.2 s)
+        assert resets < len(limits) / 2  # not one per command
         assert min(limits) >= 1  # never 0, which would mean "run forever"
         assert idle_seen == 0
     finally:
