@@ -63,9 +63,25 @@ def wait_flying(proc: subprocess.Popen, out: Path, seconds: float = 1.0,
     raise AssertionError("nxtform did not start flying")
 
 
-def assert_all_braked(info: WorldInfo) -> dict:
-    """Both motors of every robot: last command a brake at power 0, and no power in the world."""
+# How long brakes written as nxtform ended may take to land in the world (wall time): the
+# modelled Bluetooth latency is about 30 ms; a loaded machine's brick threads are slower.
+BRAKE_LAND_S = 2.0
+
+
+def all_braked(s: dict) -> bool:
+    return all(st["power"] == 0 and st["mode"] & BRAKE
+               for name in s["names"] for st in s["last_set"][name].values())
+
+
+def assert_all_braked(info: WorldInfo, land_s: float = BRAKE_LAND_S) -> dict:
+    """Both motors of every robot: last command a brake at power 0, and no power in the world.
+    The brakes written as nxtform ended are still on their way (the world's Bluetooth model,
+    and its bricks' threads on a loaded machine): they are given `land_s` of wall time."""
+    t_end = time.monotonic() + land_s
     s = world_request(info, {"cmd": "status"})
+    while not all_braked(s) and time.monotonic() < t_end:
+        time.sleep(0.02)
+        s = world_request(info, {"cmd": "status"})
     for name in s["names"]:
         ports = s["last_set"][name]
         assert set(ports) == {"B", "C"}, (name, ports)
