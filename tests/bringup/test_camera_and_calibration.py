@@ -61,11 +61,16 @@ def test_camera_opens_at_size_and_rate_with_exposure_locked():
     assert row.ok and row.detail.startswith("1280x720 at ") and "locked at 40" in row.detail
 
 
+# The exposure checks come after the rate's: asked for a third of the fake camera's rate, a
+# loaded machine's slower frames (5.6 fps at load 15 for 30 asked) cannot fail the rate first.
+EASY_RATE = DeviceSettings(index=0, width=1280, height=720, fps=10.0, exposure=40.0)
+
+
 @pytest.mark.parametrize("cap, settings, words", [
     (FakeCapture(size=(640, 480)), LOCKED, "the camera gives 640x480"),
     (FakeCapture(fps=10.0), LOCKED, "asked for 30"),
-    (FakeCapture(), DeviceSettings(exposure=None), "exposure automatic"),
-    (FakeCapture(manual_exposure=False), LOCKED, "kept automatic exposure"),
+    (FakeCapture(), DeviceSettings(fps=10.0, exposure=None), "exposure automatic"),
+    (FakeCapture(manual_exposure=False), EASY_RATE, "kept automatic exposure"),
 ])
 def test_camera_failures_say_what_to_do(cap, settings, words):
     row = camera.camera_open_row(settings, "cam.yaml", (1280, 720), lambda i: cap)
