@@ -47,8 +47,8 @@ HANDOVER_S = 10.0
 RELEASE_SETTLE_NS = 50_000_000
 # Held time while the links connect moves in steps this long (their Bluetooth round trips are
 # about 77 ms: a step is a fraction of one), each once every link not yet up has its request
-# at its brick or waits to retry (waited for at most CONNECT_WAIT_S of wall time, as long as
-# the flush's held-time bound: a link thread of a loaded machine is slow to write).
+# at its brick or waits to retry (waited for at most CONNECT_WAIT_S of wall time: a link
+# thread of a loaded machine is slow to write).
 CONNECT_STEP_NS = 5_000_000
 CONNECT_WAIT_S = 1.5
 
@@ -184,15 +184,14 @@ class LockstepClock:
     def sleep_until_ns(self, t_ns: int, meanwhile: Meanwhile | None = None) -> None:
         """Flush the links, then step the world to t_ns (no-op for a time already past);
         `meanwhile` runs while the world steps. Connecting links are settled on both sides of
-        the step: before it, so their requests go with it; after it, so that what it delivered
-        to them (a reply, a link up) is what the next tick sees of them."""
+        the step: before it (after the flush), so their requests go with it; after it, so that
+        what it delivered to them (a reply, a link up) is what the next tick sees of them."""
         if self._client is None:
             self._free.sleep_until_ns(t_ns, meanwhile)
             return
         if t_ns > self._t_ns or self._events:
-            self.settle_connecting()
             expect = self.links.flush() if self.links is not None else {}
-            self.settle_connecting()  # a link that gave its session up in its command's turn
+            self.settle_connecting()  # after the flush: a link may give up in its command's turn
             self._advance(max(t_ns, self._t_ns), expect, meanwhile)
             self.settle_connecting()
         elif meanwhile is not None:
