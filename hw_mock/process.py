@@ -53,7 +53,7 @@ from hw_mock.truth import contact_summary
 from hw_mock.wiring import RobotWiring
 from hw_mock.world import PORTS, MotorModel, RobotBody, World, WorldParams
 from hw_mock.world_events import apply_world_event
-from nxtform.rt import raise_priority, realtime_thread
+from nxtform.rt import ThreadPriority, raise_priority, realtime_thread
 from nxtform.scenario.wire import WorldInfo, WorldScenario
 from nxtform.scenario.world_file_cameras import (
     RINGS_FILE,
@@ -115,6 +115,11 @@ class WorldProcess:
     """World + bricks + camera + control socket, all on daemon threads of this process."""
 
     def __init__(self, o: WorldOptions) -> None:
+        # First: the start-up (drawing the floor, the lens map) is part of what a controller
+        # waits for, and every thread started later inherits it; given back on `close` (a world
+        # made inside a test's process leaves it as it was).
+        self.priority_before = ThreadPriority.now()
+        self.scheduling = raise_priority()
         self.o = o
         sc = o.scenario
         self.fleet = sc.fleet
@@ -165,7 +170,6 @@ class WorldProcess:
         self.control = ControlServer(self, self._stop)
         self.control_path = self.control.path
         self._threads: list[threading.Thread] = []
-        self.scheduling = raise_priority()  # before the threads start: they inherit it
 
     def _extra_camera(self, c: WorldCamera) -> ExtraCamera:
         """Another camera over the same floor (the same seed: the same floor and clutter)."""
@@ -224,13 +228,20 @@ class WorldProcess:
             c.bus.close()
         if self.extra_cameras:
             (self.o.run_dir / RINGS_FILE).unlink(missing_ok=True)
+        self.priority_before.restore()
 
     # -------------------------------------------------------------------- threads
+
+    def _keeps_time(self) -> None:
+        """The calling thread keeps real time: SCHED_RR when permitted; the bricks' threads (tty
+        I/O) stay at nice -20. Not in a world started held: held time has no deadlines."""
+        if not self.o.held:
+            realtime_thread()
 
     def _physics(self) -> None:
         """Advance the world to now every couple of ms; sample the true poses on their grid.
         Idle while a controller holds the clock (its stepper does both)."""
-        realtime_thread()  # keeps time; the bricks' threads (tty I/O) stay at nice -20
+        self._keeps_time()
         while not self._stop.wait(PHYSICS_PERIOD_S):
             if not self.clock.wait_free(HELD_WAIT_S):
                 continue
@@ -273,7 +284,7 @@ class WorldProcess:
     def _camera(self) -> None:
         """Frames on the grid t0 + k / fps: drawn after the exposure ends, stamped mid-exposure.
         Idle while a controller holds the clock (its stepper draws them)."""
-        realtime_thread()
+        self._keeps_time()
         half = self.exposure_ns // 2
         grid = self.frame_grid
         self.next_frame = grid.first_after(self.clock.now_ns())

@@ -6,7 +6,9 @@ either): one place for the priorities and the measurements behind them.
 
 from __future__ import annotations
 
+import contextlib
 import os
+from dataclasses import dataclass
 
 # Priorities of the controller and of the simulated world, on a machine shared with other work:
 # - every thread of both processes at nice -20 (`raise_priority`, called before any thread is
@@ -44,7 +46,34 @@ def realtime_thread(priority: int = RT_PRIORITY) -> str:
     if os.environ.get(ENV_NO_PRIORITY):
         return ""
     try:
-        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
+        policy = os.SCHED_RR | getattr(os, "SCHED_RESET_ON_FORK", 0)
+        os.sched_setscheduler(0, policy, os.sched_param(priority))
         return f"SCHED_RR {priority}"
     except (OSError, AttributeError):
         return ""
+
+
+@dataclass(frozen=True)
+class ThreadPriority:
+    """The calling thread's nice and scheduling policy, kept before a run raises them, so a run
+    made inside a longer-lived process (a test, a notebook) gives them back as it ends."""
+
+    nice: int
+    policy: int
+    rt_priority: int
+
+    @staticmethod
+    def now() -> ThreadPriority:
+        try:
+            return ThreadPriority(os.getpriority(os.PRIO_PROCESS, 0), os.sched_getscheduler(0),
+                                  os.sched_getparam(0).sched_priority)
+        except (OSError, AttributeError):
+            return ThreadPriority(0, 0, 0)
+
+    def restore(self) -> None:
+        """Give the calling thread this policy and nice again (lowering a priority is always
+        permitted; raising one back may not be, and then it stays as it is)."""
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(0, self.policy, os.sched_param(self.rt_priority))
+        with contextlib.suppress(OSError, AttributeError):
+            os.setpriority(os.PRIO_PROCESS, 0, self.nice)

@@ -39,7 +39,7 @@ from nxtform.control.tracking import make_controller
 from nxtform.drive.diffdrive import DriveBases
 from nxtform.drive.lease import LeaseModel
 from nxtform.drive.nxt_link import LinkSet, NxtLink
-from nxtform.rt import ENV_NO_PRIORITY, raise_priority, realtime_thread
+from nxtform.rt import ENV_NO_PRIORITY, ThreadPriority, raise_priority, realtime_thread
 from nxtform.runtime import devices
 from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.flight import Flight, FlightParts
@@ -143,6 +143,7 @@ class WholeLoop:
         cv2.setNumThreads(CV_THREADS)
         self.motors, self.motors_from = inputs.motors, inputs.motors_from
         self.calib, self.device = inputs.calib, inputs.device
+        self.priority_before = ThreadPriority.now()  # given back as the run ends (`end`)
         self.scheduling = raise_priority()  # before any thread is started: they inherit it
         self.out: Path = a.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
         self.out.mkdir(parents=True, exist_ok=True)
@@ -379,7 +380,9 @@ class WholeLoop:
         assert loop is not None and watchdog is not None and flight is not None
         self.clock.sleep_until_ns(self.t_start_ns)
         with watchdog, Progress(flight, self.clock, self.sc.duration_s, self.a.quiet):
-            rt = realtime_thread()  # the loop thread only, once the others are started
+            # The loop thread only, once the others are started; not on held time (no deadline
+            # to keep, and the held loop computes flat out: a RR one starves the world).
+            rt = realtime_thread() if self.lockstep is None else ""
             if rt:
                 self.scheduling = f"{self.scheduling}, loop {rt}"
             elif self.lockstep is None and not os.environ.get(ENV_NO_PRIORITY):
@@ -429,6 +432,7 @@ class WholeLoop:
             self.mcap.drain()
 
     def end(self) -> None:
+        self.priority_before.restore()  # a run inside a longer-lived process leaves it as it was
         if self.mcap is not None:
             self.mcap.close()  # after the summary went into it; on every way out
         if self.agents is not None:  # they brake their robots as they go, before the world
