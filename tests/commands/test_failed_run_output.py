@@ -104,9 +104,6 @@ def test_bad_input_found_half_way_says_where_the_telemetry_went(tmp_path, capsys
     try:
         monkeypatch.chdir(ROOT)
         monkeypatch.setenv("NXTFORM_WORLD", str(tmp_path / "world" / "world.json"))
-        # in process: keep pytest's own thread at its normal priority
-        monkeypatch.setattr("nxtform.runtime.whole_loop.raise_priority", lambda: "normal")
-        monkeypatch.setattr("nxtform.runtime.whole_loop.realtime_thread", lambda: "")
         out = tmp_path / "run"
         code = main(["fly", "--dry-run", "--robots", "3", "--duration", "5", "--quiet",
                      "--out", str(out)])
@@ -127,7 +124,6 @@ def test_a_camera_that_is_not_there_says_so_and_where_the_run_went(tmp_path, cap
     monkeypatch.chdir(ROOT)
     monkeypatch.delenv("NXTFORM_WORLD", raising=False)
     monkeypatch.setenv("NXTFORM_CAMERA_INDEX", "99")
-    monkeypatch.setattr("nxtform.runtime.whole_loop.raise_priority", lambda: "normal")
     out = tmp_path / "run"
     code = main(["fly", "--duration", "1", "--quiet", "--out", str(out)])
     err = capsys.readouterr().err.strip().splitlines()

@@ -54,9 +54,6 @@ def fly(tmp_path: Path, name: str, *extra: str) -> tuple[int, Path]:
 def _in_repo(monkeypatch):
     monkeypatch.chdir(ROOT)
     monkeypatch.delenv("NXTFORM_WORLD", raising=False)
-    # in process: keep pytest's own thread at its normal priority
-    monkeypatch.setattr("nxtform.runtime.whole_loop.raise_priority", lambda: "normal")
-    monkeypatch.setattr("nxtform.runtime.whole_loop.realtime_thread", lambda: "")
 
 
 def test_the_cap_holds_every_wheel_and_the_run_completes_sim_direct(tmp_path):

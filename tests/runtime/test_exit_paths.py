@@ -178,9 +178,6 @@ def test_exception_in_the_tick_brakes_every_motor(world, tmp_path, monkeypatch):
         return original(self, t)
 
     monkeypatch.setattr(flight.Flight, "tick", tick)
-    # in process: keep pytest's own thread at its normal priority
-    monkeypatch.setattr("nxtform.runtime.whole_loop.raise_priority", lambda: "normal")
-    monkeypatch.setattr("nxtform.runtime.whole_loop.realtime_thread", lambda: "")
     monkeypatch.setenv("NXTFORM_WORLD", str(world[1]))
     monkeypatch.chdir(ROOT)
     with pytest.raises(RuntimeError, match="injected fault"):

@@ -240,13 +240,25 @@ def test_fast_dry_run_holds_the_wedge_through_pixels_and_ptys(tmp_path):
     assert np.percentile(err, 95) < 0.003
 
 
+# A process that takes a core at normal priority (nice 0, SCHED_OTHER), whatever the test
+# process's own: the load these tests mean, the same on every machine.
+BUSY = ("import os\n"
+        "try:\n"
+        "    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))\n"
+        "    os.setpriority(os.PRIO_PROCESS, 0, 0)\n"
+        "except OSError:\n"
+        "    pass\n"
+        "while True:\n"
+        "    pass\n")
+
+
 def fly_twice_beside_busy_processes(tmp_path: Path, args: list[str], timeout_s: float
                                     ) -> list[Path]:
-    """Fly `args` on held time twice, the first run beside two busy processes (one a core),
-    the second on its own; both complete and give the same truth.csv and telemetry.csv, byte
-    for byte. Their output folders."""
+    """Fly `args` on held time twice, the first run beside two busy processes (`BUSY`, one a
+    core), the second on its own; both complete and give the same truth.csv and telemetry.csv,
+    byte for byte. Their output folders."""
     outs = [tmp_path / "a", tmp_path / "b"]
-    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    busy = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(2)]
     try:
         for k, out in enumerate(outs):
             if k == 1:
