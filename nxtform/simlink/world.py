@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -139,14 +140,19 @@ class WorldLaunch:
             self.stop()
             raise
         code = self.proc.poll()
-        if code is None:
-            how = (f"it wrote no {WORLD_FILE} in {timeout_s:g} s (pid {self.proc.pid}; "
-                   f"where its threads were is in world.log)")
-            self._ask_for_stacks()
-        else:
-            how = f"it ended after {time.monotonic() - t_start:.1f} s, {_exit_status(code)}"
-        self.stop()
         log = self.run_dir / "world.log"
+        if code is None:
+            cpu = _cpu_s(self.proc.pid)
+            used = "" if cpu is None else f", used {cpu:.1f} s of CPU"
+            how = (f"it wrote no {WORLD_FILE} in {timeout_s:g} s (pid {self.proc.pid}{used}; "
+                   f"load average {_load_average()}; its threads' stacks are in world.log)")
+            self._ask_for_stacks()
+            self.stop()
+            where = innermost_frames(log.read_text(errors="replace"))
+            raise RuntimeError(f"the simulated world did not start: {how}: "
+                               + (" | ".join(where) if where else "its log shows no stacks"))
+        how = f"it ended after {time.monotonic() - t_start:.1f} s, {_exit_status(code)}"
+        self.stop()
         tail = log.read_text(errors="replace").strip().splitlines()[-5:]
         raise RuntimeError(f"the simulated world did not start: {how}: "
                            + (" | ".join(tail) if tail else "its log is empty"))
@@ -160,6 +166,43 @@ class WorldLaunch:
 
     def stop(self) -> None:
         stop_world(self.proc)
+
+
+def innermost_frames(log: str, depth: int = 3) -> list[str]:
+    """Where each thread of a faulthandler dump in `log` was: its `depth` innermost frames, as
+    "file:line in function < caller < ..." (the frames nearest the hang come first; the last
+    lines of a stack only say how the thread got there)."""
+    out: list[str] = []
+    lines = log.splitlines()
+    for i, line in enumerate(lines):
+        if not line.endswith("(most recent call first):"):
+            continue
+        frames = []
+        for f in lines[i + 1:i + 1 + depth]:
+            m = re.match(r'\s*File "(.*)", line (\d+) in (.*)', f)
+            if not m:
+                break
+            frames.append(f"{Path(m[1]).name}:{m[2]} in {m[3]}")
+        if frames:
+            out.append(" < ".join(frames))
+    return out
+
+
+def _cpu_s(pid: int) -> float | None:
+    """CPU seconds (user + system) process `pid` has used, from /proc; None where there is none:
+    a hung world that used little was starved of the CPU, one that used all of it was busy."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _load_average() -> str:
+    try:
+        return " ".join(f"{x:.1f}" for x in os.getloadavg())
+    except OSError:
+        return "unknown"
 
 
 def _exit_status(code: int) -> str:
