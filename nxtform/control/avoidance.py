@@ -19,10 +19,14 @@ Two layers around the path field of docs/control.md:
   from freezing for good.
 
 Both are vectorised over robots and obstacles: arrays `(N, M)` over robot/obstacle pairs and
-`(N, N)` over robot pairs, with no Python loop over either.
+`(N, N)` over robot pairs, with no Python loop over either. Small teams (up to SMALL_TEAM) first
+try a gate on Python floats that recognises, conservatively, a tick on which the general path
+would take its early exit, and returns that exit's result, bit for bit.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -31,6 +35,34 @@ from nxtform.geometry import Array, wrap
 
 _EMPTY3 = np.zeros((0, 3))
 _EMPTY4 = np.zeros((0, 4))
+
+# Teams up to this size first try the quiet-tick gates (`_field_quiet`, `_neighbours_quiet`,
+# `_safety_quiet`): Python floats over the pairs, about half a microsecond each, instead of the
+# general path's 20-40 numpy calls (each about a microsecond whatever the team's size). A gate
+# only ever answers "certainly quiet" (the general path would take its early exit, whose result
+# it then returns, computed the same way) or "not sure" (the general path runs, 5-15 us later).
+# Measured on CPU time on quiet ticks (gated against general, us): the filter 13/21 at 4 robots,
+# 22/22 at 8, 28/23 at 10; the neighbour field 9/44 at 4, 19/73 at 8, 32/49 at 12; the obstacle
+# field 5/21 at 4. The filter's gate crosses over first, at about 8 robots: pairs cost N^2 in
+# Python while numpy's calls stay flat.
+SMALL_TEAM = 8
+# The gates' margin, relative and absolute: a value is trusted to be on one side of a
+# threshold only this far from it, some 1e6 times any rounding difference between these
+# Python floats (math's sin, cos, hypot) and numpy's own values of the same quantities.
+_TOL = 1e-9
+# Inputs the gates take: coordinates, speeds and angles within these magnitudes (anything
+# else, NaN included, goes the general way), so that the rounding stays under _TOL.
+_XY_MAX = 1e5
+_ANGLE_MAX = 1e3
+_SPEED_MAX = 10.0
+_RATE_MAX = 1e3
+
+
+def _cmax(travel: float, dx: float, dy: float, half: float) -> float:
+    """SafetyFilter's cmax for one robot and constraint, on Python floats (to rounding): the
+    largest cos between the direction (dx, dy) and the travel direction over the turn."""
+    mid = abs(math.remainder(travel - math.atan2(dy, dx) + half, 2.0 * math.pi))
+    return math.cos(max(mid - abs(half), 0.0))
 
 
 def _as_obstacles(circles: Array | None, rects: Array | None) -> tuple[Array, Array]:
@@ -226,6 +258,20 @@ class ObstacleField:
         # Per robot: blends left during which a side forced by `flip` is not renewed.
         self._hold = np.zeros(len(self.robot_radius), dtype=int)
         self._rows = np.arange(len(self.robot_radius))
+        # For `_field_quiet`: each obstacle's box (xmin, ymin, xmax, ymax) and radius, and per
+        # pair the surface distance plus radius beyond which the weight is certainly 0.
+        lo, hi = self.obstacles.lo[0].tolist(), self.obstacles.hi[0].tolist()
+        rad = self.obstacles.rad[0].tolist()
+        reach_out = self.influence_m * (1.0 + _TOL) + _TOL
+        self._orbit_py = (self.robot_radius + self.margin_m).tolist()
+        # Per robot and obstacle: the box grown by that distance (outside it, the distance
+        # certainly is beyond), then the box, its radius and the distance.
+        self._far = [[(a[0] - f, a[1] - f, b[0] + f, b[1] + f, a[0], a[1], b[0], b[1], r, f)
+                      for a, b, r, f in zip(lo, hi, rad, [r + o + reach_out for r in rad],
+                                            strict=True)]
+                     for o in self._orbit_py]
+        self._gated = bool(np.all(np.abs(self.obstacles.lo) < _XY_MAX)
+                           and np.all(np.abs(self.obstacles.hi) < _XY_MAX))
 
     def reset(self) -> None:
         """Forget every pair's chosen side (e.g. after robots were moved by hand)."""
@@ -263,6 +309,17 @@ class ObstacleField:
             raise ValueError(f"expected {len(self.robot_radius)} robots, got {n}")
         if self.obstacles.n == 0:
             return theta_d.copy(), np.zeros(n)
+        if (n <= SMALL_TEAM and self._gated
+                and self._field_quiet(poses, theta_d, reach, reach_band_m)):
+            # The `big.max() <= 0` exit below, without the (N, J) arrays.
+            self.side[:] = 0.0
+            self.cluster_side[:] = 0.0
+            return theta_d.copy(), np.zeros(n)
+        return self._blend(poses, theta_d, reach, reach_band_m)
+
+    def _blend(self, poses: Array, theta_d: Array, reach: Array | None,
+               reach_band_m: float) -> tuple[Array, Array]:
+        """`blend`'s general numpy path, over every robot/obstacle pair (any team size)."""
         u, s = self.obstacles.nearest(_as_xy(poses))
         e = s - self._orbit
         hc = np.exp(-1j * theta_d)  # conj(h), h the desired heading
@@ -288,6 +345,51 @@ class ObstacleField:
         # 1e-9 of h keeps the blend defined where the orbit points exactly against the path.
         blended = hc.conj() * (1.0 + 1e-9 - big) + big * (m / (np.abs(m) + 1e-300))
         return np.arctan2(blended.imag, blended.real), big
+
+    def _field_quiet(self, poses: Array, theta_d: Array, reach: Array | None,
+                     reach_band_m: float) -> bool:
+        """True if every robot/obstacle weight of `_blend` is certainly 0: each pair is beyond
+        the influence radius, or behind the desired heading, or left out by `reach`.
+
+        False whenever a pair is within `_TOL` of a threshold, a robot is in a box, or an
+        input is not a moderate finite number: the general path then decides.
+        """
+        p = _as_xy(poses)
+        if p.ndim != 2 or p.shape[0] != len(theta_d) or p.shape[1] < 2:
+            return False
+        rows = p.tolist()
+        th = theta_d.tolist()
+        if reach is None:
+            left = [math.inf] * len(th)
+        else:
+            r = np.asarray(reach, dtype=float)
+            if r.shape != theta_d.shape:
+                return False
+            left = r.tolist()
+        band = reach_band_m * (1.0 + _TOL) + _TOL
+        for row, t, rch, far_i, orbit_i in zip(rows, th, left, self._far,
+                                               self._orbit_py, strict=True):
+            x, y = row[0], row[1]
+            if not (abs(x) < _XY_MAX and abs(y) < _XY_MAX and abs(t) < _ANGLE_MAX
+                    and rch == rch):
+                return False
+            c, s = math.cos(t), math.sin(t)
+            for ax, ay, bx, by, lx, ly, hx, hy, rad, far in far_i:
+                if x <= ax or x >= bx or y <= ay or y >= by:
+                    continue  # beyond the influence radius: outside the grown box
+                ox = min(max(x, lx), hx) - x
+                oy = min(max(y, ly), hy) - y
+                d = math.hypot(ox, oy)
+                if d >= far:
+                    continue
+                if d < 1e-6:
+                    return False  # in the box, or nearly: the nearest-edge rule decides
+                if ox * c + oy * s <= -_TOL * (abs(ox) + abs(oy)):
+                    continue  # behind the desired heading
+                if (d - rad - orbit_i) - rch >= band:
+                    continue  # the reference is nearer than the orbit: left out
+                return False
+        return True
 
     def _choose_sides(self, poses: Array, hc: Array, cross: Array, weight: Array) -> Array:
         """Per pair side `(N, J)` from the per robot/cluster side, which it updates.
@@ -383,6 +485,12 @@ class NeighbourField:
         self._not_self = ~np.eye(n, dtype=bool)
         # Per pair: +1 counter-clockwise about j, -1 clockwise, 0 not engaged.
         self.side = np.zeros((n, n))
+        # For `_neighbours_quiet`, per pair: the squared centre distance beyond which the orbit
+        # factor is certainly 0, and the miss distance beyond which the conflict factor is.
+        orbit = self._orbit.tolist()
+        reach_out = self.influence_m * (1.0 + _TOL) + _TOL
+        self._far2 = [[(o + reach_out) ** 2 for o in row] for row in orbit]
+        self._clear = [[o + self.miss_band_m for o in row] for row in orbit]
 
     def reset(self) -> None:
         """Forget every pair's side."""
@@ -402,6 +510,86 @@ class NeighbourField:
         n = len(theta)
         if n != len(self.radius):
             raise ValueError(f"expected {len(self.radius)} robots, got {n}")
+        if n <= SMALL_TEAM and self._neighbours_quiet(poses, theta, speed, active):
+            # The early exits of `_blend` (no pair, or no pair in conflict), without its arrays.
+            self.side[:] = 0.0
+            return theta.copy(), np.asarray(weight, dtype=float)
+        return self._blend(poses, theta, weight, speed, active)
+
+    def _neighbours_quiet(self, poses: Array, theta: Array, speed: Array, active: Array) -> bool:
+        """True if `_blend` certainly takes one of its early exits: no pair of flown robots, or
+        every pair has one factor of its weight certainly 0 (beyond the orbit's influence, j
+        behind i's heading, not closing, passing clear, or the closest approach too late).
+
+        Conservative as `ObstacleField._field_quiet`: within `_TOL` of a threshold, or on an
+        input that is not a moderate finite number, it answers False.
+        """
+        p = _as_xy(poses)
+        n = len(theta)
+        spd = np.asarray(speed, dtype=float)
+        act = np.asarray(active, dtype=bool)
+        if (p.ndim != 2 or p.shape[0] != n or p.shape[1] < 3 or spd.shape != (n,)
+                or act.shape != (n,)):
+            return False
+        rows = p.tolist()
+        th = theta.tolist()
+        fin = np.isfinite(p).all(axis=1).tolist()
+        flown = []  # per flown robot: index, x, y, cos, sin of its desired heading, its
+        # velocity along that heading and along its pose heading, its |speed|
+        for i, (row, t, sp, a, f) in enumerate(
+                zip(rows, th, spd.tolist(), act.tolist(), fin, strict=True)):
+            if not abs(t) < _ANGLE_MAX:
+                return False  # a NaN heading anywhere makes the general path's sum NaN
+            if not (a and f):
+                continue
+            x, y, hj = row[0], row[1], row[2]
+            if not (abs(x) < _XY_MAX and abs(y) < _XY_MAX and abs(hj) < _ANGLE_MAX
+                    and abs(sp) < _SPEED_MAX):
+                return False
+            c, s = math.cos(t), math.sin(t)
+            flown.append((i, x, y, c, s, sp * c, sp * s, sp * math.cos(hj), sp * math.sin(hj),
+                          abs(sp)))
+        soon = self.horizon_s
+        for i, xi, yi, c, s, vix, viy, _, _, ai in flown:
+            far2, clear = self._far2[i], self._clear[i]
+            for j, xj, yj, _, _, _, _, vjx, vjy, aj in flown:
+                if j == i:
+                    continue
+                dx, dy = xj - xi, yj - yi
+                d2 = dx * dx + dy * dy
+                if d2 >= far2[j]:
+                    continue  # beyond the orbit's influence
+                if d2 < 1e-12:
+                    return False  # coincident, or nearly: u's fallback decides
+                ad = abs(dx) + abs(dy)
+                if dx * c + dy * s <= -_TOL * ad:
+                    continue  # j behind i's desired heading
+                vrx, vry = vix - vjx, viy - vjy
+                # The velocities' rounding scales with the speeds, not with their difference.
+                big = ai + aj
+                if vrx * dx + vry * dy <= -_TOL * ad * big:
+                    continue  # i does not close on j (exactly 0 when both stand)
+                v2 = vrx * vrx + vry * vry
+                if v2 < 1e-12 * (1.0 - 1e-6):
+                    continue  # no closest approach: t* = inf, too late
+                if v2 <= 1e-12 * (1.0 + 1e-6):
+                    return False
+                vn = math.sqrt(v2)
+                d = math.sqrt(d2)
+                rel = _TOL + 1e-12 * big / vn  # relative rounding bound of vrel
+                t_star = (dx * vrx + dy * vry) / v2
+                if t_star - soon >= 4.0 * rel * (abs(t_star) + d / vn) + _TOL:
+                    continue  # the closest approach comes after the horizon
+                miss = math.hypot(dx - vrx * t_star, dy - vry * t_star)
+                if miss - clear[j] >= 4.0 * rel * d + _TOL * (1.0 + d):
+                    continue  # passing clear
+                return False
+        return True
+
+    def _blend(
+        self, poses: Array, theta: Array, weight: Array, speed: Array, active: Array
+    ) -> tuple[Array, Array]:
+        """`blend`'s general numpy path, over every pair (any team size)."""
         p = _as_xy(poses)
         ok = np.asarray(active, dtype=bool) & np.isfinite(p).all(axis=1)
         pair = self._not_self & ok[:, None] & ok[None, :]
@@ -581,6 +769,11 @@ class SafetyFilter:
         obstacle_min = (self.radius + self.d_margin)[:, None] + obs.rad
         self._min_all = np.where(eye > 0, -np.inf, np.concatenate([self.pair_min, obstacle_min], 1))
         self._eye = eye
+        # For `_safety_quiet`: d_min per robot and constraint, and the obstacles' boxes.
+        self._min_py = self._min_all.tolist()
+        lo, hi = obs.lo[0].tolist(), obs.hi[0].tolist()
+        self._boxes = [(a[0], a[1], b[0], b[1]) for a, b in zip(lo, hi, strict=True)]
+        self._gated = bool(np.all(np.abs(obs.lo) < _XY_MAX) and np.all(np.abs(obs.hi) < _XY_MAX))
 
     def _shares(self, prio: Array) -> Array:
         """`(N, N)` 1 / (robot i's share of a pair's slack when both close), by priority."""
@@ -628,6 +821,79 @@ class SafetyFilter:
             u[:, n:] = uo
             slack[:, n:] = so - (self.radius + self.d_margin)[:, None]
         return u.conj(), np.maximum(slack, 0.0)
+
+    def _safety_quiet(self, poses: Array, v0: Array, w0: Array, inv_share: Array) -> bool:
+        """True if `apply` certainly returns the commands unchanged: for every robot and
+        constraint, need / room (`_overrun`, share included) is certainly at most 1.
+
+        A robot standing (v = 0) needs nothing anywhere, exactly. Otherwise a constraint
+        whose room is at least the robot's whole reach (times its share) passes at once; the
+        rest take cmax on Python floats, and the pair's share only where both may close.
+        Conservative as `ObstacleField._field_quiet`: False when not sure.
+        """
+        n = len(self.radius)
+        if poses.ndim != 2 or poses.shape[0] != n or v0.shape != (n,) or w0.shape != (n,):
+            return False
+        rows = poses.tolist()
+        vs, ws = v0.tolist(), w0.tolist()
+        t_h = self.horizon_s
+        bot = []  # per robot: x, y, travel direction, half its turn over T, its reach
+        for row, v, w in zip(rows, vs, ws, strict=True):
+            x, y, th = row[0], row[1], row[2]
+            if not (abs(x) < _XY_MAX and abs(y) < _XY_MAX and abs(th) < _ANGLE_MAX
+                    and abs(v) < _SPEED_MAX and abs(w) < _RATE_MAX):
+                return False
+            bot.append((x, y, th + math.pi if math.copysign(1.0, v) < 0.0 else th,
+                        (0.5 * t_h) * w, abs(v) * t_h))
+        shares: list[list[float]] | None = None
+        boxes = self._boxes
+        for i, (xi, yi, travel, half, reach) in enumerate(bot):
+            if reach == 0.0:
+                continue  # need = cmax * 0 = +-0 everywhere: ratio +-0
+            mins = self._min_py[i]
+            # Room beyond reach * (1 + 1e-6) + 1e-6 is certainly enough (rounding: 1e-10 m).
+            grow = reach * (1.0 + 1e-6) + 1e-6
+            for j, (xj, yj, travel_j, half_j, reach_j) in enumerate(bot):
+                if j == i:
+                    continue
+                if shares is None:
+                    shares = inv_share.tolist()
+                mult = shares[i][j]
+                dx, dy = xj - xi, yj - yi
+                far = mins[j] + grow * mult
+                if dx >= far or dx <= -far or dy >= far or dy <= -far:
+                    continue  # even its whole reach, at its smaller share, fits
+                d = math.hypot(dx, dy)
+                room = (d - mins[j]) * (1.0 - _TOL) - _TOL * (1.0 + d)
+                if reach * mult * (1.0 + _TOL) <= room:
+                    continue
+                if d < 1e-6:
+                    return False
+                cm = _cmax(travel, dx, dy, half)
+                if cm < -_TOL:
+                    continue  # moving away: a negative need
+                if reach_j == 0.0 or _cmax(travel_j, -dx, -dy, half_j) < -_TOL:
+                    mult = 1.0  # j does not close on i: i has the whole room
+                if (cm + _TOL) * reach * mult * (1.0 + _TOL) <= room:
+                    continue
+                return False
+            for k, (lx, ly, hx, hy) in enumerate(boxes):
+                far = mins[n + k] + grow
+                if xi <= lx - far or xi >= hx + far or yi <= ly - far or yi >= hy + far:
+                    continue  # the box grown by the reach does not hold the robot
+                ox = min(max(xi, lx), hx) - xi
+                oy = min(max(yi, ly), hy) - yi
+                d = math.hypot(ox, oy)
+                room = (d - mins[n + k]) * (1.0 - _TOL) - _TOL * (1.0 + d)
+                if reach * (1.0 + _TOL) <= room:
+                    continue
+                if d < 1e-6:
+                    return False
+                cm = _cmax(travel, ox, oy, half)
+                if cm < -_TOL or (cm + _TOL) * reach * (1.0 + _TOL) <= room:
+                    continue
+                return False
+        return True
 
     def _overrun(self, need: Array, inv_room: Array, inv_share: Array) -> Array:
         """need / room per robot/constraint: above 1 where the approach would eat into d_min.
@@ -682,13 +948,16 @@ class SafetyFilter:
         v0 = v_in * active
         w0 = w_in * active
         self._obstacles_for(circles, rects)
+        inv_share = (self._inv_share_by_index if priority is None
+                     else self._shares_for(np.asarray(priority, dtype=float)))
+        if n <= SMALL_TEAM and self._gated and self._safety_quiet(poses, v0, w0, inv_share):
+            # The exits below (nobody's need comes to its room), without the (N, N + K) arrays.
+            return v0, w0, (v0 != v_in) | (w0 != w_in)
         uc, room = self._geometry(poses)
         reach = np.abs(v0) * self.horizon_s
         # Fast exit: nobody can use up even a yielding share of its smallest slack.
         if (room.min(axis=1) * self.yield_share > reach).all():
             return v0, w0, (v0 != v_in) | (w0 != w_in)
-        inv_share = (self._inv_share_by_index if priority is None
-                     else self._shares_for(np.asarray(priority, dtype=float)))
         inv_room = 1.0 / (room + 1e-300)
         th = poses[:, 2]
         # Travel direction (heading, or heading + pi when reversing), against each u:
