@@ -53,11 +53,18 @@ CONNECT_STEP_NS = 5_000_000
 CONNECT_WAIT_S = 1.5
 
 
-def world_clock_offset_ns(control_path: str, tries: int = 5) -> int:
+# A round trip this quick bounds the offset's error well enough (half of it): stop there.
+OFFSET_GOOD_RTT_NS = 300_000
+
+
+def world_clock_offset_ns(control_path: str, tries: int = 25) -> int:
     """The world's time minus `time.monotonic_ns()`, in ns (0 for a world that never was in
     lockstep and started on this machine's clock; after lockstep its time runs on from where
-    the controller left it): the midpoint of the quickest of a few round trips, good to a
-    fraction of a millisecond."""
+    the controller left it): the midpoint of the quickest of up to `tries` round trips, which
+    is wrong by at most half that round trip. It stops at the first under
+    `OFFSET_GOOD_RTT_NS`; on a loaded machine it takes more (at load 5, the quickest of 5 once
+    left a handed-back world's frames looking younger than their capture: a median age below
+    0 at the controller's ticks)."""
     best: tuple[int, int] | None = None
     with JsonLinesClient(control_path, REPLY_TIMEOUT_S) as client:
         for _ in range(tries):
@@ -68,6 +75,8 @@ def world_clock_offset_ns(control_path: str, tries: int = 5) -> int:
                 raise WorldLinkError("another controller holds the world's clock")
             if best is None or t1 - t0 < best[0]:
                 best = (t1 - t0, int(reply["t_ns"]) - (t0 + t1) // 2)
+            if best[0] <= OFFSET_GOOD_RTT_NS:
+                break
     assert best is not None
     return best[1]
 
