@@ -335,7 +335,10 @@ class _SmallTeam:
         self.e_y = [(2.0 * self.dyt[i] - self.kappa[i] * (self.dxt[i] * self.dxt[i]
                                                            + self.dyt[i] * self.dyt[i]))
                     / (1.0 + self.d[i]) for i in range(n)]
-        self.ke = [law.k_r * e for e in self.e_y]
+        self.dc = [min(max(1.0 if self.at_centre[i] else self.d[i], vectorfield.D_GAIN_MIN),
+                       1.0) for i in range(n)]
+        self.g = [1.0 / dc for dc in self.dc]
+        self.ke = [law.k_r * self.g[i] * self.e_y[i] for i in range(n)]
         self.atan_ke = np.arctan(self.ke).tolist()
         self.phi = ([self.theta_t[i] if self.e_l[i] < 1e-6 else atan2[n + i] for i in range(n)]
                     if need_phi else [])
@@ -382,8 +385,11 @@ class _SmallTeam:
         theta_d = theta_t + tau - self.atan_ke[i]
         gain = law.k_r / (1.0 + self.ke[i] * self.ke[i])
         a, b = self.a[i], self.b[i]
-        dth_dx = k * b / d2_safe - gain * (-a / d_safe)
-        dth_dy = k * a / d2_safe - gain * (b / d_safe)
+        g, e_y = self.g[i], self.e_y[i]
+        dc = self.dc[i]
+        dg = (-e_y / (dc * dc * d_safe)) if vectorfield.D_GAIN_MIN < d_safe < 1.0 else 0.0
+        dth_dx = k * b / d2_safe - gain * (g * (-a / d_safe) + dg * k * a)
+        dth_dy = k * a / d2_safe - gain * (g * (b / d_safe) - dg * k * b)
         if centre:
             theta_d = self.bearing[i] + theta_t
             dth_dx = dth_dy = 0.0

@@ -15,7 +15,10 @@ curvature kappa = w_t / v_t and the follower's offset (dx, dy) from the target, 
 which equals eqs 6-7 for every kappa != 0 and is, at kappa = 0, the straight-line field
 theta_d = theta_t - atan(k_r e_y): no switch, no division by w_t, no large radii. The only
 singular place left is the centre of rotation itself (D -> 0), where the follower heads for the
-target instead. See docs/control.md for the derivation and the partial derivatives used by the
+target instead. One change of ours: inside the target's turn (D < 1) the gain is
+k_r / max(D, D_GAIN_MIN), so a follower there closes its lateral error at the target's pace
+(the seed's closes at D v_t: near nothing for a follower near the centre of a slow turn). See
+docs/control.md for the derivation, the change and the partial derivatives used by the
 tracking law.
 """
 
@@ -32,6 +35,10 @@ from nxtform.geometry import Array
 V_STILL = 1e-6
 # |kappa| r_c below which the follower is taken to sit on the centre of rotation.
 D_CENTRE = 1e-3
+# Inside the target's turn (D < 1) the approach gain is k_r / max(D, D_GAIN_MIN): the lateral
+# error then closes at the target's pace (rate k_r v_t), not at the follower's own slower one
+# (k_r D v_t); outside (D >= 1) and on a line the field is the seed's.
+D_GAIN_MIN = 0.5
 
 
 @dataclass
@@ -68,16 +75,20 @@ def field(dx: Array, dy: Array, theta_t: Array, kappa: Array, k_r: float) -> Fie
     d2_safe = d_safe * d_safe
     tau = np.arctan2(a, b)
     e_y = (2.0 * dy - kappa * (dx * dx + dy * dy)) / (1.0 + d)  # 1 + d >= 1: always safe
-    theta_d = theta_t + tau - np.arctan(k_r * e_y)
-    # Partial derivatives (docs/control.md): d tau / d(dx, dy) and d e_y / d(dx, dy).
-    ke = k_r * e_y
+    dc = np.minimum(np.maximum(d_safe, D_GAIN_MIN), 1.0)
+    g = 1.0 / dc
+    ke = k_r * g * e_y
+    theta_d = theta_t + tau - np.arctan(ke)
+    # Partial derivatives (docs/control.md): d tau / d(dx, dy) and d e_y / d(dx, dy), and of
+    # the gain's 1 / D where it applies (D_GAIN_MIN < D < 1).
     gain = k_r / (1.0 + ke * ke)
     dtau_dx = kappa * b / d2_safe
     dtau_dy = kappa * a / d2_safe
     dey_dx = -a / d_safe
     dey_dy = b / d_safe
-    dtheta_ddx = dtau_dx - gain * dey_dx
-    dtheta_ddy = dtau_dy - gain * dey_dy
+    dg = np.where((d_safe > D_GAIN_MIN) & (d_safe < 1.0), -e_y / (dc * dc * d_safe), 0.0)
+    dtheta_ddx = dtau_dx - gain * (g * dey_dx + dg * kappa * a)
+    dtheta_ddy = dtau_dy - gain * (g * dey_dy - dg * kappa * b)
     if centre:
         # At the centre the follower heads for its target (bearing), whose rate is not fed
         # forward.

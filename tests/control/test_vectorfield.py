@@ -1,4 +1,5 @@
-"""The vector field: equal to the seed's eqs 4-7, continuous into the line field, exact rates."""
+"""The vector field: the seed's eqs 4-7 (outside the target's turn exactly; inside it with the
+approach gain raised by 1 / D, at most 2x), continuous into the line field, exact rates."""
 
 import math
 
@@ -6,7 +7,7 @@ import numpy as np
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from nxtform.control.vectorfield import centre_of_rotation, curvature, field
+from nxtform.control.vectorfield import D_GAIN_MIN, centre_of_rotation, curvature, field
 from nxtform.geometry import wrap
 
 K_R = 4.0
@@ -26,18 +27,37 @@ def seed_theta_d(xc, yc, xt, yt, th, v, w, k_r):
 
 @given(offset, offset, heading, st.floats(0.05, 0.5), st.floats(0.02, 2.0), st.booleans())
 def test_field_equals_seed_equations(dx, dy, th, v, w_abs, ccw):
+    """Outside the target's turn (D = r_c / r_t >= 1) the field is the seed's, exactly; inside
+    it the seed's with the approach gain k_r / max(D, D_GAIN_MIN), so that a follower inside a
+    slow turn closes its lateral error at the target's pace, not at its own slower one."""
     w = w_abs if ccw else -w_abs
     kappa = w / v
     # Stay away from the centre of rotation, where the seed's gamma is undefined.
-    assume(math.hypot(kappa * dx, 1 - kappa * dy) > 0.05)
+    d = math.hypot(kappa * dx, 1 - kappa * dy)
+    assume(d > 0.05)
     xt, yt = 1.0, -0.5
     xc = xt + math.cos(th) * dx - math.sin(th) * dy
     yc = yt + math.sin(th) * dx + math.cos(th) * dy
     f = field(np.array([dx]), np.array([dy]), np.array([th]), np.array([kappa]), K_R)
-    expected, e_r = seed_theta_d(xc, yc, xt, yt, th, v, w, K_R)
+    k = K_R / min(max(d, D_GAIN_MIN), 1.0)
+    expected, e_r = seed_theta_d(xc, yc, xt, yt, th, v, w, k)
     assert abs(float(wrap(f.theta_d[0] - expected))) < 1e-9
+    if d >= 1.0:
+        assert k == K_R
     # e_y is the seed's e_r with the sign that makes it "to the left of the path".
     assert math.isclose(f.e_y[0], -math.copysign(1.0, w) * e_r, abs_tol=1e-9)
+
+
+def test_inside_the_turn_the_gain_is_raised_by_one_over_d_at_most_twice():
+    """Followers on the inner side of a turn, at D = 0.9, 0.6, 0.4: the field's approach angle
+    atan(k e_y) is taken with k = k_r / 0.9, k_r / 0.6 and k_r / 0.5 (the floor)."""
+    kappa = 2.0  # turn radius 0.5 m
+    ds = np.array([0.9, 0.6, 0.4])
+    dy = (1.0 - ds) / kappa  # straight toward the centre: D = 1 - kappa dy
+    f = field(np.zeros(3), dy, np.zeros(3), np.full(3, kappa), K_R)
+    tau = np.zeros(3)  # on the line through the target and the centre, the tangent is theta_t
+    approach = -wrap(f.theta_d - tau)
+    assert np.allclose(np.tan(approach) / f.e_y, K_R / np.array([0.9, 0.6, 0.5]), rtol=1e-9)
 
 
 @given(offset, offset, heading)
@@ -58,7 +78,11 @@ def test_field_is_continuous_through_zero_curvature(dx, dy, th):
 
 @given(offset, offset, heading, st.floats(-3.0, 3.0))
 def test_partial_derivatives_match_finite_differences(dx, dy, th, kappa):
-    assume(math.hypot(kappa * dx, 1 - kappa * dy) > 0.1)
+    d = math.hypot(kappa * dx, 1 - kappa * dy)
+    assume(d > 0.1)
+    # The gain's clip has kinks at D = D_GAIN_MIN and D = 1: a difference across one is not a
+    # derivative.
+    assume(abs(d - D_GAIN_MIN) > 1e-3 and abs(d - 1.0) > 1e-3)
     f = field(np.array([dx]), np.array([dy]), np.array([th]), np.array([kappa]), K_R)
     h = 1e-6
 
