@@ -56,24 +56,28 @@ def realtime_thread(priority: int = RT_PRIORITY) -> str:
 @dataclass(frozen=True)
 class ThreadPriority:
     """The calling thread's nice and scheduling policy, kept before a run raises them, so a run
-    made inside a longer-lived process (a test, a notebook) gives them back as it ends."""
+    made inside a longer-lived process (a test, a notebook) gives them back as it ends. What
+    the system cannot tell (no `sched_getscheduler` on macOS) is None and left alone."""
 
-    nice: int
-    policy: int
-    rt_priority: int
+    nice: int | None
+    policy: int | None
+    rt_priority: int | None
 
     @staticmethod
     def now() -> ThreadPriority:
-        try:
-            return ThreadPriority(os.getpriority(os.PRIO_PROCESS, 0), os.sched_getscheduler(0),
-                                  os.sched_getparam(0).sched_priority)
-        except (OSError, AttributeError):
-            return ThreadPriority(0, 0, 0)
+        nice = policy = rt = None
+        with contextlib.suppress(OSError, AttributeError):
+            nice = os.getpriority(os.PRIO_PROCESS, 0)
+        with contextlib.suppress(OSError, AttributeError):
+            policy, rt = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+        return ThreadPriority(nice, policy, rt)
 
     def restore(self) -> None:
         """Give the calling thread this policy and nice again (lowering a priority is always
         permitted; raising one back may not be, and then it stays as it is)."""
-        with contextlib.suppress(OSError, AttributeError):
-            os.sched_setscheduler(0, self.policy, os.sched_param(self.rt_priority))
-        with contextlib.suppress(OSError, AttributeError):
-            os.setpriority(os.PRIO_PROCESS, 0, self.nice)
+        if self.policy is not None and self.rt_priority is not None:
+            with contextlib.suppress(OSError, AttributeError):
+                os.sched_setscheduler(0, self.policy, os.sched_param(self.rt_priority))
+        if self.nice is not None:
+            with contextlib.suppress(OSError, AttributeError):
+                os.setpriority(os.PRIO_PROCESS, 0, self.nice)

@@ -141,21 +141,21 @@ class WorldLaunch:
             raise
         code = self.proc.poll()
         log = self.run_dir / "world.log"
-        if code is None:
+        if code is None:  # hung: where its threads were says more than its last lines
             cpu = _cpu_s(self.proc.pid)
             used = "" if cpu is None else f", used {cpu:.1f} s of CPU"
             how = (f"it wrote no {WORLD_FILE} in {timeout_s:g} s (pid {self.proc.pid}{used}; "
                    f"load average {_load_average()}; its threads' stacks are in world.log)")
             self._ask_for_stacks()
             self.stop()
-            where = innermost_frames(log.read_text(errors="replace"))
-            raise RuntimeError(f"the simulated world did not start: {how}: "
-                               + (" | ".join(where) if where else "its log shows no stacks"))
-        how = f"it ended after {time.monotonic() - t_start:.1f} s, {_exit_status(code)}"
-        self.stop()
-        tail = log.read_text(errors="replace").strip().splitlines()[-5:]
-        raise RuntimeError(f"the simulated world did not start: {how}: "
-                           + (" | ".join(tail) if tail else "its log is empty"))
+            detail = innermost_frames(log.read_text(errors="replace")) or [
+                "its log shows no stacks"]
+        else:
+            how = f"it ended after {time.monotonic() - t_start:.1f} s, {_exit_status(code)}"
+            self.stop()
+            detail = log.read_text(errors="replace").strip().splitlines()[-5:] or [
+                "its log is empty"]
+        raise RuntimeError(f"the simulated world did not start: {how}: " + " | ".join(detail))
 
     def _ask_for_stacks(self) -> None:
         """A hung world writes its threads' stacks to its log on SIGUSR1 (`hw_mock.__main__`)."""
