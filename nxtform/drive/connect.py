@@ -9,7 +9,9 @@ to nxt-python's devfile socket. Each connector returns a connected nxt-python `B
 from __future__ import annotations
 
 import contextlib
+import os
 import termios
+import tty
 from collections.abc import Callable
 
 import nxt.backend.devfile
@@ -24,10 +26,24 @@ __all__ = ["DEFAULT_CONNECT_TIMEOUT_S", "BrickConnectError", "address_connector"
            "connect_devfile"]
 
 
+class NoCttyDevFileSock(nxt.backend.devfile.DevFileSock):
+    """nxt-python's devfile socket, its device opened with O_NOCTTY. Without it a session
+    leader with no terminal (an agent `fly --agents` starts, a systemd service) takes the
+    first brick's tty as its controlling terminal, and is sent SIGHUP, which ends it, when that
+    link hangs up: an rfcomm link dropping, a lost mock brick's pty closing."""
+
+    def connect(self) -> nxt.brick.Brick:
+        fd = os.open(self._filename, os.O_RDWR | os.O_NOCTTY)
+        self._device = os.fdopen(fd, "r+b", buffering=0)
+        tty.setraw(self._device)  # as nxt-python's own: unbuffered, raw
+        return nxt.brick.Brick(self)
+
+
 def connect_devfile(path: str) -> nxt.brick.Brick:
     """A `Brick` on the device file `path`, opened as nxt-python's devfile backend opens it
-    (unbuffered, raw), but with the open's own error instead of `BrickNotFoundError`."""
-    sock = nxt.backend.devfile.DevFileSock(path)
+    (unbuffered, raw) but never as this process's controlling terminal, and with the open's
+    own error instead of `BrickNotFoundError`."""
+    sock = NoCttyDevFileSock(path)
     try:
         return sock.connect()
     except OSError as exc:

@@ -11,13 +11,12 @@ import socket
 import types
 from typing import ClassVar
 
-import nxt.backend.devfile
 import nxt.locator
 import pytest
 
 from nxtform.config import BrickAddress
 from nxtform.drive import rfcomm
-from nxtform.drive.connect import address_connector, connect_devfile
+from nxtform.drive.connect import NoCttyDevFileSock, address_connector, connect_devfile
 from nxtform.drive.connect_errors import BrickConnectError, error_code
 
 ADDR = "00:16:53:0A:0B:0C"
@@ -136,7 +135,7 @@ def test_a_missing_device_file_says_bind_it(tmp_path):
 def fail_open(monkeypatch: pytest.MonkeyPatch, code: int) -> None:
     def connect(self: object) -> None:
         raise os_error(code)
-    monkeypatch.setattr(nxt.backend.devfile.DevFileSock, "connect", connect)
+    monkeypatch.setattr(NoCttyDevFileSock, "connect", connect)
 
 
 def test_permission_denied_on_the_device_file_names_its_group(tmp_path, monkeypatch):
@@ -175,3 +174,52 @@ def test_a_file_that_is_not_a_terminal(tmp_path):
     path.write_bytes(b"")
     line = str(one_line(lambda: connect_devfile(str(path))))
     assert line.startswith(f"{path} is not a serial device (") and "/dev/rfcomm0" in line
+
+
+# A session leader with no terminal (an agent `fly --agents` starts with setsid, a systemd
+# service) opens a brick's tty through connect_devfile and reports whether it now has a
+# controlling terminal, then whether it outlived the other end's hang-up.
+_SESSION_LEADER = """
+import os, sys, time
+from nxtform.drive.connect import connect_devfile
+brick = connect_devfile(sys.argv[1])
+try:
+    os.close(os.open("/dev/tty", os.O_RDWR))
+    print("ctty", flush=True)
+except OSError:
+    print("no ctty", flush=True)
+sys.stdin.readline()  # the other end hangs up meanwhile
+time.sleep(0.2)
+print("alive", flush=True)
+"""
+
+
+def test_a_brick_tty_never_becomes_the_controlling_terminal(tmp_path):
+    """Linux gives a session leader without a terminal the first tty it opens (without
+    O_NOCTTY) as its controlling terminal; when that link hangs up (a lost mock brick's pty
+    closed, an rfcomm link dropped) the kernel sends it SIGHUP, and it ends: a brick agent
+    holding four robots died with the first one lost."""
+    import subprocess
+    import sys
+
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    os.close(slave)
+    proc = subprocess.Popen([sys.executable, "-c", _SESSION_LEADER, path], text=True,
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            start_new_session=True)
+    try:
+        assert proc.stdout is not None and proc.stdin is not None
+        assert proc.stdout.readline().strip() == "no ctty"
+        os.close(master)  # the brick's end goes
+        master = -1
+        proc.stdin.write("\n")
+        proc.stdin.flush()
+        assert proc.stdout.readline().strip() == "alive"
+        assert proc.wait(10) == 0
+    finally:
+        if master >= 0:
+            os.close(master)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
