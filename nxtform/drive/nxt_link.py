@@ -24,7 +24,7 @@ import struct
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -314,6 +314,21 @@ class NxtLink:
         link's thread is about to give the session up."""
         pending = self._pending
         return pending is not None and now_ns > pending.deadline_ns
+
+    def moving(self, now_ns: int) -> bool:
+        """Held time: the link may act of its own before time moves past `now_ns` (connecting,
+        at the start or again after a loss, or about to give an overdue session up)."""
+        return (not self.up and self.state != CLOSED) or self.overdue(now_ns)
+
+    def settled(self, pending: int, now_ns: int) -> bool:
+        """Held time: the link will do nothing of its own before time moves past `now_ns`: it
+        is up and not overdue, closed, waiting for the reply to a request its brick has
+        (`pending`: requests the brick has read and not answered), or waiting to connect again
+        later than now."""
+        if self.up:
+            return not self.overdue(now_ns)
+        return (self.state == CLOSED or pending > 0
+                or (self.retry_at_ns is not None and self.retry_at_ns > now_ns))
 
     @property
     def telegrams(self) -> int:
@@ -655,6 +670,24 @@ def _clip(power: Any) -> int:
     return int(max(-100, min(100, round(value)))) if np.isfinite(value) else 0
 
 
+def settle_links(links: Iterable[NxtLink], now_ns: int,
+                 pending: Callable[[], Mapping[str, int]], wait_s: float) -> None:
+    """Held time, before and after it moves: wait (at most `wait_s` of wall time) until every
+    link that is `moving` is `settled`, `pending()` saying what each brick has read and not yet
+    answered (by robot). What a link does of its own then falls at the same held times in every
+    run, however its thread was scheduled (a link that is up writes only with a tick's
+    commands, which the flush counts)."""
+    moving = [link for link in links if link.moving(now_ns)]
+    if not moving:
+        return
+    t_end = time.monotonic() + wait_s
+    while time.monotonic() < t_end:
+        at_brick = pending()
+        if all(link.settled(at_brick.get(link.name, 0), now_ns) for link in moving):
+            return
+        time.sleep(0.0005)
+
+
 class LinkSet:
     """Many links driven together: one row of `(N, 2)` powers per link, in order."""
 
@@ -714,10 +747,12 @@ class LinkSet:
         for link in self.links:
             link.paced_by_commands = on
 
-    def flush(self, timeout_s: float | None = None) -> dict[str, int]:
+    def flush(self, timeout_s: float | None = None, to_ns: int | None = None
+              ) -> dict[str, int]:
         """Wait (bounded, wall time: by default FLUSH_S, HELD_FLUSH_S when paced) until every
         up link has written what it was handed; returns each up link's telegrams written on
-        its session, by robot name."""
+        its session, by robot name. (`to_ns`, where held time goes next, is for links in
+        another process: these read the held clock itself.)"""
         if timeout_s is None:
             timeout_s = HELD_FLUSH_S if self.paced else FLUSH_S
         t_end = time.monotonic() + timeout_s
@@ -727,6 +762,18 @@ class LinkSet:
                 break
             time.sleep(0.0002)
         return {link.name: link.telegrams for link in self.links if link.up}
+
+    def restart_schedule(self, now_ns: int) -> None:
+        """Every link's heartbeats and anchors timed from `now_ns` (held time's flight)."""
+        for link in self.links:
+            link.restart_schedule(now_ns)
+
+    def local(self) -> list[NxtLink]:
+        """The links this process holds (all of them)."""
+        return self.links
+
+    def moved(self) -> None:
+        """Held time has moved: nothing to say (these links read the held clock itself)."""
 
     def stats(self) -> dict[str, dict[str, Any]]:
         return {link.name: link.stats() for link in self.links}

@@ -20,12 +20,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
 from nxtform.clocks import Meanwhile, RealClock
-from nxtform.drive.nxt_link import CLOSED, LinkSet, NxtLink
+from nxtform.drive.nxt_link import NxtLink, settle_links
 from nxtform.scenario.mission import MissionEvent
 from nxtform.simlink.client import JsonLinesClient, WorldLinkError
 from nxtform.simlink.events import event_request
@@ -81,11 +81,27 @@ def world_clock_offset_ns(control_path: str, tries: int = 25) -> int:
     return best[1]
 
 
+class HeldLinks(Protocol):
+    """What held time needs of the run's links: a `LinkSet`, or links some of which brick
+    agents hold (`nxtform.agents.remote.FleetLinks`)."""
+
+    flush_timeouts: int
+
+    def flush(self, timeout_s: float | None = None, to_ns: int | None = None
+              ) -> dict[str, int]: ...
+
+    def pace_by_commands(self, on: bool) -> None: ...
+
+    def local(self) -> list[NxtLink]: ...
+
+    def moved(self) -> None: ...
+
+
 class LockstepClock:
     """The loop's clock, held: `now_ns()` is the world's time, `sleep_until_ns` steps the
     world. Every time exchanged with the world is an integer of ns."""
 
-    def __init__(self, control_path: str, links: LinkSet | None = None,
+    def __init__(self, control_path: str, links: HeldLinks | None = None,
                  host_delay_s: float | None = None, offset_ns: int = 0) -> None:
         self.control_path = control_path
         self.links = links
@@ -118,9 +134,9 @@ class LockstepClock:
         if self.host_delay_s is not None:
             req["host_delay_ns"] = s_to_ns(self.host_delay_s)
         self.grid = self._ask(req)
+        self._t_ns = int(self.grid["t_ns"])
         if self.links is not None:  # from now on a link writes only what a tick hands it
             self.links.pace_by_commands(True)
-        self._t_ns = int(self.grid["t_ns"])
         self.next_publication_ns = int(self.grid["next_publication_ns"])
         self.modelled_delay_s = ns_to_s(int(self.grid["host_delay_ns"]))
         return self._t_ns
@@ -137,24 +153,13 @@ class LockstepClock:
 
     def settle_connecting(self) -> None:
         """Before and after held time moves: wait (at most CONNECT_WAIT_S of wall time) until
-        every link that is connecting, at the start or again after a loss, has its next request
-        at its brick or waits to try again later than now, and every link whose reply is
-        overdue has given its session up. What a link does of its own then falls at the same
-        held times in every run, however its thread was scheduled (a link that is up otherwise
-        writes only with a tick's commands, which the flush counts)."""
-        if self.links is None:
-            return
-        now = self._t_ns
-        moving = [link for link in self.links
-                  if (not link.up and link.state != CLOSED) or link.overdue(now)]
-        if not moving:
-            return
-        t_end = time.monotonic() + CONNECT_WAIT_S
-        while time.monotonic() < t_end:
-            pending = self.pending()
-            if all(_settled(link, pending.get(link.name, 0), now) for link in moving):
-                return
-            time.sleep(0.0005)
+        every link of this process that is connecting, at the start or again after a loss, has
+        its next request at its brick or waits to try again later than now, and every link
+        whose reply is overdue has given its session up (`nxt_link.settle_links`). What a link
+        does of its own then falls at the same held times in every run, however its thread was
+        scheduled. Links brick agents hold are settled by their agents (`HeldLinks.moved`)."""
+        if self.links is not None:
+            settle_links(self.links.local(), self._t_ns, self.pending, CONNECT_WAIT_S)
 
     def flight_starts(self) -> None:
         """From here `advances` and their wall times count the flight's; those before (links
@@ -169,7 +174,8 @@ class LockstepClock:
             return
         try:
             if self.links is not None:  # the last commands (the brakes) land on held time
-                self._advance(self._t_ns + RELEASE_SETTLE_NS, self.links.flush())
+                t = self._t_ns + RELEASE_SETTLE_NS
+                self._advance(t, self.links.flush(to_ns=t))
             reply = self._ask({"cmd": "release"})
             self._free = RealClock(int(reply["t_ns"]) - time.monotonic_ns())
         finally:
@@ -199,12 +205,20 @@ class LockstepClock:
             self._free.sleep_until_ns(t_ns, meanwhile)
             return
         if t_ns > self._t_ns or self._events:
-            expect = self.links.flush() if self.links is not None else {}
+            to_ns = max(t_ns, self._t_ns)
+            expect = self.links.flush(to_ns=to_ns) if self.links is not None else {}
             self.settle_connecting()  # after the flush: a link may give up in its command's turn
-            self._advance(max(t_ns, self._t_ns), expect, meanwhile)
+            self._advance(to_ns, expect, meanwhile)
             self.settle_connecting()
+            self.links_moved()
         elif meanwhile is not None:
             meanwhile()
+
+    def links_moved(self) -> None:
+        """Held time has moved: links elsewhere (an agent's) settle what it delivered, and say
+        how they stand, before the next tick looks at them."""
+        if self.links is not None:
+            self.links.moved()
 
     def post_event(self, ev: MissionEvent) -> None:
         """A mission event for the world, acted out at the start of the next advance."""
@@ -260,16 +274,6 @@ class LockstepClock:
                 "advance_p50_ms": float(np.median(a)),
                 "advance_p99_ms": float(np.percentile(a, 99)),
                 "host_delay_s": self.modelled_delay_s}
-
-
-def _settled(link: NxtLink, pending: int, now_ns: int) -> bool:
-    """The link will do nothing of its own before held time moves past `now_ns`: it is up
-    and not overdue, closed, waiting for the reply to a request its brick has (`pending`), or
-    waiting to connect again later than now."""
-    if link.up:
-        return not link.overdue(now_ns)
-    return (link.state == CLOSED or pending > 0
-            or (link.retry_at_ns is not None and link.retry_at_ns > now_ns))
 
 
 class LockstepFrames:
