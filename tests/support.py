@@ -1,10 +1,23 @@
-"""Small helpers shared by the tests: bounded waiting, and ending a subprocess cleanly."""
+"""Small helpers shared by the tests: bounded waiting, ending a subprocess cleanly, a busy
+process for load."""
 
 from __future__ import annotations
 
 import subprocess
 import time
 from collections.abc import Callable
+
+# A process that takes a core at normal priority (nice 0, SCHED_OTHER), whatever the test
+# process's own: the load the tests that fly beside busy processes mean, the same on every
+# machine (`python -c BUSY`).
+BUSY = ("import os\n"
+        "try:\n"
+        "    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))\n"
+        "    os.setpriority(os.PRIO_PROCESS, 0, 0)\n"
+        "except OSError:\n"
+        "    pass\n"
+        "while True:\n"
+        "    pass\n")
 
 
 def wait_for(cond: Callable[[], object], timeout: float = 5.0, step: float = 0.005) -> bool:

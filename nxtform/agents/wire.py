@@ -36,6 +36,11 @@ def state_key(fleet: str, agent: str) -> str:
     return f"{ROOT}/{fleet}/agent/{agent}/state"
 
 
+def held_key(fleet: str, agent: str) -> str:
+    """Agent -> controller, on held time only: what its links wrote, answering a clock op."""
+    return f"{ROOT}/{fleet}/agent/{agent}/held"
+
+
 def alive_key(fleet: str, agent: str) -> str:
     """The agent's liveliness token: gone as soon as its Zenoh session is."""
     return f"{ROOT}/{fleet}/agent/{agent}/alive"
@@ -102,14 +107,15 @@ class Guard:
             return None
         return body
 
-    def fresh(self, seq: int) -> int | None:
+    def fresh(self, seq: int, check_age: bool = True) -> int | None:
         """The message's age in ns (>= 0) if `seq` is newer than the last taken and within
-        `max_age_ns` of this clock; else None (counted)."""
+        `max_age_ns` of this clock; else None (counted). Without `check_age` (held time: the
+        world waits for the message, so its wall-clock age means nothing) newer is enough."""
         age = self.clock_ns() - seq
         if seq <= self.last_seq:
             self.rejected["replay"] += 1
             return None
-        if abs(age) > self.max_age_ns:
+        if check_age and abs(age) > self.max_age_ns:
             self.rejected["stale"] += 1
             return None
         self.last_seq = seq
@@ -143,7 +149,9 @@ class Command:
 
     @staticmethod
     def parse(body: dict[str, Any]) -> Command | None:
-        """The command in a signed body, or None if it is not one."""
+        """The command in a signed body, or None if it is not one (a clock op included)."""
+        if "op" in body:
+            return None
         robots, powers = body.get("robots"), body.get("powers", [])
         brake = body.get("brake", False) is True
         if (not isinstance(body.get("ctl"), str) or not isinstance(body.get("agent"), str)
@@ -156,6 +164,40 @@ class Command:
         return Command(body["ctl"], body["agent"], body["seq"], tuple(robots),
                        tuple((int(p[0]), int(p[1])) for p in powers) if not brake else (),
                        brake)
+
+
+# What a controller on held time (`fly --dry-run --fast`) says of the agent's links' clock, on
+# the command key, in order with the commands: `hold` (from now the links write only with a
+# command, their clock stands at t_ns), `flush` (write what you were handed, then your clock is
+# t_ns: the world moves there next), `settle` (the world is at t_ns: settle what it delivered),
+# `restart` (the links' schedules start again at t_ns), `free` (the world's clock runs on its
+# own again from t_ns, now). docs/agents.md, "Held time".
+CLOCK_OPS = ("hold", "flush", "settle", "restart", "free")
+
+
+@dataclass(frozen=True)
+class ClockOp:
+    """One clock message of held time; answered on `held_key` with what the links wrote."""
+
+    controller: str
+    agent: str
+    seq: int
+    op: str
+    t_ns: int
+
+    def body(self) -> dict[str, Any]:
+        return {"v": PROTOCOL, "ctl": self.controller, "agent": self.agent, "seq": self.seq,
+                "op": self.op, "t_ns": self.t_ns}
+
+    @staticmethod
+    def parse(body: dict[str, Any]) -> ClockOp | None:
+        """The clock op in a signed body, or None if it is not one."""
+        t = body.get("t_ns")
+        if (not isinstance(body.get("ctl"), str) or not isinstance(body.get("agent"), str)
+                or body.get("op") not in CLOCK_OPS or not isinstance(t, int)
+                or isinstance(t, bool) or t < 0):
+            return None
+        return ClockOp(body["ctl"], body["agent"], body["seq"], body["op"], t)
 
 
 def _power_pair(p: Any) -> bool:

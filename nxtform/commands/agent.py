@@ -23,6 +23,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -95,6 +96,29 @@ def run_key(a: argparse.Namespace) -> int:
     return 0
 
 
+def _held_world_pending(dry_run: bool) -> Callable[[], dict[str, int]] | None:
+    """A dry run's world whose clock is held (`fly --fast`): its bricks answer only as the
+    controller moves time, so the links wait for it to say when held time begins, and settle
+    with what the world's bricks have read and not answered (returned: a request on the
+    world's control socket); None for any other world, or hardware."""
+    if not dry_run:
+        return None
+    from nxtform.scenario.wire import WorldInfo
+    from nxtform.simlink.client import WorldLinkError
+    from nxtform.simlink.world import ENV_WORLD, world_request
+
+    path = os.environ[ENV_WORLD]  # (checked by _connector)
+    info = WorldInfo.load(path)
+    try:
+        held = bool(world_request(info, {"cmd": "clock"})["held"])
+    except (OSError, WorldLinkError) as exc:
+        raise UsageError(f"--dry-run: the world of {path} does not answer on its control "
+                         f"socket ({exc})") from None
+    if not held:
+        return None
+    return lambda: dict(world_request(info, {"cmd": "pending"})["pending"])
+
+
 def _connector(dry_run: bool) -> Any:
     """How the agent reaches each robot's brick: the world's ptys in a dry run (the rule of
     `runtime.devices.brick_connector`, the controller's own)."""
@@ -116,6 +140,7 @@ def _connector(dry_run: bool) -> Any:
 
 def run_bricks(a: argparse.Namespace) -> int:
     from nxtform.agents.agent import BrickAgent, agent_links, tune_process
+    from nxtform.agents.held import AgentClock
     from nxtform.agents.hosts import load_agent
     from nxtform.agents.session import open_session
     from nxtform.rt import raise_priority
@@ -123,17 +148,23 @@ def run_bricks(a: argparse.Namespace) -> int:
     cfg = load_agent(a.fleet)
     parent = _parent()
     scheduling = raise_priority()  # as fly's own links: before any thread starts (inherited)
-    links = agent_links(cfg.fleet.robots, _connector(a.dry_run))  # a bad brick: exit 2 here
+    clock = AgentClock()  # the host's; a controller on held time moves it (agents.held)
+    links = agent_links(cfg.fleet.robots, _connector(a.dry_run), clock)  # bad brick: exit 2
+    pending = _held_world_pending(a.dry_run)
+    held_world = pending is not None
     session = open_session(cfg.net.listen, cfg.net.connect, f"{a.fleet}: agent")
-    agent = BrickAgent(cfg, links, session)
+    agent = BrickAgent(cfg, links, session, clock, pending)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        agent.start()
+        agent.start(links_now=not held_world)
         tuned = tune_process()
-        print(f"nxtform {agent.accepts()}; scheduling {scheduling}; {tuned}", file=sys.stderr,
-              flush=True)
+        held_note = ("; the world's clock is held: the links connect when the controller "
+                     "says held time begins, and on held time a message is taken in order "
+                     "whatever its age" if held_world else "")
+        print(f"nxtform {agent.accepts()}; scheduling {scheduling}; {tuned}{held_note}",
+              file=sys.stderr, flush=True)
         why = _serve(agent, stop, parent, a.duration)
     finally:
         agent.close()  # every motor braked first

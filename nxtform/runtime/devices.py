@@ -183,10 +183,11 @@ AGENT_LINKS_UP_TIMEOUT_S = 30.0
 
 
 def open_links(sc: Scenario, make_link: Callable[[RobotConfig], NxtLink],
-               hosts: Any = None) -> Any:
+               hosts: Any = None, clock_ns: Callable[[], int] = time.monotonic_ns) -> Any:
     """The run's links: the controller's own (`make_link`) for every robot, or, with a hosts
     configuration (`nxtform.agents.hosts.HostsConfig`), its own for the robots no agent holds
-    and `AgentLinks` over Zenoh for the others, as one LinkSet-like `FleetLinks`."""
+    and `AgentLinks` over Zenoh for the others (on the loop's clock, `clock_ns`), as one
+    LinkSet-like `FleetLinks`."""
     if hosts is None:
         return LinkSet([make_link(r) for r in sc.fleet.robots])
     from nxtform.agents.remote import AgentLinks, FleetLinks
@@ -196,5 +197,5 @@ def open_links(sc: Scenario, make_link: Callable[[RobotConfig], NxtLink],
     own = LinkSet([make_link(r) for r in sc.fleet.robots if r.name not in remote])
     held = [n for n in sc.names if n in remote]
     session = open_session(hosts.net.listen, hosts.net.connect, f"{hosts.source}: controller")
-    parts = ([own] if len(own) else []) + [AgentLinks(hosts, held, session)]
+    parts = ([own] if len(own) else []) + [AgentLinks(hosts, held, session, clock_ns)]
     return FleetLinks(sc.names, parts)

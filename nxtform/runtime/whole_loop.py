@@ -200,12 +200,14 @@ class WholeLoop:
             t_taken = ls.take()  # links connect on held time, their round trips cost no wall time
         self.links = devices.open_links(
             sc, lambda r: NxtLink(r, connect=devices.brick_connector(r, info), lease_s=LEASE_S,
-                                  lease_model=LEASE_MODEL, clock_ns=self.clock.now_ns), hosts)
+                                  lease_model=LEASE_MODEL, clock_ns=self.clock.now_ns), hosts,
+            clock_ns=self.clock.now_ns)
         self.fps = info.fps if info is not None else 30.0
         if ls is not None:
+            self.frames = LockstepFrames(self.frames, ls)
+        if ls is not None and hosts is None:
             ls.links = self.links
             self.links.pace_by_commands(True)
-            self.frames = LockstepFrames(self.frames, ls)
         if self.fused:  # subscribed before the camera agents start
             self.source = self._fused_source(hosts)
         self.links.start()
@@ -213,6 +215,9 @@ class WholeLoop:
             self.agents.start(self.out / WORLD_FILE if self.launch is not None
                               or self.world_proc is not None
                               else Path(os.environ[ENV_WORLD]))
+        if ls is not None and hosts is not None:  # agents' links connect on held time too,
+            ls.links = self.links  # once every agent is there to be told it has begun
+            self.links.pace_by_commands(True)  # (`nxtform.agents.held`)
         if not self.fused:
             self.source = TrackerPoseSource(
                 self.frames, Tracker(sc.fleet, self.calib), 1.0 / a.rate,
@@ -229,8 +234,7 @@ class WholeLoop:
             # The flight's set-up starts at the same held time whenever the links came up, with
             # their heartbeats timed from there: a --fast run is the same from run to run.
             ls.sleep_until_ns(t_taken + HELD_SETUP_NS)
-            for link in self.links:
-                link.restart_schedule(ls.now_ns())
+            self.links.restart_schedule(ls.now_ns())
             ls.flight_starts()  # the connecting advances counted apart
             self.t_start_ns, warm_ms = self.source.phase_to_publication(
                 now, lambda: ls.next_publication_ns, int(ls.grid["frame_period_ns"]),

@@ -1,8 +1,9 @@
-"""12 mock robots flown through 2 brick agents on loopback (`fly --dry-run --agents 2`): the
-agent holding r7-r12 is SIGKILLed mid-run; its robots stop by the brick-side lease within
-0.5 s (seen in the world's status, as tests/simlink/test_lockstep.py sees leases), the
+"""12 mock robots flown through 2 brick agents on loopback (`fly --dry-run --fast --agents 2`,
+held time: the world moves only once both agents have said what their links wrote): the agent
+holding r7-r12 is SIGKILLed mid-run; its robots stop by the brick-side lease within 0.5 s of
+world time (seen in the world's status, as tests/simlink/test_lockstep.py sees leases), the
 controller drops them (its links to them down: not active), the other six re-form, and nobody
-collides. Real time (agents are not for --fast), with bounded waits."""
+collides. Bounded waits; on held time a busy machine only makes it slower."""
 
 from __future__ import annotations
 
@@ -53,12 +54,13 @@ def _active_after(csv: Path, t_from: float) -> dict[str, list[bool]]:
 def test_twelve_robots_over_two_agents_lose_one_agent_and_fly_on(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--agents", "2", "--mission",
+        [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--fast", "--agents", "2",
+         "--mission",
          str(MISSIONS / "twelve.yaml"), "--formations", str(MISSIONS / "formations.yaml"),
          "--seed", "3", "--quiet", "--out", str(out)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        t_end = time.monotonic() + 90
+        t_end = time.monotonic() + 180
         while _rows(out / "telemetry.csv") < ROBOTS * 30 * KILL_AFTER_S:
             assert proc.poll() is None, proc.communicate()[1][-3000:]
             assert time.monotonic() < t_end, "nxtform did not fly through its agents"
@@ -69,18 +71,24 @@ def test_twelve_robots_over_two_agents_lose_one_agent_and_fly_on(tmp_path):
         held = [int(r[1:]) - 1 for r in victim["robots"]]
         others = [i for i in range(ROBOTS) if i not in held]
         assert len(held) == 6
-        assert _driving(info)[held].any()
+        st = world_request(info, {"cmd": "status"})
+        assert st["lockstep"] and np.asarray(st["driving"])[held].any()
+        t_kill_ns = int(st["t_ns"])  # world time, held: it moves only as the controller steps
         os.kill(victim["pid"], signal.SIGKILL)
-        t_kill = time.monotonic()
-        stopped_at = None
-        while time.monotonic() < t_kill + 3.0:
-            if not _driving(info)[held].any():
-                stopped_at = time.monotonic()
+        stopped_ns = None
+        t_wall_end = time.monotonic() + 30.0
+        while time.monotonic() < t_wall_end:
+            st = world_request(info, {"cmd": "status"})
+            if not np.asarray(st["driving"])[held].any():
+                stopped_ns = int(st["t_ns"])
                 break
-            time.sleep(0.01)
-        assert stopped_at is not None, "the killed agent's robots still driven 3 s after"
-        print(f"SIGKILL of {victim['name']} -> its 6 robots idle: {stopped_at - t_kill:.3f} s")
-        assert stopped_at - t_kill < 0.5
+            assert int(st["t_ns"]) - t_kill_ns < 3_000_000_000, "still driven 3 s after"
+            time.sleep(0.005)
+        assert stopped_ns is not None, "the world did not move on after the SIGKILL"
+        stopped_s = (stopped_ns - t_kill_ns) / 1e9
+        print(f"SIGKILL of {victim['name']} -> its 6 robots idle {stopped_s:.3f} s of world "
+              "time later")
+        assert stopped_s < 0.5
         # nobody braked them: the lease ran out on ordinary commands
         st = world_request(info, {"cmd": "status"})
         assert any(st["last_set"][f"r{i + 1}"][p]["power"] != 0 for i in held
@@ -88,7 +96,7 @@ def test_twelve_robots_over_two_agents_lose_one_agent_and_fly_on(tmp_path):
         t_kill_run = max(0.0, _last_t(out / "telemetry.csv"))
         # the others fly on
         seen_driving = False
-        for _ in range(100):
+        for _ in range(500):
             if _driving(info)[others].any():
                 seen_driving = True
                 break

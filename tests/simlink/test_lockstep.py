@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import finish, start_test_world, wait_for
+from support import BUSY, finish, start_test_world, wait_for
 
 from hw_mock.bt_timing import BtTiming
 from hw_mock.clock import WorldClock
@@ -238,18 +238,6 @@ def test_fast_dry_run_holds_the_wedge_through_pixels_and_ptys(tmp_path):
     assert len(a) == 4 * s["ticks"] and np.isfinite(a).all()
     err = np.hypot(a[:, 0] - a[:, 2], a[:, 1] - a[:, 3])
     assert np.percentile(err, 95) < 0.003
-
-
-# A process that takes a core at normal priority (nice 0, SCHED_OTHER), whatever the test
-# process's own: the load these tests mean, the same on every machine.
-BUSY = ("import os\n"
-        "try:\n"
-        "    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))\n"
-        "    os.setpriority(os.PRIO_PROCESS, 0, 0)\n"
-        "except OSError:\n"
-        "    pass\n"
-        "while True:\n"
-        "    pass\n")
 
 
 def fly_twice_beside_busy_processes(tmp_path: Path, args: list[str], timeout_s: float
