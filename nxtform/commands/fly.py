@@ -225,9 +225,6 @@ def _check_camera_args(a: argparse.Namespace) -> None:
         raise UsageError(f"--cameras {n}: expected with --dry-run --agents K (camera agents "
                          "track the cameras; on hardware list them in the --hosts file's "
                          "cameras:)")
-    if a.fast:
-        raise UsageError(f"--cameras {n}: camera agents track in real time: not with --fast "
-                         "(held time has no camera agents yet; brick agents alone fly --fast)")
     if a.mission is not None:
         raise UsageError(f"--cameras {n}: expected --arena and --path, not --mission "
                          f"{a.mission} (a mission names its own arena)")
@@ -290,9 +287,6 @@ def run(a: argparse.Namespace) -> int:
         from nxtform.agents.hosts import load_hosts
 
         a.hosts_config = load_hosts(a.hosts, sc.fleet)  # bad input before anything starts
-        if a.fast and a.hosts_config.cameras:
-            raise UsageError(f"--hosts {a.hosts}: its cameras: are camera agents, which track "
-                             "in real time: not with --fast (brick agents alone fly --fast)")
     warn_if_infeasible(sc, V_MAX_M_S if a.max_speed is None else min(V_MAX_M_S, a.max_speed))
     if not a.dry_run or a.sim == "full":
         # Bad input fails first: the calibrations read, the view's port bound and the video

@@ -32,9 +32,13 @@ class CameraAgent:
     """Tracks `cfg.markers` in `frames` (seen by `calib`) and publishes each frame's poses."""
 
     def __init__(self, cfg: CameraAgentConfig, calib: CameraCalibration, frames: FrameSource,
-                 session: Any, device: str) -> None:
+                 session: Any, device: str, first_heard: bool = False) -> None:
         self.cfg, self.calib, self.frames, self.session = cfg, calib, frames, session
         self.device = device
+        # A world held by its controller shows each frame once, until it has that frame's
+        # poses: the first frame is tracked only once a subscriber is there to hear it (a
+        # message put before Zenoh has matched one is lost).
+        self.first_heard = first_heard
         self.tracker = Tracker(cfg.markers, calib)
         self.names = cfg.markers.names()
         self.heights = np.array([r.marker_height_m for r in cfg.markers.robots])
@@ -97,9 +101,15 @@ class CameraAgent:
 
     def serve(self, stop: threading.Event, t_end: float | None = None) -> str:
         """Frames until `stop` or the monotonic time `t_end`; says why it ended."""
+        heard = not self.first_heard
         while not stop.is_set():
             if t_end is not None and time.monotonic() >= t_end:
                 return "duration reached"
+            if not heard:
+                heard = bool(self._pub.matching_status.matching)
+                if not heard:
+                    stop.wait(0.01)
+                    continue
             self.step(0.2)
         return "stopped"
 

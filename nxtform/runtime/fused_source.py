@@ -20,6 +20,12 @@ round of them is due; a read then waits (at most `wait_s`, only when a capture i
 it) until every camera alive has filed a capture newer than the last read's, so each tick takes
 a fresh capture of every camera rather than reusing one. Counted: `reads`, `stale_reads` (a
 tick that found no newer capture: one reused), `partial_reads` (some camera had none newer).
+
+On held time (`fly --fast`, `hold`) the world publishes a frame only as the controller moves
+time, and after each advance the controller waits (bounded) until every camera alive has
+reported the newest frame published (`wait_published`), so each camera agent tracks every
+frame it is shown and a tick always has each camera's newest; a message is then taken in
+order whatever its wall-clock age.
 """
 
 from __future__ import annotations
@@ -98,6 +104,11 @@ class FusedPoseSource:
         self.reads = 0
         self.partial_reads = 0
         self.wait_ms: deque[float] = deque(maxlen=4096)
+        # Held time (`hold`): waits for a published frame, and those a camera alive missed.
+        self.held = False
+        self.held_waits = 0
+        self.held_timeouts = 0
+        self._given_up = -1  # the newest frame waited for in vain: not waited for again
 
     def start(self) -> FusedPoseSource:
         fleet = self.net.fleet
@@ -135,7 +146,7 @@ class FusedPoseSource:
             if pf is None or pf.camera != cam:
                 g.foreign()
                 return
-            if g.fresh(pf.seq) is None:
+            if g.fresh(pf.seq, check_age=not self.held) is None:
                 return
             self.file(pf)
 
@@ -172,6 +183,42 @@ class FusedPoseSource:
                     return True
                 left = t_end - time.monotonic()
                 if left <= 0:
+                    return False
+                self._cond.wait(left)
+
+    def hold(self) -> None:
+        """Held time from here: messages taken in order whatever their age (the world waits
+        for them), and `wait_published` after every advance."""
+        self.held = True
+
+    def wait_alive(self, timeout_s: float) -> bool:
+        """Until every camera agent's liveliness token is there (bounded, wall time)."""
+        t_end = time.monotonic() + timeout_s
+        with self._cond:
+            while not all(self.alive.values()):
+                left = t_end - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+        return True
+
+    def wait_published(self, k: int, timeout_s: float) -> bool:
+        """Held time, after an advance: wait (bounded, wall time) until every camera alive has
+        reported frame `k` (the newest the world published) or a later one; at once when no
+        camera is alive. A wait that ends without them is counted (`held_timeouts`), and that
+        frame is not waited for again (an advance that published nothing new asks for it)."""
+        if k < 0 or k <= self._given_up:
+            return True
+        t_end = time.monotonic() + timeout_s
+        with self._cond:
+            self.held_waits += 1
+            while True:
+                if all(self.last_frame[c] >= k for c in self.cameras if self.alive[c]):
+                    return True
+                left = t_end - time.monotonic()
+                if left <= 0:
+                    self.held_timeouts += 1
+                    self._given_up = k
                     return False
                 self._cond.wait(left)
 
@@ -335,7 +382,9 @@ class FusedPoseSource:
                 "pose_age_ms": self.ages(), "rejected": self.rejected(),
                 "last_frame": dict(self.last_frame), "unknown_robots": self.unknown_robots,
                 "frames_used": self.frames_used, "stale_ticks": self.stale_reads,
-                "unseen_robot_ticks": self.unseen_robot_ticks, "phasing": self.phasing()}
+                "unseen_robot_ticks": self.unseen_robot_ticks, "phasing": self.phasing(),
+                "held": ({"waits": self.held_waits, "timeouts": self.held_timeouts}
+                         if self.held else None)}
 
     def phasing(self) -> dict[str, Any]:
         """How the loop met the cameras: ticks (reads), captures reused (ticks with no newer

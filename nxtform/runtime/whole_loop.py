@@ -102,6 +102,10 @@ CV_THREADS = 1
 # many ms.
 FUSED_START_NS = 50_000_000
 FUSED_TICK_MS = 1.0
+# On held time, how long (wall time) the world waits after an advance for every camera agent
+# alive to report the newest frame (a camera agent tracks one in 2-12 ms; a loaded machine can
+# keep it off the CPU far longer). One that does not is counted, and time moves on.
+HELD_CAMERA_WAIT_S = 5.0
 
 
 def run_whole_loop(a: argparse.Namespace, sc: Scenario, launch: WorldLaunch | None = None,
@@ -203,7 +207,7 @@ class WholeLoop:
                                   lease_model=LEASE_MODEL, clock_ns=self.clock.now_ns), hosts,
             clock_ns=self.clock.now_ns)
         self.fps = info.fps if info is not None else 30.0
-        if ls is not None:
+        if ls is not None and self.frames is not None:
             self.frames = LockstepFrames(self.frames, ls)
         if ls is not None and hosts is None:
             ls.links = self.links
@@ -218,6 +222,8 @@ class WholeLoop:
         if ls is not None and hosts is not None:  # agents' links connect on held time too,
             ls.links = self.links  # once every agent is there to be told it has begun
             self.links.pace_by_commands(True)  # (`nxtform.agents.held`)
+        if ls is not None and self.fused:  # camera agents track every frame held time shows
+            self._follow_cameras(ls)
         if not self.fused:
             self.source = TrackerPoseSource(
                 self.frames, Tracker(sc.fleet, self.calib), 1.0 / a.rate,
@@ -226,7 +232,7 @@ class WholeLoop:
         devices.wait_links_up(self.links, None if ls is None else ls.connect_step,
                               devices.LINKS_UP_TIMEOUT_S if hosts is None
                               else devices.AGENT_LINKS_UP_TIMEOUT_S)
-        if self.fused:
+        if self.fused and ls is None:
             self.t_start_ns, warm_ms = self._wait_cameras()
         elif ls is None:
             self.t_start_ns, warm_ms = self.source.phase_to_camera(1.0 / a.rate, now)
@@ -236,9 +242,12 @@ class WholeLoop:
             ls.sleep_until_ns(t_taken + HELD_SETUP_NS)
             self.links.restart_schedule(ls.now_ns())
             ls.flight_starts()  # the connecting advances counted apart
-            self.t_start_ns, warm_ms = self.source.phase_to_publication(
-                now, lambda: ls.next_publication_ns, int(ls.grid["frame_period_ns"]),
-                int(ls.grid["publish_lag_ns"]))
+            if self.fused:
+                self.t_start_ns, warm_ms = self._held_cameras_ready(ls)
+            else:
+                self.t_start_ns, warm_ms = self.source.phase_to_publication(
+                    now, lambda: ls.next_publication_ns, int(ls.grid["frame_period_ns"]),
+                    int(ls.grid["publish_lag_ns"]))
             if ls.modelled_delay_s is not None:  # the tick's computing time is modelled
                 self.sink.modelled_s = ls.modelled_delay_s
                 warm_ms = 1e3 * ls.modelled_delay_s - 1.0
@@ -300,6 +309,35 @@ class WholeLoop:
         wait_s = FRAME_WAIT * min(1.0 / self.a.rate, 1.0 / self.fps)
         return (src.phase_to_cameras(FUSED_START_NS, wait_s),
                 FUSED_TICK_MS)
+
+    def _follow_cameras(self, ls: LockstepClock) -> None:
+        """Held time with camera agents: before time first moves every camera agent is there
+        (bounded), and after each advance every one alive has reported the newest frame the
+        world published (bounded): each tracks every frame it is shown, and a tick has every
+        camera's newest capture, however the machine scheduled the processes."""
+        src = self.source
+        if not src.wait_alive(devices.AGENT_LINKS_UP_TIMEOUT_S):
+            silent = [c for c, up in src.alive.items() if not up]
+            raise RunEndedError(f"failed: camera agent {', '.join(silent)} not there within "
+                                f"{devices.AGENT_LINKS_UP_TIMEOUT_S:g} s", device=True)
+        src.hold()
+        ls.follow_frames(lambda: src.wait_published(ls.newest_frame(), HELD_CAMERA_WAIT_S))
+
+    def _held_cameras_ready(self, ls: LockstepClock) -> tuple[int, float]:
+        """Held time: every camera agent's first frame is in (the set-up's advances brought
+        them), a word on robots none of them sees; the flight starts at the next frame's
+        publication, as the one-camera held loop. Returns (start ns, the tick's own ms)."""
+        src = self.source
+        silent = [c for c in src.cameras if src.last_frame[c] < 0]
+        if silent:
+            raise RunEndedError(f"failed: no poses from camera agent {', '.join(silent)} in "
+                                f"the first {ns_to_s(HELD_SETUP_NS):g} s of held time",
+                                device=True)
+        missing = src.wait_all_seen(0.0)
+        if missing:
+            print(f"nxtform fly: not in view of any camera: {', '.join(missing)} (they stay "
+                  "stopped until seen)", file=sys.stderr)
+        return ls.next_publication_ns, FUSED_TICK_MS
 
     def _build_flight(self, warm_ms: float) -> None:
         a, sc, info = self.a, self.sc, self.info

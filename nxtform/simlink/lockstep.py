@@ -120,6 +120,9 @@ class LockstepClock:
         self.barrier_timeouts = 0
         self.advance_ms: list[float] = []  # wall time per advance (the world's share)
         self.setup_advances = 0  # before the flight (links connecting, phasing)
+        # What follows the world's frames (`follow_frames`: camera agents tracking what it
+        # published), called after every advance, once the links have settled.
+        self.followers: list[Callable[[], None]] = []
 
     # ------------------------------------------------------------------------ session
 
@@ -205,14 +208,29 @@ class LockstepClock:
             self._free.sleep_until_ns(t_ns, meanwhile)
             return
         if t_ns > self._t_ns or self._events:
-            to_ns = max(t_ns, self._t_ns)
-            expect = self.links.flush(to_ns=to_ns) if self.links is not None else {}
-            self.settle_connecting()  # after the flush: a link may give up in its command's turn
-            self._advance(to_ns, expect, meanwhile)
-            self.settle_connecting()
-            self.links_moved()
+            # with followers, a frame at a time: each sees every frame the world publishes
+            while self.followers and self._t_ns < self.next_publication_ns < t_ns:
+                self._step(self.next_publication_ns, None)
+            self._step(max(t_ns, self._t_ns), meanwhile)
         elif meanwhile is not None:
             meanwhile()
+
+    def _step(self, to_ns: int, meanwhile: Meanwhile | None) -> None:
+        """One advance to `to_ns`: the links flushed and settled, the world stepped, the links
+        settled again and the followers caught up."""
+        expect = self.links.flush(to_ns=to_ns) if self.links is not None else {}
+        self.settle_connecting()  # after the flush: a link may give up in its command's turn
+        self._advance(to_ns, expect, meanwhile)
+        self.settle_connecting()
+        self.links_moved()
+        for follow in self.followers:
+            follow()
+
+    def follow_frames(self, follow: Callable[[], None]) -> None:
+        """`follow` after every advance, and held time moved a frame's publication at a time
+        from now: what it waits for (camera agents' poses of the newest frame) then always
+        sees every frame, however long the loop's wait (the flight's set-up, a stall)."""
+        self.followers.append(follow)
 
     def links_moved(self) -> None:
         """Held time has moved: links elsewhere (an agent's) settle what it delivered, and say
@@ -265,6 +283,16 @@ class LockstepClock:
             if not client.open:
                 self._client = None
             raise
+
+    def newest_frame(self) -> int:
+        """The index of the newest frame the world has published (-1: none yet): the one
+        before its next publication, which every reply names (frame k is published at
+        `frame_t0_ns + k * frame_period_ns + publish_lag_ns`, as integers)."""
+        if self.frames <= 0:
+            return -1
+        g = self.grid
+        return (self.next_publication_ns - int(g["publish_lag_ns"]) - int(g["frame_t0_ns"])
+                ) // int(g["frame_period_ns"]) - 1
 
     def stats(self) -> dict[str, Any]:
         a = np.asarray(self.advance_ms) if self.advance_ms else np.zeros(1)

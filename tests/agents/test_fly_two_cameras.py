@@ -3,7 +3,9 @@ world drawing both, a camera agent tracking each and two brick agents holding th
 127.0.0.1; the controller flies on the camera agents' poses fused (`FusedPoseSource`, its only
 pose source). A wedge on the line path starts in the first camera's view only (x < 3.2 m) and
 ends in the second's only (x > 4.8 m): measured all the way, every robot in the formation, no
-collision. Real time (agents do not fly on held time), with loose bounds for a loaded machine.
+collision. On held time (`--fast`): after every advance the controller waits until each camera
+agent has reported the newest frame, and moves time a frame at a time, so each agent tracks
+every frame it is shown and the flight is the same every time, beside busy processes too.
 Also: the fused source's loop side on filed frames, and --cameras' bad input."""
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import finish, wait_for
+from support import BUSY, finish, wait_for
 
 from nxtform.agents.hosts import Link
 from nxtform.agents.poses import PoseFrame, Sighting
@@ -41,22 +43,27 @@ def _by_robot(path: Path) -> dict[str, list[dict[str, str]]]:
     return rows
 
 
-@pytest.mark.slow
-def test_a_formation_flies_across_two_cameras_through_agents(tmp_path):
-    out = tmp_path / "run"
+def _fly_two_cameras(out: Path, duration_s: float, timeout_s: float) -> None:
+    """`fly --dry-run --fast --agents 2 --cameras 2` on the line path, completed."""
     env = {k: v for k, v in os.environ.items() if k != "NXTFORM_WORLD"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--agents", "2", "--cameras", "2",
-         "--path", "line", "--duration", str(DURATION_S), "--seed", "2", "--quiet",
-         "--out", str(out)],
+        [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--fast", "--agents", "2",
+         "--cameras", "2", "--path", "line", "--duration", str(duration_s), "--seed", "2",
+         "--quiet", "--out", str(out)],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        code, err = finish(proc, DURATION_S + 90)
+        code, err = finish(proc, timeout_s)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
     assert code == 0, err[-3000:]
+
+
+@pytest.mark.slow
+def test_a_formation_flies_across_two_cameras_through_agents(tmp_path):
+    out = tmp_path / "run"
+    _fly_two_cameras(out, DURATION_S, 4 * DURATION_S + 120)
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "completed"
     assert s["collisions"] == 0, s.get("world")
@@ -65,14 +72,14 @@ def test_a_formation_flies_across_two_cameras_through_agents(tmp_path):
     cam = s["camera"]
     assert cam["fused_from"] == ["cam-1", "cam-2"] and all(cam["alive"].values())
     frames = DURATION_S * 30
-    # Both cameras' poses came (an agent late on a loaded machine tracks the newest frame, so
-    # some are skipped), none forged; one delivered more than 250 ms late is dropped as stale.
+    # Both cameras' poses of every frame came (held time waited for them), none forged or
+    # dropped; every tick had a fresh capture.
+    assert cam["held"]["timeouts"] == 0 and cam["held"]["waits"] > frames, cam["held"]
     for c in ("cam-1", "cam-2"):
-        assert cam["pose_age_ms"][c]["n"] > 0.5 * frames, cam["pose_age_ms"]
+        assert cam["pose_age_ms"][c]["n"] > frames, cam["pose_age_ms"]
         rej = cam["rejected"][c]
-        assert rej["mac"] == rej["malformed"] == rej["foreign"] == rej["replay"] == 0, rej
-        assert rej["stale"] < 0.02 * frames, rej
-    assert cam["frames_used"] > 0.5 * frames
+        assert sum(rej.values()) == 0, rej
+    assert cam["frames_used"] > 0.98 * frames and cam["stale_ticks"] <= 1, cam
     assert sorted(s["agents"]["hosts"]) == ["agent-1", "agent-2"]
     for c in ("cam-1", "cam-2"):  # each camera agent tracked the whole flight and ended cleanly
         log = (out / f"camera-agent-{c}.log").read_text()
@@ -93,6 +100,23 @@ def test_a_formation_flies_across_two_cameras_through_agents(tmp_path):
         f"{c} {a['p50']:.1f}/{a['p99']:.1f}" for c, a in cam["pose_age_ms"].items())
         + f"; formation RMS {s['formation_rms_m'] * 100:.2f} cm, latency p50 "
         f"{s['latency_p50_ms']:.1f} ms, p99 {s['latency_p99_ms']:.1f} ms")
+
+
+@pytest.mark.slow
+def test_a_flight_on_two_camera_agents_is_the_same_every_time(tmp_path):
+    """Held time through two brick and two camera agents, the first run beside a busy
+    process: the same true poses and telemetry, byte for byte."""
+    outs = [tmp_path / "a", tmp_path / "b"]
+    busy = subprocess.Popen([sys.executable, "-c", BUSY])
+    try:
+        _fly_two_cameras(outs[0], 6.0, 150)
+    finally:
+        busy.kill()
+        busy.wait()
+    _fly_two_cameras(outs[1], 6.0, 150)
+    for name in ("truth.csv", "telemetry.csv"):
+        a, b = (out.joinpath(name).read_bytes() for out in outs)
+        assert len(a) > 1000 and a == b, name
 
 
 def test_the_fused_source_as_the_loop_reads_it(tmp_path):
@@ -153,8 +177,8 @@ def test_every_camera_agent_gone_stops_the_flight_and_brakes(tmp_path):
     out = tmp_path / "run"
     env = {k: v for k, v in os.environ.items() if k != "NXTFORM_WORLD"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--agents", "1", "--cameras", "2",
-         "--path", "line", "--duration", "35", "--quiet", "--out", str(out)],
+        [sys.executable, "-m", "nxtform", "fly", "--dry-run", "--fast", "--agents", "1",
+         "--cameras", "2", "--path", "line", "--duration", "35", "--quiet", "--out", str(out)],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         telemetry = out / "telemetry.csv"
@@ -168,22 +192,26 @@ def test_every_camera_agent_gone_stops_the_flight_and_brakes(tmp_path):
         # driving (a robot may stand a moment on its slot: a look is not enough)
         assert wait_for(lambda: np.asarray(world_request(info, {"cmd": "status"})["driving"])
                         .any(), 10.0, 0.02), "no robot driven before the kill"
+        t_kill_ns = int(world_request(info, {"cmd": "status"})["t_ns"])  # world time, held
         for a in agents:
             if "camera" in a:
                 os.kill(a["pid"], signal.SIGKILL)
-        t_kill, still_at = time.monotonic(), None
-        while proc.poll() is None and time.monotonic() < t_kill + 30:
+        driving, still_ns, idle_ns = True, None, None
+        t_wall_end = time.monotonic() + 60
+        while proc.poll() is None and time.monotonic() < t_wall_end:
             try:  # until the world goes with the run
-                driving = np.asarray(world_request(info, {"cmd": "status"})["driving"]).any()
+                st = world_request(info, {"cmd": "status"})
             except Exception:
                 break
+            driving = bool(np.asarray(st["driving"]).any())
             if driving:
-                still_at = time.monotonic()
-            elif still_at is not None or time.monotonic() > t_kill + 0.2:
+                still_ns = int(st["t_ns"])
+            elif still_ns is not None or int(st["t_ns"]) - t_kill_ns > 200_000_000:
+                idle_ns = int(st["t_ns"])  # braked (and a look after the kill saw it so)
                 print(f"\ncamera agents SIGKILLed -> every robot idle "
-                      f"{time.monotonic() - t_kill:.2f} s later")
-                break  # braked (and a look after the kill saw it so)
-            time.sleep(0.02)
+                      f"{(idle_ns - t_kill_ns) / 1e9:.2f} s of world time later")
+                break
+            time.sleep(0.01)
         code, err = finish(proc, 60)
     finally:
         if proc.poll() is None:
@@ -193,6 +221,6 @@ def test_every_camera_agent_gone_stops_the_flight_and_brakes(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "stopped: the camera gave no frame for 0.5 s", s["status"]
     # the robots stopped within the silence (0.5 s) and the brake, not by the run's end
-    assert not driving, "robots still driven after the cameras went"
-    assert still_at is None or still_at - t_kill < 1.5, still_at - t_kill
+    assert idle_ns is not None or not driving, "robots still driven after the cameras went"
+    assert still_ns is None or still_ns - t_kill_ns < 1_500_000_000, still_ns - t_kill_ns
     assert s["duration_s"] == 35.0 and s["ticks"] < 35 * 30 / 2
