@@ -48,19 +48,27 @@ class Sighting:
         return [self.x, self.y, self.theta, self.sigma_m, self.vx, self.vy, self.omega]
 
 
+CAPTURE_CLOCKS = ("host", "wall")
+
+
 @dataclass(frozen=True)
 class PoseFrame:
-    """One frame of one camera: its index on the camera's grid, capture time, the sightings."""
+    """One frame of one camera: its index on the camera's grid, capture time, the sightings.
+    `clock` says what the capture time is on: `host`, the camera's host's own clock (a dry
+    run's world clock, or `time.monotonic()`: comparable on one host only), or `wall`, the
+    host's wall clock (`time.time_ns()`: comparable across hosts kept in step by chrony or
+    PTP)."""
 
     camera: str
     seq: int
     frame: int
     t_capture_ns: int
     robots: dict[str, Sighting]
+    clock: str = "host"
 
     def body(self) -> dict[str, Any]:
         return {"v": wire.PROTOCOL, "camera": self.camera, "seq": self.seq, "frame": self.frame,
-                "t_ns": self.t_capture_ns,
+                "t_ns": self.t_capture_ns, "clock": self.clock,
                 "robots": {n: s.values() for n, s in self.robots.items()}}
 
     @staticmethod
@@ -68,8 +76,9 @@ class PoseFrame:
         """The frame in a signed body, or None when it is not one (malformed)."""
         cam, frame, t_ns, robots = (body.get("camera"), body.get("frame"), body.get("t_ns"),
                                     body.get("robots"))
+        clock = body.get("clock", "host")
         if (not isinstance(cam, str) or not _int(frame) or not _int(t_ns)
-                or not isinstance(robots, dict)):
+                or not isinstance(robots, dict) or clock not in CAPTURE_CLOCKS):
             return None
         out = {}
         for name, v in robots.items():
@@ -78,7 +87,7 @@ class PoseFrame:
                                and math.isfinite(c) for c in v) or not v[3] > 0):
                 return None
             out[name] = Sighting(*(float(c) for c in v))
-        return PoseFrame(cam, body["seq"], frame, t_ns, out)
+        return PoseFrame(cam, body["seq"], frame, t_ns, out, clock)
 
 
 def _int(v: Any) -> bool:

@@ -65,6 +65,11 @@ def register(sub: Any) -> None:
                    help="INDEX: a camera device (0, 1, ...); shm:NAME: a frame ring; "
                         "world:CAMERA: that camera of the running dry-run world "
                         "(NXTFORM_WORLD=<world.json>)")
+    c.add_argument("--capture-clock", choices=("host", "wall"), default=None,
+                   help="what the published capture times are on: host, the frames' own clock "
+                        "(one host: the controller's too); wall, this host's wall clock, for "
+                        "cameras on several hosts kept in step by chrony or PTP (default: wall "
+                        "for a device, host for a ring or a world's camera)")
     _duration_option(c)
     c.set_defaults(func=run_camera)
     k = kinds.add_parser("key", help="write a new random fleet key (hex, mode 600)",
@@ -96,22 +101,6 @@ def run_key(a: argparse.Namespace) -> int:
     return 0
 
 
-def _world_held(path: str, what: str) -> bool:
-    """Whether the dry-run world of `path` (its world.json or folder) has its clock held
-    (`fly --fast`): its bricks answer and its cameras show frames only as the controller moves
-    time."""
-    from nxtform.scenario.wire import WorldInfo
-    from nxtform.simlink.client import WorldLinkError
-    from nxtform.simlink.world import world_request
-
-    world_json = Path(path) / "world.json" if Path(path).is_dir() else Path(path)
-    try:
-        return bool(world_request(WorldInfo.load(world_json), {"cmd": "clock"})["held"])
-    except (OSError, WorldLinkError) as exc:
-        raise UsageError(f"{what}: the world of {path} does not answer on its control "
-                         f"socket ({exc})") from None
-
-
 def _held_world_pending(dry_run: bool) -> Callable[[], dict[str, int]] | None:
     """A dry run's world whose clock is held: the links wait for the controller to say when
     held time begins, and settle with what the world's bricks have read and not answered
@@ -120,12 +109,18 @@ def _held_world_pending(dry_run: bool) -> Callable[[], dict[str, int]] | None:
     if not dry_run:
         return None
     from nxtform.scenario.wire import WorldInfo
+    from nxtform.simlink.client import WorldLinkError
     from nxtform.simlink.world import ENV_WORLD, world_request
 
     path = os.environ[ENV_WORLD]  # (checked by _connector)
-    if not _world_held(path, "--dry-run"):
-        return None
     info = WorldInfo.load(path)
+    try:
+        held = bool(world_request(info, {"cmd": "clock"})["held"])
+    except (OSError, WorldLinkError) as exc:
+        raise UsageError(f"--dry-run: the world of {path} does not answer on its control "
+                         f"socket ({exc})") from None
+    if not held:
+        return None
     return lambda: dict(world_request(info, {"cmd": "pending"})["pending"])
 
 
@@ -240,11 +235,8 @@ def run_camera(a: argparse.Namespace) -> int:
     except BaseException:
         frames.close()
         raise
-    from nxtform.simlink.world import ENV_WORLD
-
-    held = a.device.startswith("world:") and _world_held(os.environ[ENV_WORLD],
-                                                        f"--device {a.device}")
-    agent = CameraAgent(cfg, calib, frames, session, a.device, first_heard=held)
+    clock = a.capture_clock or ("wall" if a.device.isdigit() else "host")
+    agent = CameraAgent(cfg, calib, frames, session, a.device, capture_clock=clock)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
@@ -252,9 +244,7 @@ def run_camera(a: argparse.Namespace) -> int:
         threading.Thread(target=_watch_parent, args=(parent, stop), daemon=True).start()
     try:
         agent.start()
-        held_note = ("; the world's clock is held: tracking starts once the controller "
-                     "listens" if held else "")
-        print(f"nxtform {agent.accepts()}; scheduling {scheduling}{held_note}", file=sys.stderr,
+        print(f"nxtform {agent.accepts()}; scheduling {scheduling}", file=sys.stderr,
               flush=True)
         t_end = None if a.duration is None else time.monotonic() + a.duration
         why = agent.serve(stop, t_end)

@@ -32,13 +32,12 @@ class CameraAgent:
     """Tracks `cfg.markers` in `frames` (seen by `calib`) and publishes each frame's poses."""
 
     def __init__(self, cfg: CameraAgentConfig, calib: CameraCalibration, frames: FrameSource,
-                 session: Any, device: str, first_heard: bool = False) -> None:
+                 session: Any, device: str, capture_clock: str = "host") -> None:
         self.cfg, self.calib, self.frames, self.session = cfg, calib, frames, session
         self.device = device
-        # A world held by its controller shows each frame once, until it has that frame's
-        # poses: the first frame is tracked only once a subscriber is there to hear it (a
-        # message put before Zenoh has matched one is lost).
-        self.first_heard = first_heard
+        # What the published capture times are on (`poses.PoseFrame.clock`): the frames' own
+        # clock, or the host's wall clock (cameras on several hosts).
+        self.capture_clock = capture_clock
         self.tracker = Tracker(cfg.markers, calib)
         self.names = cfg.markers.names()
         self.heights = np.array([r.marker_height_m for r in cfg.markers.robots])
@@ -53,9 +52,11 @@ class CameraAgent:
     def accepts(self) -> str:
         """What this agent does, in one line (said at start)."""
         n = self.cfg.net
+        when = ("capture times on this host's wall clock (keep it in step: chrony, PTP)"
+                if self.capture_clock == "wall" else "capture times on the frames' own clock")
         return (f"camera agent {self.cfg.name}: tracks {', '.join(self.names)} in {self.device}; "
                 f"publishes each frame's poses on {self.key}, signed HMAC-SHA256 with the key "
-                f"of {n.key_file}; takes nothing from the network; {n.endpoints()}")
+                f"of {n.key_file}, {when}; takes nothing from the network; {n.endpoints()}")
 
     def start(self) -> CameraAgent:
         self._pub = self.session.declare_publisher(self.key, encoding=wire.ENCODING,
@@ -75,8 +76,17 @@ class CameraAgent:
         except ValueError as exc:  # a device that ignored the size asked for
             raise UsageError(f"--device {self.device}: {exc}") from None
         self.track_ms.append((time.perf_counter() - w0) * 1e3)
-        self.publish(self.pose_frame(result, frame.index, s_to_ns(frame.t_capture)))
+        self.publish(self.pose_frame(result, frame.index, self.capture_ns(frame.t_capture)))
         return True
+
+    def capture_ns(self, t_capture_s: float) -> int:
+        """A frame's capture time as published: on the frames' clock (`time.monotonic()` for
+        a device, the world's for its rings), or converted to the host's wall clock at once
+        (`capture_clock` "wall": the offset between the two clocks read now)."""
+        t = s_to_ns(t_capture_s)
+        if self.capture_clock == "wall":
+            t += time.time_ns() - time.monotonic_ns()
+        return t
 
     def pose_frame(self, result: TrackResult, index: int, t_ns: int) -> PoseFrame:
         """The message of one tracked frame: the robots measured in it."""
@@ -88,7 +98,8 @@ class CameraAgent:
             sigma = image_sigma(self.calib, self.calib.project(pts))
             robots = {self.names[i]: Sighting(*(float(c) for c in (*p[j], sigma[j], *v[j])))
                       for j, i in enumerate(seen)}
-        return PoseFrame(self.cfg.name, self.seq.next(), int(index), t_ns, robots)
+        return PoseFrame(self.cfg.name, self.seq.next(), int(index), t_ns, robots,
+                         self.capture_clock)
 
     def publish(self, pf: PoseFrame) -> None:
         payload = wire.encode(pf.body())
@@ -100,8 +111,11 @@ class CameraAgent:
             self._network_raised = any(n.startswith("tx-") for n in realtime_network_threads())
 
     def serve(self, stop: threading.Event, t_end: float | None = None) -> str:
-        """Frames until `stop` or the monotonic time `t_end`; says why it ended."""
-        heard = not self.first_heard
+        """Frames until `stop` or the monotonic time `t_end`; says why it ended. The first
+        frame is tracked once a subscriber is there to hear it: a message put before Zenoh has
+        matched one is lost, and a world held by its controller shows each frame once, until
+        that frame's poses are in."""
+        heard = False
         while not stop.is_set():
             if t_end is not None and time.monotonic() >= t_end:
                 return "duration reached"

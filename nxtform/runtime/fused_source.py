@@ -30,6 +30,7 @@ order whatever its wall-clock age.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import threading
@@ -148,7 +149,16 @@ class FusedPoseSource:
                 return
             if g.fresh(pf.seq, check_age=not self.held) is None:
                 return
-            self.file(pf)
+            self.file(self.on_loop_clock(pf))
+
+    def on_loop_clock(self, pf: PoseFrame) -> PoseFrame:
+        """`pf` with its capture time on the loop's clock: a `wall` one (a camera on another
+        host) moved by the offset between this host's wall clock and the loop's, read now; a
+        `host` one is on it already (one host: the same clock)."""
+        if pf.clock != "wall":
+            return pf
+        t = pf.t_capture_ns - time.time_ns() + self.clock_ns()
+        return dataclasses.replace(pf, t_capture_ns=t, clock="host")
 
     def file(self, pf: PoseFrame) -> None:
         """Keep one camera's frame (under the lock): its sightings, its index."""

@@ -176,9 +176,8 @@ def test_fly_refuses_agents_it_cannot_fly_with_one_line_and_exit_2(tmp_path):
                            capture_output=True, text=True, timeout=60)
         return p.returncode, p.stderr.strip()
 
-    code, err = fly("--dry-run", "--fast", "--agents", "2", "--cameras", "2")
-    assert code == 2 and "not with --fast" in err and len(err.splitlines()) == 1
-    assert "camera agents" in err
+    code, err = fly("--dry-run", "--sim", "direct", "--agents", "2")
+    assert code == 2 and "not with --sim direct" in err and len(err.splitlines()) == 1
     code, err = fly("--agents", "2")
     assert code == 2 and "need --dry-run" in err
     write_key(tmp_path / "k.key")
