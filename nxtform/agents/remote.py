@@ -114,18 +114,25 @@ class AgentLinks:
                 self.alive[agent] = sample.kind == zenoh.SampleKind.PUT
                 self._answered.notify_all()  # a clock op waits no longer for an agent gone
 
-    def _on_state(self, sample: Any) -> None:
+    def _opened(self, sample: Any, guards: dict[str, wire.Guard]
+                ) -> tuple[str, dict[str, Any]] | None:
+        """The agent a sample on one of its keys is from and its body, if it is signed with
+        the fleet's key and says it is that agent's (not yet checked for order or age)."""
         key = str(sample.key_expr)
         agent = self._agent_of(key)
         if agent is None:
-            return
-        g = self.guards[agent]
+            return None
         att = sample.attachment
-        body = g.open(key, sample.payload.to_bytes(), att.to_bytes() if att else None)
-        if body is None or body.get("agent") != agent or not isinstance(body.get("robots"),
-                                                                          dict):
+        body = guards[agent].open(key, sample.payload.to_bytes(),
+                                  att.to_bytes() if att else None)
+        return (agent, body) if body is not None and body.get("agent") == agent else None
+
+    def _on_state(self, sample: Any) -> None:
+        got = self._opened(sample, self.guards)
+        if got is None or not isinstance(got[1].get("robots"), dict):
             return
-        if g.fresh(body["seq"]) is None:
+        agent, body = got
+        if self.guards[agent].fresh(body["seq"]) is None:
             return
         with self._lock:
             self.last_state[agent] = body
@@ -134,18 +141,14 @@ class AgentLinks:
     def _on_answer(self, sample: Any) -> None:
         """An agent's answer to a clock op (held time), on Zenoh's thread: filed, and the
         op's waiter woken."""
-        key = str(sample.key_expr)
-        agent = self._agent_of(key)
-        if agent is None:
+        got = self._opened(sample, self.answer_guards)
+        if got is None:
             return
-        g = self.answer_guards[agent]
-        att = sample.attachment
-        body = g.open(key, sample.payload.to_bytes(), att.to_bytes() if att else None)
-        if (body is None or body.get("agent") != agent or not isinstance(body.get("of"), int)
-                or not isinstance(body.get("telegrams"), dict)
+        agent, body = got
+        if (not isinstance(body.get("of"), int) or not isinstance(body.get("telegrams"), dict)
                 or not isinstance(body.get("links"), dict)):
             return
-        if g.fresh(body["seq"], check_age=False) is None:
+        if self.answer_guards[agent].fresh(body["seq"], check_age=False) is None:
             return
         with self._lock:
             self.answers[agent] = body
@@ -226,14 +229,8 @@ class AgentLinks:
 
     def wait_alive(self, timeout_s: float) -> bool:
         """Until every agent's liveliness token is there (bounded, wall time)."""
-        t_end = time.monotonic() + timeout_s
         with self._answered:
-            while not all(self.alive.values()):
-                left = t_end - time.monotonic()
-                if left <= 0:
-                    return False
-                self._answered.wait(min(left, 0.05))
-        return True
+            return self._answered.wait_for(lambda: all(self.alive.values()), timeout_s)
 
     def pace_by_commands(self, on: bool) -> None:
         """Held time begins (the agents' links write only with a command, their clock stands

@@ -203,14 +203,8 @@ class FusedPoseSource:
 
     def wait_alive(self, timeout_s: float) -> bool:
         """Until every camera agent's liveliness token is there (bounded, wall time)."""
-        t_end = time.monotonic() + timeout_s
         with self._cond:
-            while not all(self.alive.values()):
-                left = t_end - time.monotonic()
-                if left <= 0:
-                    return False
-                self._cond.wait(left)
-        return True
+            return self._cond.wait_for(lambda: all(self.alive.values()), timeout_s)
 
     def wait_published(self, k: int, timeout_s: float) -> bool:
         """Held time, after an advance: wait (bounded, wall time) until every camera alive has
