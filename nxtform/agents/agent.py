@@ -195,6 +195,7 @@ class BrickAgent:
         return {"v": wire.PROTOCOL, "agent": self.cfg.name, "seq": self.seq.next(),
                 "controller": self.cfg.net.controller, "accepted": g.accepted,
                 "rejected": dict(g.rejected), "brake_seq": self.brake_seq,
+                "clock_ops": self.clock_ops,
                 "net_age_ms": {"n": len(ages),
                                "p50": float(np.percentile(ages, 50)) if ages else None,
                                "p99": float(np.percentile(ages, 99)) if ages else None},
