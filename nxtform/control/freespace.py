@@ -191,6 +191,10 @@ class FreeSpace:
             np.maximum(out, np.where(blocking[None, :, None, c], intr, -math.inf), out=out)
         return out
 
+    def add_circle(self, x: float, y: float, r: float) -> None:
+        """A post put down during the flight: from now part of the free space's map."""
+        self.circles = np.vstack([self.circles, [[x, y, r]]])
+
     def weigh(self, targets: Array, offsets: Array, lost: Array | None = None) -> Array:
         """Largest intrusion `(S, K)` of each candidate's slots at each instant.
 

@@ -150,8 +150,11 @@ class Flight:
             self._next_event += 1
             if ev.kind == "switch":
                 p.supervisor.switch(ev.target)
-            if ev.kind == "add_obstacle" and ev.obstacle is not None and p.avoidance is not None:
-                p.avoidance.add_obstacle(ev.obstacle.x, ev.obstacle.y, ev.obstacle.radius)
+            if ev.kind == "add_obstacle" and ev.obstacle is not None:
+                o = ev.obstacle
+                p.supervisor.add_obstacle(o.x, o.y, o.radius)  # its look-ahead, its stalls
+                if p.avoidance is not None:
+                    p.avoidance.add_obstacle(o.x, o.y, o.radius)
             if ev.kind != "switch" and p.on_world_event is not None:
                 p.on_world_event(ev)
 

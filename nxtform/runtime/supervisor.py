@@ -95,6 +95,11 @@ class DeadlockWatch:
         self.stalls = np.zeros(n, dtype=int)
         self.t_watched: float | None = None  # the last tick the rule looked at
 
+    def add_circle(self, x: float, y: float, r: float) -> None:
+        """A post put down during the flight: in the map the rule and the rejoin look at."""
+        self.circles = np.vstack([self.circles, [[x, y, r]]])
+        self.static = Obstacles(self.circles, self.walls)
+
     def lag(self, t: float) -> Array:
         """Seconds each robot's reference is behind its slot on the route at time t: held
         back by a resolution, it catches up at `rate` (`catch_up` unless a re-join set it)
@@ -255,6 +260,17 @@ class Supervisor:
         if dw is None:
             return None
         return passing_order(self.offsets[:, 0], dw.lag(self._t), self._speed)
+
+    def add_obstacle(self, x: float, y: float, r: float) -> None:
+        """A post put down during the flight (a mission's `add_obstacle`): the look-ahead and
+        the deadlock rule see it from now, and the look-ahead looks again at the next update.
+        (Before, only the avoidance field did: a formation was chosen, and stalls were judged,
+        as if it were not there.)"""
+        if self._space is not None:
+            self._space.add_circle(x, y, r)
+            self._next_look = -np.inf
+        if self.deadlock is not None:
+            self.deadlock.add_circle(x, y, r)
 
     def switch(self, formation: str) -> None:
         """The operator asks for another formation: it goes first in the order of preference
