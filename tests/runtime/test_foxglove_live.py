@@ -110,6 +110,8 @@ class Viewer:
         self._subs: dict[int, dict[str, Any]] = {}
         self._decoders: dict[int, Any] = {}
         self.got: dict[str, list[tuple[int, Any, bytes]]] = defaultdict(list)
+        # every advertise/unadvertise op as it came: (op, channel ids), for a failure's message
+        self.ops: list[tuple[str, list[int]]] = []
 
     def by_topic(self) -> dict[str, dict[str, Any]]:
         return {c["topic"]: c for c in self.channels.values()}
@@ -123,6 +125,11 @@ class Viewer:
                 self.server_info = op
             elif op["op"] == "advertise":
                 self.channels.update({c["id"]: c for c in op["channels"]})
+                self.ops.append(("advertise", [c["id"] for c in op["channels"]]))
+            elif op["op"] == "unadvertise":  # a channel gone: never a topic's channel again
+                for cid in op["channelIds"]:
+                    self.channels.pop(cid, None)
+                self.ops.append(("unadvertise", list(op["channelIds"])))
             return
         opcode, sub_id, log_time = struct.unpack_from("<BIQ", frame)
         assert opcode == 1, opcode  # message data: the only binary op a server sends us
@@ -147,11 +154,16 @@ class Viewer:
         while not done():
             if time.monotonic() >= t_end:
                 raise AssertionError(f"{what}: not within {timeout_s:g} s; got "
-                                     f"{ {k: len(v) for k, v in self.got.items()} }")
+                                     f"{ {k: len(v) for k, v in self.got.items()} }; "
+                                     f"subscribed {self._sub_ids()}; ops {self.ops[:20]}")
             try:
                 await self._next(t_end)
             except asyncio.TimeoutError:
                 continue
+
+    def _sub_ids(self) -> dict[str, tuple[int, int]]:
+        """Topic -> (subscription id, channel id) of each subscription made."""
+        return {c["topic"]: (sid, c["id"]) for sid, c in self._subs.items()}
 
     async def subscribe(self, topics: list[str]) -> None:
         chans = self.by_topic()
