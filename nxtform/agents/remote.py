@@ -73,7 +73,6 @@ class AgentLinks:
         self.answer_guards = {a: wire.Guard(net.key, net.max_age_ms * NS_PER_S // 1000)
                               for a in self.agents}
         self.flush_timeouts = 0  # clock ops an agent alive did not answer in time
-        self.clock_resends = 0  # clock ops sent again for want of an answer
         self._lock = threading.Lock()
         self._answered = threading.Condition(self._lock)
         self._pubs: dict[str, Any] = {}
@@ -210,7 +209,6 @@ class AgentLinks:
             if waiting and time.monotonic() >= t_resend:
                 for a in waiting:
                     self._send_op(a, op, t_ns)
-                self.clock_resends += 1
                 t_resend = time.monotonic() + CLOCK_OP_RESEND_S
         if waiting:
             self.flush_timeouts += 1

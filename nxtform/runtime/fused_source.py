@@ -184,17 +184,19 @@ class FusedPoseSource:
     def wait_frame(self, k: int, timeout_s: float, cameras: list[str] | None = None) -> bool:
         """Wait (bounded) until each of `cameras` (default: every one alive) has reported
         frame `k` or a later one; on held time, what the world's next step waits for."""
-        t_end = time.monotonic() + timeout_s
+        def done() -> bool:
+            want = cameras if cameras is not None else self._alive_cameras()
+            return bool(want) and self._reported(k, want)
+
         with self._cond:
-            while True:
-                want = cameras if cameras is not None else [c for c in self.cameras
-                                                            if self.alive[c]]
-                if want and all(self.last_frame[c] >= k for c in want):
-                    return True
-                left = t_end - time.monotonic()
-                if left <= 0:
-                    return False
-                self._cond.wait(left)
+            return self._cond.wait_for(done, timeout_s)
+
+    def _alive_cameras(self) -> list[str]:
+        return [c for c in self.cameras if self.alive[c]]
+
+    def _reported(self, k: int, cameras: list[str]) -> bool:
+        """Each of `cameras` has reported frame `k` or a later one (under the lock)."""
+        return all(self.last_frame[c] >= k for c in cameras)
 
     def hold(self) -> None:
         """Held time from here: messages taken in order whatever their age (the world waits
@@ -213,18 +215,13 @@ class FusedPoseSource:
         frame is not waited for again (an advance that published nothing new asks for it)."""
         if k < 0 or k <= self._given_up:
             return True
-        t_end = time.monotonic() + timeout_s
         with self._cond:
             self.held_waits += 1
-            while True:
-                if all(self.last_frame[c] >= k for c in self.cameras if self.alive[c]):
-                    return True
-                left = t_end - time.monotonic()
-                if left <= 0:
-                    self.held_timeouts += 1
-                    self._given_up = k
-                    return False
-                self._cond.wait(left)
+            if self._cond.wait_for(lambda: self._reported(k, self._alive_cameras()), timeout_s):
+                return True
+            self.held_timeouts += 1
+            self._given_up = k
+            return False
 
     def capture_times(self) -> list[int]:
         """The capture times of the frames kept (oldest first)."""
