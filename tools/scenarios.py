@@ -3,10 +3,18 @@
 Each scenario draws a team (3-5 robots), a path (circle, figure-eight or a looped waypoint
 path), a formation, 1-3 posts near the path, one or two formation switches and, in every
 other scenario, a robot lost for a while and brought back. A run is stuck when its robots never
-come within 5 cm of their slots after its last event. A switch, recovery or re-join that never
+come within 5 cm of their slots after its last event, or when a robot's stall (below) of 20 s
+or more lasts to the run's end. A switch, recovery or re-join that never
 settled (every robot within 2 cm of its slot) counts as unsettled when it began 20 s or more
 before the run's end (OPEN_WINDOW_S); one begun later and still settling at the end is counted
 apart, as open at the end (`switches_open_at_end`, ...), and its line says OPEN-AT-END.
+
+Stalls are judged on the ground truth, apart from the product's own deadlock rule: a robot in
+the formation more than STALL_FAR_M (10 cm) from its slot is stalled until it is
+STALL_PROGRESS_M (5 cm) closer than it was, or leaves the formation; each line names the
+longest stall of the run (`stall 12.3 s r2@40.0`). A stall of OPEN_WINDOW_S or more that lasts
+to the run's end makes the run STUCK (the robot was never freed); one of OPEN_WINDOW_S or more
+that ended is counted in `stalls_over_window` (freed, but late). `stall_s_max` is the longest.
 
 `--hard-every N` makes every N-th scenario one of the hard family (nxtform.scenario.random:
 3-8 robots, a corridor with posts at its mouth, a wide formation whose slots would leave the
@@ -32,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import csv
 import io
 import json
 import math
@@ -48,10 +57,12 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from nxtform.cli import main as nxtform_main
 from nxtform.control.formation import load_formations
+from nxtform.geometry import Array
 from nxtform.runtime.flight import FlightParts
 from nxtform.scenario.random import Redrawn, draw_mission
 from nxtform.scenario.random import make_mission as random_mission
@@ -59,6 +70,8 @@ from nxtform.scenario.random import make_mission as random_mission
 FORMATION_SPECS = load_formations("configs/formations.yaml")
 V_MAX = FlightParts.v_max or 0.35
 STUCK_M = 0.05
+STALL_FAR_M = 0.10
+STALL_PROGRESS_M = 0.05
 # A switch, recovery or re-join still settling when the run ends is "unsettled" only if it
 # began at least this long before the end; one begun later is "open at the end" and counted
 # on its own (`*_open_at_end`): the run ended before it could finish, which is not the same
@@ -85,6 +98,46 @@ def unsettled_count(s: dict[str, Any], key: str, starts: str) -> tuple[int, int]
     opened = open_flags(s, key, starts)
     late = sum(opened)
     return sum(d is None for d in times) - late, late
+
+
+def longest_stall(telemetry: Path) -> dict[str, Any]:
+    """The run's longest stall on the ground truth (telemetry.csv's e_slot, the distance of
+    the true pose to the slot): {"s": its length, "robot", "t_s": when it began, "to_end":
+    whether it lasted to the run's last row}; "s" 0.0 when no robot ever stalled.
+
+    Robot i is stalled from tick k, where it is active and e_k > STALL_FAR_M, until the first
+    later tick where it is inactive or e < e_k - STALL_PROGRESS_M (or the run's end)."""
+    with telemetry.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    names = list(dict.fromkeys(r["robot"] for r in rows))
+    n = len(names)
+    t = np.array([float(r["t"]) for r in rows[::n]])
+    err = np.array([float(r["e_slot"]) for r in rows]).reshape(-1, n)
+    active = np.array([r["active"] == "1" for r in rows]).reshape(-1, n)
+    best: dict[str, Any] = {"s": 0.0, "robot": None, "t_s": None, "to_end": False}
+    for j, name in enumerate(names):
+        e = np.where(active[:, j], err[:, j], -np.inf)  # a robot out of the formation: freed
+        end = _first_closer(e, STALL_PROGRESS_M)
+        length = np.where(e > STALL_FAR_M, t[np.minimum(end, len(t) - 1)] - t, 0.0)
+        k = int(length.argmax())
+        if length[k] > best["s"]:
+            best = {"s": round(float(length[k]), 2), "robot": name,
+                    "t_s": round(float(t[k]), 2), "to_end": bool(end[k] >= len(t))}
+    return best
+
+
+def _first_closer(e: Array, by: float, block: int = 256) -> Array:
+    """Per tick k, the first later tick whose value is below e[k] - by, or len(e) if none:
+    compared a block of ticks at a time against all later ones (memory block x len(e))."""
+    n = len(e)
+    out = np.full(n, n)
+    later = np.arange(n)
+    for k0 in range(0, n, block):
+        k = np.arange(k0, min(k0 + block, n))
+        hit = (e[None, :] < (e[k] - by)[:, None]) & (later[None, :] > k[:, None])
+        found = hit.any(axis=1)
+        out[k[found]] = hit[found].argmax(axis=1)
+    return out
 
 
 def make_mission(k: int, seed: int, duration: float) -> dict[str, Any]:
@@ -122,7 +175,9 @@ def fly_job(job: tuple[int, dict[str, Any], Path, int, str]) -> dict[str, Any]:
     raised, {"k", "error"} (its last line), so one bad mission is a line, not the sweep's end."""
     k, mission, folder, seed, sim = job
     try:
-        return {"k": k, "summary": run_one(mission, folder, seed, sim)}
+        summary = run_one(mission, folder, seed, sim)
+        return {"k": k, "summary": summary,
+                "stall": longest_stall(folder / "run" / "telemetry.csv")}
     except (Exception, SystemExit) as exc:  # any failure of one mission is its own line
         tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
         return {"k": k, "error": tb}
@@ -168,7 +223,9 @@ def mission_line(k: int, name: str, outcome: dict[str, Any]) -> tuple[str, bool]
         return f"{k:3d} {name:>12} ERROR {outcome['error']}", False
     s = outcome["summary"]
     closest = s["closest_to_slots_after_last_event_m"]
-    stuck = closest is None or closest > STUCK_M
+    stall = outcome["stall"]
+    stuck = (closest is None or closest > STUCK_M
+             or (stall["to_end"] and stall["s"] >= OPEN_WINDOW_S))
     clearance = s["min_obstacle_clearance_m"]
     counts = [unsettled_count(s, key, starts) for key, starts in KINDS]
     unsettled = ("  UNSETTLED" if any(u for u, _ in counts) else "") + (
@@ -178,15 +235,18 @@ def mission_line(k: int, name: str, outcome: dict[str, Any]) -> tuple[str, bool]
         f"{s['collisions']} min pair {s['min_pair_distance_m']:.3f} m clearance "
         f"{clearance if clearance is not None else math.nan:.3f} m rms "
         f"{100 * (s['formation_rms_m'] or 0):.1f} cm switch {s['switch_time_s']} "
-        f"recovery {s['recovery_time_s']}{'  STUCK' if stuck else ''}{unsettled}"
+        f"recovery {s['recovery_time_s']} stall {stall['s']:.1f} s"
+        + (f" {stall['robot']}@{stall['t_s']:.1f}" if stall["robot"] else "")
+        + f"{'  STUCK' if stuck else ''}{unsettled}"
     )
     return line, stuck
 
 
-def figures(rows: list[tuple[dict[str, Any], bool]], errors: int, hard: int,
+def figures(rows: list[tuple[dict[str, Any], bool, dict[str, Any]]], errors: int, hard: int,
             redrawn: Redrawn) -> dict[str, Any]:
     """The sweep's last line (without its wall time): counts and medians over flown missions."""
-    summaries = [s for s, _ in rows]
+    summaries = [s for s, _, _ in rows]
+    stalls = [st for _, _, st in rows]
     switches = [x for s in summaries for x in s["switch_time_s"] if x is not None]
     recoveries = [x for s in summaries for x in s["recovery_time_s"] if x is not None]
     rejoins = [x for s in summaries for x in s.get("rejoin_time_s", []) if x is not None]
@@ -197,7 +257,10 @@ def figures(rows: list[tuple[dict[str, Any], bool]], errors: int, hard: int,
         "bench": "scenarios",
         "runs": len(rows),
         "collisions": sum(s["collisions"] for s in summaries),
-        "stuck": sum(stuck for _, stuck in rows),
+        "stuck": sum(stuck for _, stuck, _ in rows),
+        "stall_s_max": max((st["s"] for st in stalls), default=None),
+        "stalls_over_window": sum(st["s"] >= OPEN_WINDOW_S and not st["to_end"]
+                                  for st in stalls),
         "min_pair_distance_m": round(min(pairs), 4) if pairs else None,
         "min_obstacle_clearance_m": round(min(clearances), 4) if clearances else None,
         "formation_rms_m_median": _median([s["formation_rms_m"] for s in summaries
@@ -259,7 +322,7 @@ def main(argv: list[str] | None = None) -> None:
         if "error" in outcome:
             errors += 1
         else:
-            rows.append((outcome["summary"], stuck))
+            rows.append((outcome["summary"], stuck, outcome["stall"]))
     hard = sum(name.startswith("hard-") for name in names.values())
     result = figures(rows, errors, hard, redrawn)
     result["wall_s"] = round(time.perf_counter() - t0, 1)

@@ -119,3 +119,39 @@ def test_unsettled_counts_only_what_had_time_to_settle(monkeypatch):
     # a summary without start times (older runs): every None is unsettled
     old = {"duration_s": 60.0, "switch_time_s": [None], "recovery_time_s": []}
     assert scenarios.unsettled_figures([old])["switches_unsettled"] == 1
+
+
+def _telemetry(path: Path, errors: dict[str, list[float]], active: dict[str, list[int]],
+               dt: float = 0.5) -> Path:
+    """A telemetry.csv with only the columns the stall judge reads, a row per robot per tick."""
+    ticks = len(next(iter(errors.values())))
+    lines = ["t,robot,active,e_slot"]
+    for k in range(ticks):
+        lines += [f"{k * dt:.4f},{name},{active[name][k]},{errors[name][k]}" for name in errors]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_a_stall_is_judged_on_the_truth_until_the_robot_gets_closer(tmp_path, monkeypatch):
+    # r1 is 30 cm off at 1 s and creeps closer, 5 cm closer at 3.5 s: a 2.5 s stall. r2 stands
+    # 50 cm off from the start and leaves the formation (inactive) at 4 s: freed then, 4 s.
+    monkeypatch.syspath_prepend(str(TOOL.parent))
+    import scenarios
+
+    r1 = [0.01] * 2 + [0.30, 0.29, 0.28, 0.27, 0.26, 0.24] + [0.0] * 12
+    r2 = [0.50] * 20
+    act2 = [1] * 8 + [0] * 12
+    path = _telemetry(tmp_path / "telemetry.csv", {"r1": r1, "r2": r2},
+                      {"r1": [1] * 20, "r2": act2})
+    assert scenarios.longest_stall(path) == {"s": 4.0, "robot": "r2", "t_s": 0.0,
+                                              "to_end": False}
+    # then r1 stands 40 cm off from 10 s to the run's end at 30 s: never freed
+    r1 += [0.40] * 41
+    path = _telemetry(tmp_path / "telemetry.csv", {"r1": r1, "r2": r2 + [0.5] * 41},
+                      {"r1": [1] * 61, "r2": act2 + [0] * 41})
+    assert scenarios.longest_stall(path) == {"s": 20.0, "robot": "r1", "t_s": 10.0,
+                                              "to_end": True}
+    # a run that never stalled
+    path = _telemetry(tmp_path / "telemetry.csv", {"r1": [0.09, 0.04, 0.0]}, {"r1": [1, 1, 1]})
+    assert scenarios.longest_stall(path) == {"s": 0.0, "robot": None, "t_s": None,
+                                              "to_end": False}
