@@ -2,10 +2,13 @@
 
 foxglove-sdk logs each channel to every sink of its `Context`: the server is bound here, before
 anything moves (a port that cannot be bound is one line naming it, exit code 2), with a context
-of its own that run.mcap's writer (`runtime.mcap_log`) then logs into, so the file and the live
-view get the same messages from the same calls. On 127.0.0.1 unless `--foxglove-host` says
-otherwise (then a one-line warning: the robots' data is reachable from the network). The server
-advertises no client capability: a viewer can subscribe, never publish, call or set anything.
+of its own and the run's channels (`runtime.run_channels`) made in it before the server starts,
+so every viewer is advertised them as it connects (one made later can be lost to a viewer
+already connected); run.mcap's writer (`runtime.mcap_log`) then logs into that context, so the
+file and the live view get the same messages from the same calls. On 127.0.0.1 unless
+`--foxglove-host` says otherwise (then a one-line warning: the robots' data is reachable from
+the network). The server advertises no client capability: a viewer can subscribe, never
+publish, call or set anything.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from foxglove import Context
 from foxglove.websocket import WebSocketServer
 
 from nxtform.errors import UsageError
+from nxtform.runtime.run_channels import RunChannels
 
 DEFAULT_PORT = 8765  # Foxglove's own default for a WebSocket connection
 LOOPBACK = "127.0.0.1"
@@ -35,11 +39,13 @@ _OS_ERROR = re.compile(r"os error (\d+)")
 
 
 class LiveServer:
-    """A bound Foxglove WebSocket server and the context whose channels it serves."""
+    """A bound Foxglove WebSocket server, the context it serves and the run's channels in it."""
 
-    def __init__(self, server: WebSocketServer, context: Context, host: str) -> None:
+    def __init__(self, server: WebSocketServer, context: Context, channels: RunChannels,
+                 host: str) -> None:
         self.server = server
         self.context = context
+        self.channels = channels
         self.host = host
         self._scene_sent = time.monotonic()
         self._closed = False
@@ -80,14 +86,16 @@ def is_loopback(host: str) -> bool:
 
 
 def serve_live(port: int, host: str = LOOPBACK) -> LiveServer:
-    """The live server bound on `host`:`port` (0: any free port) with a fresh context; a port or
+    """The live server bound on `host`:`port` (0: any free port) with a fresh context and the
+    run's channels in it, made first (`runtime.run_channels`: why never after); a port or
     address that cannot be bound is a UsageError naming the option and what was expected."""
     context = Context()
+    channels = RunChannels(context)
     try:
         server = foxglove.start_server(name="nxtform", host=host, port=port, context=context)
     except RuntimeError as exc:
         raise UsageError(bind_advice(port, host, str(exc))) from None
-    return LiveServer(server, context, host)
+    return LiveServer(server, context, channels, host)
 
 
 def bind_advice(port: int, host: str, text: str) -> str:

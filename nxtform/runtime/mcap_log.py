@@ -16,8 +16,10 @@ a thread that encodes them as JPEG. Times are the run's one clock in integer ns 
 the tick's time, which the loop made from an integer, so exact); each message's header stamp is
 its log time.
 
-With a live server the channels are made in its context, so each message goes to both sinks
-(the file and every viewer subscribed); without the file (`--no-mcap`) to the server alone.
+With a live server the channels are its own, made in its context before it started
+(`runtime.run_channels`: a channel made later can be lost to a viewer already connected), so
+each message goes to both sinks (the file and every viewer subscribed); without the file
+(`--no-mcap`) to the server alone.
 Obstacles a mission puts down later are logged when the tick that reaches their time is written
 (a live viewer's clock never jumps ahead), and a viewer that subscribes to the scene after the
 start is sent it again (it then goes into the file too: the same entities, replacing themselves).
@@ -39,15 +41,7 @@ from typing import Any, Protocol
 import cv2
 import foxglove
 import numpy as np
-from foxglove import Channel, Context
-from foxglove.channels import (
-    CompressedImageChannel,
-    FrameTransformsChannel,
-    LogChannel,
-    PoseInFrameChannel,
-    PosesInFrameChannel,
-    SceneUpdateChannel,
-)
+from foxglove import Context
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from foxglove.messages import (
     CompressedImage,
@@ -67,6 +61,7 @@ from foxglove.messages import (
 from nxtform.runtime.foxglove_live import LiveServer
 from nxtform.runtime.handoff import Handoff
 from nxtform.runtime.mcap_scene import FRAME
+from nxtform.runtime.run_channels import RunChannels
 from nxtform.timebase import NS_PER_S, s_to_ns
 
 # One camera frame in this many goes into the file (10 Hz at 30 Hz): tools/bench_mcap.py.
@@ -88,26 +83,6 @@ COLUMNS = ("x", "y", "theta", "x_true", "y_true", "theta_true", "slot_x", "slot_
            "slot_theta", "v_cmd", "w_cmd", "power_l", "power_r", "active", "saturation",
            "e_slot", "valid")
 _C = {name: k for k, name in enumerate(COLUMNS)}
-
-COMMANDS_SCHEMA = {
-    "title": "nxtform.Commands", "type": "object",
-    "description": "One tick's commands per robot: body speeds (m/s, rad/s), wheel powers "
-                   "(-100..100), the saturation scale, slot error (m), in formation, seen.",
-    "properties": {"robots": {"type": "array", "items": {"type": "object", "properties": {
-        "name": {"type": "string"}, "active": {"type": "boolean"}, "seen": {"type": "boolean"},
-        "v": {"type": "number"}, "w": {"type": "number"}, "power_l": {"type": "number"},
-        "power_r": {"type": "number"}, "saturation": {"type": "number"},
-        "e_slot": {"type": ["number", "null"]}}}}},
-}
-LINKS_SCHEMA = {
-    "title": "nxtform.Links", "type": "object",
-    "description": "Each brick link's statistics (nxt_link.NxtLink.stats): state, battery, "
-                   "round trips (ms), commands sent and dropped.",
-    "properties": {"links": {"type": "object"}},
-}
-SUMMARY_SCHEMA = {"title": "nxtform.Summary", "type": "object",
-                  "description": "summary.json of the run, at its end."}
-
 
 class LinkStats(Protocol):
     def stats(self) -> dict[str, dict[str, Any]]: ...
@@ -191,7 +166,8 @@ class McapRunLog:
             if live is not None:  # the log owns the server from here: nothing left serving
                 live.close()
             raise
-        self._open_channels()
+        # A live server's were made before it started (`runtime.run_channels` says why).
+        self.ch = live.channels if live is not None else RunChannels(self._ctx)
         self._ticks: Handoff[_Tick] = Handoff("mcap", self._write_ticks, max_pending,
                                               batch_s=BATCH_S)
         self._images: Handoff[tuple[int, np.ndarray]] = Handoff(
@@ -201,20 +177,6 @@ class McapRunLog:
         """The loop starts to wait: the writer threads take what is queued now."""
         self._ticks.wake()
         self._images.wake()
-
-    def _open_channels(self) -> None:
-        ctx = self._ctx
-        self.ch_tf = FrameTransformsChannel("/tf", context=ctx)
-        self.ch_measured = PosesInFrameChannel("/robots/measured", context=ctx)
-        self.ch_true = PosesInFrameChannel("/robots/true", context=ctx)
-        self.ch_slots = PosesInFrameChannel("/formation/slots", context=ctx)
-        self.ch_target = PoseInFrameChannel("/formation/target", context=ctx)
-        self.ch_scene = SceneUpdateChannel("/arena", context=ctx)
-        self.ch_events = LogChannel("/events", context=ctx)
-        self.ch_image = CompressedImageChannel("/camera/image", context=ctx)
-        self.ch_commands = Channel("/commands", schema=COMMANDS_SCHEMA, context=ctx)
-        self.ch_links = Channel("/links", schema=LINKS_SCHEMA, context=ctx)
-        self.ch_summary = Channel("/summary", schema=SUMMARY_SCHEMA, context=ctx)
 
     # ------------------------------------------------------------------ before the loop
 
@@ -226,7 +188,7 @@ class McapRunLog:
         self.t0_ns = int(t0_ns)
         self._next_links_ns = self.t0_ns
         self._flushed_ns = self.t0_ns  # the first chunk from mission time zero
-        self.ch_scene.log(scene, log_time=self.t0_ns)  # (and again now and then when live)
+        self.ch.scene.log(scene, log_time=self.t0_ns)  # (and again now and then when live)
         self._scene = [scene]
         self._later = sorted(((self.t0_ns + s_to_ns(at_s), update) for at_s, update in later),
                              key=lambda item: item[0])
@@ -238,7 +200,7 @@ class McapRunLog:
             f"{k} {v}" for k, v in info.items() if k not in ("t0_ns", "frame")))
 
     def _event(self, t_ns: int, level: LogLevel, name: str, message: str) -> None:
-        self.ch_events.log(Log(timestamp=stamp(t_ns), level=level, name=name, message=message),
+        self.ch.events.log(Log(timestamp=stamp(t_ns), level=level, name=name, message=message),
                            log_time=t_ns)
 
     # ------------------------------------------------------------------ the loop thread
@@ -280,7 +242,7 @@ class McapRunLog:
                 self._flush(tk.t_ns)
         if self.live is not None and self._last_tick_ns is not None and self.live.scene_wanted():
             for update in self._scene:  # for a viewer that came after the start: the floor again
-                self.ch_scene.log(update, log_time=self._last_tick_ns)
+                self.ch.scene.log(update, log_time=self._last_tick_ns)
         if time.monotonic() - self._last_flush >= FLUSH_S:
             self._flush(self._last_tick_ns)
 
@@ -296,7 +258,7 @@ class McapRunLog:
         """The obstacles whose mission time this tick reached, logged at that time."""
         while self._later and self._later[0][0] <= t_ns:
             at_ns, update = self._later.pop(0)
-            self.ch_scene.log(update, log_time=at_ns)
+            self.ch.scene.log(update, log_time=at_ns)
             self._scene.append(update)
 
     def _poses(self, ts: Timestamp, table: np.ndarray, k: int) -> PosesInFrame:
@@ -307,19 +269,19 @@ class McapRunLog:
         t_ns, tab, ts = tk.t_ns, tk.table, stamp(tk.t_ns)
         self._put_down_due(t_ns)
         xyt = tab[:, 0:3].tolist()
-        self.ch_tf.log(FrameTransforms(transforms=[
+        self.ch.tf.log(FrameTransforms(transforms=[
             FrameTransform(timestamp=ts, parent_frame_id=FRAME, child_frame_id=name,
                            translation=Vector3(x=x, y=y, z=0.0),
                            rotation=Quaternion(z=math.sin(th / 2), w=math.cos(th / 2)))
             for name, (x, y, th) in zip(self.names, xyt, strict=True)]), log_time=t_ns)
-        self.ch_measured.log(self._poses(ts, tab, _C["x"]), log_time=t_ns)
+        self.ch.measured.log(self._poses(ts, tab, _C["x"]), log_time=t_ns)
         if np.isfinite(tab[:, _C["x_true"]]).any():
-            self.ch_true.log(self._poses(ts, tab, _C["x_true"]), log_time=t_ns)
+            self.ch.true.log(self._poses(ts, tab, _C["x_true"]), log_time=t_ns)
             self.truth_written += 1
-        self.ch_slots.log(self._poses(ts, tab, _C["slot_x"]), log_time=t_ns)
-        self.ch_target.log(PoseInFrame(timestamp=ts, frame_id=FRAME,
+        self.ch.slots.log(self._poses(ts, tab, _C["slot_x"]), log_time=t_ns)
+        self.ch.target.log(PoseInFrame(timestamp=ts, frame_id=FRAME,
                                        pose=planar_pose(*tk.target)), log_time=t_ns)
-        self.ch_commands.log({"robots": [self._command(name, row) for name, row
+        self.ch.commands.log({"robots": [self._command(name, row) for name, row
                                          in zip(self.names, tab.tolist(), strict=True)]},
                              log_time=t_ns)
         for kind, _t_rel, detail in tk.events:
@@ -328,7 +290,7 @@ class McapRunLog:
         if (self.links is not None and self._next_links_ns is not None
                 and t_ns >= self._next_links_ns):
             self._next_links_ns = t_ns + s_to_ns(LINKS_EVERY_S)
-            self.ch_links.log(json.dumps({"links": jsonable(self.links.stats())}),
+            self.ch.links.log(json.dumps({"links": jsonable(self.links.stats())}),
                               log_time=t_ns)
         self._tick_ns.append(t_ns)
         self._last_tick_ns = t_ns
@@ -348,7 +310,7 @@ class McapRunLog:
             if not ok:
                 self.images_failed += 1
                 continue
-            self.ch_image.log(CompressedImage(timestamp=stamp(t_ns), frame_id="camera",
+            self.ch.image.log(CompressedImage(timestamp=stamp(t_ns), frame_id="camera",
                                               data=jpeg.tobytes(), format="jpeg"),
                               log_time=t_ns)
             self.images_written += 1
@@ -368,7 +330,7 @@ class McapRunLog:
         t_ns = np.asarray(self._tick_ns, dtype=np.int64)
         truth = np.asarray(poses_at(t_ns / NS_PER_S), dtype=float)
         for tn, poses in zip(t_ns.tolist(), truth, strict=True):
-            self.ch_true.log(self._poses(stamp(tn), poses, 0), log_time=tn)
+            self.ch.true.log(self._poses(stamp(tn), poses, 0), log_time=tn)
         self.truth_written += len(t_ns)
         return len(t_ns)
 
@@ -381,7 +343,7 @@ class McapRunLog:
         status = str(clean.get("status", ""))
         self._event(t_ns, LogLevel.Info if status == "completed" else LogLevel.Error, "run",
                     f"end: {status}")
-        self.ch_summary.log(json.dumps(clean), log_time=t_ns)
+        self.ch.summary.log(json.dumps(clean), log_time=t_ns)
         if self._writer is not None:
             self._writer.write_metadata("summary", {k: json.dumps(v) for k, v in clean.items()})
 

@@ -37,7 +37,7 @@ from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoders
 
 from nxtform.commands import fly as fly_command
 from nxtform.runtime import foxglove_live
-from nxtform.runtime.foxglove_live import DEFAULT_PORT, open_live
+from nxtform.runtime.foxglove_live import DEFAULT_PORT, open_live, serve_live
 
 ROOT = Path(__file__).resolve().parents[2]
 NAMES = ["r1", "r2", "r3"]
@@ -47,7 +47,7 @@ LIVE_LINE = re.compile(r"Foxglove live at ws://([0-9.]+):(\d+)")
 ARENA = ((0.0, 0.0), (4.0, 3.0))  # configs/arena.yaml's bounds
 WAIT_S = 120.0  # for anything the run has to do first: start-up on a loaded 2-core machine
 
-ADVERTISED = {  # topic -> schema name, each advertised as soon as the run opened its log
+ADVERTISED = {  # topic -> schema name, each advertised as a viewer connects
     "/tf": "foxglove.FrameTransforms", "/robots/measured": "foxglove.PosesInFrame",
     "/formation/slots": "foxglove.PosesInFrame", "/formation/target": "foxglove.PoseInFrame",
     "/arena": "foxglove.SceneUpdate", "/events": "foxglove.Log",
@@ -112,6 +112,8 @@ class Viewer:
         self.got: dict[str, list[tuple[int, Any, bytes]]] = defaultdict(list)
         # every advertise/unadvertise op as it came: (op, channel ids), for a failure's message
         self.ops: list[tuple[str, list[int]]] = []
+        # the server's status ops (level, text): e.g. "Unknown channel ID" for a subscription lost
+        self.statuses: list[tuple[int, str]] = []
 
     def by_topic(self) -> dict[str, dict[str, Any]]:
         return {c["topic"]: c for c in self.channels.values()}
@@ -130,6 +132,8 @@ class Viewer:
                 for cid in op["channelIds"]:
                     self.channels.pop(cid, None)
                 self.ops.append(("unadvertise", list(op["channelIds"])))
+            elif op["op"] == "status":
+                self.statuses.append((op["level"], op["message"]))
             return
         opcode, sub_id, log_time = struct.unpack_from("<BIQ", frame)
         assert opcode == 1, opcode  # message data: the only binary op a server sends us
@@ -155,7 +159,8 @@ class Viewer:
             if time.monotonic() >= t_end:
                 raise AssertionError(f"{what}: not within {timeout_s:g} s; got "
                                      f"{ {k: len(v) for k, v in self.got.items()} }; "
-                                     f"subscribed {self._sub_ids()}; ops {self.ops[:20]}")
+                                     f"subscribed {self._sub_ids()}; ops {self.ops[:20]}; "
+                                     f"statuses {self.statuses[:20]}")
             try:
                 await self._next(t_end)
             except asyncio.TimeoutError:
@@ -219,6 +224,7 @@ def test_a_whole_loop_dry_run_is_served_live(tmp_path):
     finally:
         code = run.stop()
     assert code == 0, "".join(run.stderr)[-3000:]
+    assert v.statuses == late.statuses == []  # no subscription refused, nothing warned
     assert v.server_info["name"] == "nxtform"
     assert not v.server_info["capabilities"]  # a viewer can watch, never publish or call
     chans = v.by_topic()
@@ -271,6 +277,27 @@ def test_no_mcap_serves_live_only(tmp_path):
         assert [p.position.z for p in msg.poses] == [0.0] * len(NAMES)
         assert all(on_the_arena(p.position.x, p.position.y) for p in msg.poses)
     assert json.loads((run.out / "summary.json").read_text())["mcap"]["path"] is None
+
+
+async def first_op(url: str) -> Viewer:
+    """A viewer that connects and reads until the server's first advertise or unadvertise."""
+    async with connect(url) as ws:
+        v = Viewer(ws)
+        await v.until(lambda: v.ops, "an advertise")
+    return v
+
+
+def test_every_channel_is_advertised_as_a_viewer_connects():
+    # The run's channels exist before the server starts (runtime.run_channels): a channel made
+    # while a viewer is connected can lose that viewer's subscription to it in foxglove-sdk.
+    live = serve_live(0)
+    try:
+        v = asyncio.run(asyncio.wait_for(first_op(live.url), 2 * WAIT_S))
+    finally:
+        live.close()
+    (op, ids), *_more = v.ops
+    assert op == "advertise"
+    assert {v.channels[cid]["topic"] for cid in ids} == live.channels.topics() >= set(ADVERTISED)
 
 
 @pytest.mark.parametrize("sim", ["direct", "full"])
@@ -342,14 +369,15 @@ def layout_topics(node: Any) -> set[str]:
 
 def test_the_shipped_layout_is_the_one_built_and_names_the_runs_channels(tmp_path):
     from nxtform.runtime.foxglove_layout import layout_json
-    from nxtform.runtime.mcap_log import COMMANDS_SCHEMA, McapRunLog
+    from nxtform.runtime.mcap_log import McapRunLog
+    from nxtform.runtime.run_channels import COMMANDS_SCHEMA
 
     shipped = (ROOT / "docs" / "foxglove_layout.json").read_text()
     assert shipped == layout_json()  # regenerate: python -m nxtform.runtime.foxglove_layout
     layout = json.loads(shipped)
     log = McapRunLog(tmp_path / "run.mcap", NAMES)
     try:
-        channels = {getattr(log, name).topic() for name in vars(log) if name.startswith("ch_")}
+        channels = log.ch.topics()
     finally:
         log.close()
     named = layout_topics(layout)
