@@ -171,6 +171,17 @@ def obstacle_clusters(circles: Array, gap_m: float) -> Array:
     return np.argmax(reach, axis=1)
 
 
+def cluster_bridges(circles: Array, gap_m: float) -> tuple[Array, Array]:
+    """The bridges of a set of circles `(M, 3)`: every pair (i < j) whose surfaces are closer
+    than `gap_m`, as index arrays `(B,)` i and j (the direct links `obstacle_clusters`
+    chains)."""
+    c = np.asarray(circles, dtype=float).reshape(-1, 3)
+    gap = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
+    near = np.triu((gap - c[:, None, 2] - c[None, :, 2]) < gap_m, 1)
+    i, j = np.nonzero(near)
+    return i, j
+
+
 def _smoothstep(x: Array) -> Array:
     """0 for x <= 0, 1 for x >= 1, and 3x^2 - 2x^3 between: C1, so headings blend without kinks."""
     t = np.minimum(np.maximum(x, 0.0), 1.0)
@@ -200,6 +211,16 @@ class ObstacleField:
     disagree: the two orbits then steer the robot into the gap between the posts, where the
     safety filter holds it for good (two posts 4 cm apart held robots for 40 s).
 
+    Bridges: the gap between two posts of a cluster closer than `cluster_gap_m` is filled, for
+    the field only, by a capsule (the segment between their centres, of the smaller post's
+    radius), a member of their cluster with its own orbit. With one side per cluster the
+    posts' own orbits still lead into the gap: passing the cluster clockwise from above, the
+    orbit of the post ahead turns the robot down between the two once the other one is
+    behind it (released), and in the gap the two orbits' tangents cancel (tools/scenarios.py
+    hard sweep mission 108: a robot taken into a 0.23 m gap between posts, 3 cm from both,
+    and held there 32 s). The capsule's orbit runs round the cluster's outside, and a robot
+    inside it is turned out of it, the way it came in.
+
     The weight of obstacle j is smoothstep(1 - e / influence_m) * smoothstep(cos b /
     release_band), with b the obstacle's bearing from the desired heading: 1 inside R_a, 0 at
     the influence radius R_a + influence_m, and 0 once the obstacle is behind (|b| >= 90
@@ -228,10 +249,6 @@ class ObstacleField:
         self.k = float(k)
         self.side_hysteresis = float(side_hysteresis)
         self.release_band = float(release_band)
-        # Surface distance of the orbit R_a, per robot/obstacle pair.
-        self._orbit = np.broadcast_to(
-            (self.robot_radius + self.margin_m)[:, None], (len(self.robot_radius),
-                                                           self.obstacles.n)).copy()
         # Per robot/obstacle pair: +1 counter-clockwise, -1 clockwise, 0 not engaged.
         self.side = np.zeros((len(self.robot_radius), self.obstacles.n))
         # Clusters: circles a robot cannot pass between (orbits that overlap, by default)
@@ -246,6 +263,19 @@ class ObstacleField:
         self.member = self.label[:, None] == np.arange(len(roots))[None, :]  # (J, C)
         size = self.member.sum(axis=0)
         self._grouped = size[self.label] > 1  # (J,) obstacles sharing their cluster
+        # Bridges (capsules over the gaps inside clusters), after the J obstacles in every
+        # per-pair array of `_blend`: ends a, b (complex), radius, and their cluster.
+        bi, bj = cluster_bridges(self.obstacles.circles, gap)
+        cz = self.obstacles.circles[:, :2] @ np.array([1.0, 1j])
+        self._bridge_a, self._bridge_b = cz[bi], cz[bj]
+        self._bridge_r = np.minimum(self.obstacles.circles[bi, 2], self.obstacles.circles[bj, 2])
+        self._label_all = np.concatenate([self.label, self.label[bi]])
+        self._member_all = self._label_all[:, None] == np.arange(len(roots))[None, :]
+        self._grouped_all = np.concatenate([self._grouped, np.ones(len(bi), dtype=bool)])
+        # Surface distance of the orbit R_a, per robot/obstacle (and bridge) pair.
+        self._orbit = np.broadcast_to(
+            (self.robot_radius + self.margin_m)[:, None], (len(self.robot_radius),
+                                                           self.obstacles.n + len(bi))).copy()
         # Area-weighted centre of each cluster of circles: the side is chosen toward it.
         area = np.concatenate([self.obstacles.circles[:, 2] ** 2,
                                np.zeros(len(self.obstacles.rects))])
@@ -270,6 +300,14 @@ class ObstacleField:
                       for a, b, r, f in zip(lo, hi, rad, [r + o + reach_out for r in rad],
                                             strict=True)]
                      for o in self._orbit_py]
+        # Per robot and bridge: its segment's box grown by the bridge's radius, the orbit and
+        # the influence (outside it, the bridge's weight is certainly 0; inside, not sure).
+        ba, bb = self._bridge_a.tolist(), self._bridge_b.tolist()
+        self._bridge_far = [[(min(a.real, b.real) - f, min(a.imag, b.imag) - f,
+                              max(a.real, b.real) + f, max(a.imag, b.imag) + f)
+                             for a, b, f in zip(ba, bb, [r + o + reach_out for r in
+                                                         self._bridge_r.tolist()], strict=True)]
+                            for o in self._orbit_py]
         self._gated = bool(np.all(np.abs(self.obstacles.lo) < _XY_MAX)
                            and np.all(np.abs(self.obstacles.hi) < _XY_MAX))
 
@@ -320,7 +358,7 @@ class ObstacleField:
     def _blend(self, poses: Array, theta_d: Array, reach: Array | None,
                reach_band_m: float) -> tuple[Array, Array]:
         """`blend`'s general numpy path, over every robot/obstacle pair (any team size)."""
-        u, s = self.obstacles.nearest(_as_xy(poses))
+        u, s = self._nearest(_as_xy(poses))
         e = s - self._orbit
         hc = np.exp(-1j * theta_d)  # conj(h), h the desired heading
         z = u * hc[:, None]  # real: h . u = cos(bearing); imag: h x u
@@ -346,6 +384,22 @@ class ObstacleField:
         blended = hc.conj() * (1.0 + 1e-9 - big) + big * (m / (np.abs(m) + 1e-300))
         return np.arctan2(blended.imag, blended.real), big
 
+    def _nearest(self, xy: Array) -> tuple[Array, Array]:
+        """`Obstacles.nearest` `(N, J + B)` over the obstacles and then the bridges: unit
+        vector toward the nearest point of each bridge's segment, and the distance to it less
+        the bridge's radius (negative inside the capsule)."""
+        u, s = self.obstacles.nearest(xy)
+        if len(self._bridge_r) == 0:
+            return u, s
+        p = xy[:, :2].view(np.complex128)[:, :1]  # (N, 1)
+        ab = self._bridge_b - self._bridge_a
+        f = ((p - self._bridge_a) * ab.conj()).real / (ab * ab.conj()).real
+        z = self._bridge_a + np.clip(f, 0.0, 1.0) * ab - p
+        d = np.abs(z)
+        # On the segment itself (d = 0): out across it, to its left.
+        ub = np.where(d > 1e-12, z / np.where(d > 1e-12, d, 1.0), -1j * ab / np.abs(ab))
+        return np.concatenate([u, ub], axis=1), np.concatenate([s, d - self._bridge_r], axis=1)
+
     def _field_quiet(self, poses: Array, theta_d: Array, reach: Array | None,
                      reach_band_m: float) -> bool:
         """True if every robot/obstacle weight of `_blend` is certainly 0: each pair is beyond
@@ -367,12 +421,16 @@ class ObstacleField:
                 return False
             left = r.tolist()
         band = reach_band_m * (1.0 + _TOL) + _TOL
-        for row, t, rch, far_i, orbit_i in zip(rows, th, left, self._far,
-                                               self._orbit_py, strict=True):
+        for row, t, rch, far_i, orbit_i, bridges_i in zip(rows, th, left, self._far,
+                                                          self._orbit_py, self._bridge_far,
+                                                          strict=True):
             x, y = row[0], row[1]
             if not (abs(x) < _XY_MAX and abs(y) < _XY_MAX and abs(t) < _ANGLE_MAX
                     and rch == rch):
                 return False
+            for ax, ay, bx, by in bridges_i:
+                if ax < x < bx and ay < y < by:
+                    return False  # near a bridge: the general path decides
             c, s = math.cos(t), math.sin(t)
             for ax, ay, bx, by, lx, ly, hx, hy, rad, far in far_i:
                 if x <= ax or x >= bx or y <= ay or y >= by:
@@ -392,21 +450,23 @@ class ObstacleField:
         return True
 
     def _choose_sides(self, poses: Array, hc: Array, cross: Array, weight: Array) -> Array:
-        """Per pair side `(N, J)` from the per robot/cluster side, which it updates.
+        """Per pair side `(N, J + B)` (obstacles, then bridges) from the per robot/cluster side,
+        which it updates; `self.side` `(N, J)` is each obstacle's cluster's.
 
         The side of a cluster is chosen from h x u with u toward the cluster's centre (toward
         the nearest point for an obstacle alone), when the robot engages any of its members,
         and held as long as one stays engaged, flipping only past the hysteresis (the new
         side is then the fresh one); a released cluster forgets it.
         """
+        label = self._label_all
         if self._grouped.any():
             zc = self._centre[None, :] - _as_xy(poses)[:, :2].view(np.complex128)
             zc = zc * hc[:, None]
             cross_c = zc.imag / (np.abs(zc) + 1e-300)  # (N, C)
-            cross = np.where(self._grouped, cross_c[:, self.label], cross)
+            cross = np.where(self._grouped_all, cross_c[:, label], cross)
         # Per cluster: its weight is its members' largest, its cross that of its strongest
-        # member (all members carry the centre's cross when grouped).
-        wm = np.where(self.member[None, :, :], weight[:, :, None], -1.0)  # (N, J, C)
+        # member (all members carry the centre's cross when grouped; bridges are members).
+        wm = np.where(self._member_all[None, :, :], weight[:, :, None], -1.0)  # (N, J+B, C)
         strongest = wm.argmax(axis=1)  # (N, C)
         # Plain fancy indexing: the same elements as np.take_along_axis, at a quarter the cost.
         rows = self._rows[:, None]
@@ -420,8 +480,10 @@ class ObstacleField:
             self._hold = np.maximum(self._hold - 1, 0)
         side_c = np.where(renew, np.copysign(1.0, cross_cl), prev) * (w_c > 0.0)
         self.cluster_side = side_c
-        self.side = side_c[:, self.label] * (weight > 0.0)
-        return self.side
+        # Every member of an engaged cluster is passed on its side, the ones weighed out
+        # (not the nearest) too; the bridges' columns stay internal.
+        self.side = side_c[:, self.label]
+        return side_c[:, label] * (weight > 0.0)
 
 
 class NeighbourField:
@@ -673,6 +735,42 @@ class NeighbourField:
         m = (wgt * wgt * orbit).sum(axis=1)
         blended = h * (1.0 + 1e-9 - big) + big * (m / (np.abs(m) + 1e-300))
         return np.arctan2(blended.imag, blended.real), np.maximum(weight, big)
+
+
+def escape_cones(obstacles: Obstacles, xy: Array, clearance: Array, tight_m: Array | float
+                 ) -> tuple[Array, Array, Array]:
+    """Per robot `(N,)`: how many obstacles it is tight against (its surface distance within
+    `tight_m` (per robot, or one for all) of `clearance` (N,), the safety filter's distance
+    r + d_margin, or inside it),
+    the unit direction (complex) that opens its distance to all of them fastest (the
+    bisector of the cone of directions with a positive component along every one of their
+    outward normals), and that cone's half-width (rad; 0 or less: no direction opens them
+    all). With fewer than two it is 1 (+x) and pi / 2.
+
+    Below its distance the filter lets a robot only stop, turn, or move apart: in the mouth
+    of a gap too narrow for it, tight against both sides, only the headings inside this cone
+    move it (tools/scenarios.py hard mission 108: a cone 24 degrees wide, that neither the
+    field nor the filter's turn bias ever aimed the robot into).
+    """
+    n = len(xy)
+    if obstacles.n == 0:
+        return np.zeros(n, dtype=int), np.ones(n, dtype=complex), np.full(n, 0.5 * np.pi)
+    u, s = obstacles.nearest(_as_xy(xy))
+    tight = (s - np.asarray(clearance, dtype=float)[:, None]
+             < np.broadcast_to(np.asarray(tight_m, dtype=float), (n,))[:, None])
+    count = tight.sum(axis=1)
+    out = np.where(tight, -u, 0.0)  # outward normals of the tight ones
+    mean = out.sum(axis=1)
+    first = out[np.arange(n), tight.argmax(axis=1)]
+    ref = np.where(np.abs(mean) > 1e-9, mean / np.maximum(np.abs(mean), 1e-300), first)
+    ref = np.where(count > 0, ref, 1.0)
+    off = np.angle(out * ref.conj()[:, None])  # each normal's angle from the reference
+    several = count >= 2
+    hi = np.where(several, np.where(tight, off, -np.inf).max(axis=1), 0.0)
+    lo = np.where(several, np.where(tight, off, np.inf).min(axis=1), 0.0)
+    half = np.where(several, 0.5 * (np.pi - (hi - lo)), 0.5 * np.pi)
+    way = np.where(several, ref * np.exp(0.5j * (hi + lo)), 1.0)
+    return count, way, half
 
 
 def steer_to_heading(

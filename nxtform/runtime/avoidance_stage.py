@@ -16,10 +16,11 @@ from nxtform.control.avoidance import (
     NeighbourField,
     ObstacleField,
     SafetyFilter,
+    escape_cones,
     steer_to_heading,
 )
 from nxtform.control.tracking import ControlOutput
-from nxtform.geometry import Array
+from nxtform.geometry import Array, wrap
 
 
 class AvoidanceStage:
@@ -27,8 +28,18 @@ class AvoidanceStage:
     radii `radius`, with a deadlock breaker: a robot the filter holds without progress toward
     its slot for `stall_ticks` ticks passes the obstacles it is engaged with the other way.
 
-    `neighbours` False leaves the other robots to the filter alone; `cluster_gap_m` and
-    `stall_ticks` are there to turn the clustering and the breaker off in comparisons.
+    Cornered robots (`_escape`): one the filter has let stand (under `still_m_s`) for
+    `escape_ticks` ticks in a row, tight (within `tight_m` of the filter's distance) against
+    two or more obstacles whose
+    outward normals leave a cone of way out narrower than `narrow_rad` each side, leaves
+    along that cone's bisector at `escape_speed_m_s`, forwards or backwards, whichever its
+    heading is nearer to, turning in place until it is aligned; a flown robot standing in that
+    way out (centre within the filter's distance plus `make_way_m`, on the way-out side)
+    backs off away from it meanwhile.
+
+    `neighbours` False leaves the other robots to the filter alone; `cluster_gap_m`,
+    `stall_ticks` and `escape` are there to turn the clustering, the breaker and the
+    cornered robots' escape off in comparisons.
     """
 
     def __init__(
@@ -42,6 +53,13 @@ class AvoidanceStage:
         neighbours: bool = True,
         stall_ticks: int = 90,
         progress_m: float = 0.05,
+        escape: bool = True,
+        escape_ticks: int = 15,
+        tight_m: float = 0.02,
+        release_m: float = 0.06,
+        narrow_rad: float = 0.25 * np.pi,
+        escape_speed_m_s: float = 0.1,
+        make_way_m: float = 0.1,
     ) -> None:
         self.radius = np.asarray(radius, dtype=float)
         self.k_theta = k_theta
@@ -76,6 +94,20 @@ class AvoidanceStage:
         # The heading each robot steers for at the last `steer` (the field's), for the
         # filter: a held robot whose heading leads away from what binds it keeps its turn.
         self._heading: Array | None = None
+        # Cornered robots (`_escape`): ticks in a row each stood cornered, the robots escaping
+        # at the last tick, and robot-ticks of escape or making way so far.
+        self.escape = bool(escape)
+        self.escape_ticks = int(escape_ticks)
+        self.tight_m = float(tight_m)
+        self.release_m = float(release_m)
+        self.narrow_rad = float(narrow_rad)
+        self.escape_speed_m_s = float(escape_speed_m_s)
+        self.make_way_m = float(make_way_m)
+        self._pressed = np.zeros(n, dtype=int)
+        self.still_m_s = 0.02  # a robot sent slower than this by the filter stands
+        self._v_sent = np.zeros(n)  # the filter's last forward speeds
+        self._escaping = np.zeros(n, dtype=bool)
+        self.escape_ticks_flown = 0
 
     def add_obstacle(self, x: float, y: float, r: float) -> None:
         self.circles = np.vstack([self.circles, [x, y, r]])
@@ -131,8 +163,66 @@ class AvoidanceStage:
             theta, weight = self.neighbours.blend(poses, theta, weight, out.v, active)
         self._heading = np.asarray(theta, dtype=float)
         if weight.max() <= 0.0:
-            return out.v, out.w
-        return steer_to_heading(out, poses, theta, weight, self.k_theta)
+            v, w = out.v, out.w
+        else:
+            v, w = steer_to_heading(out, poses, theta, weight, self.k_theta)
+        return self._escape(poses, v, w, active)
+
+    def _escape(self, poses: Array, v: Array, w: Array, active: Array) -> tuple[Array, Array]:
+        """(v, w) with cornered robots sent out along their way out, and robots standing in
+        it backing off (the class's docstring); the others' commands as they are.
+
+        Why: tight against two obstacles whose way out is a narrow cone (a gap's mouth), a
+        robot is held by the filter wherever the field points it outside that cone, and the
+        filter's turn bias, away from one obstacle then the other, never aims it inside: hard
+        mission 108's r5 stood 32 s 3 cm from two posts 0.23 m apart, its turn flipping sign
+        every tick. A neighbour in that way out, itself held facing the cornered robot (its
+        slot beyond it), stood as long. Both commands go through the filter as any others.
+        """
+        flown = np.asarray(active, dtype=bool)
+        still = flown & (np.abs(self._v_sent) < self.still_m_s)
+        if self._field is None or not self.escape or not (still | self._escaping).any():
+            self._pressed[:] = 0
+            self._escaping[:] = False
+            return v, w
+        # Escaping, a robot stays cornered until it is `release_m` out, not `tight_m`: just
+        # out, it still faces the gap, and the law's first creep forwards took it back in.
+        tight = np.where(self._escaping, self.release_m, self.tight_m)
+        count, way, half = escape_cones(self._field.obstacles, poses[:, :2],
+                                        self.radius + self.safety.d_margin, tight)
+        corner = flown & (count >= 2) & (half > 0.0) & (half < self.narrow_rad)
+        self._pressed = np.where(corner & (still | self._escaping), self._pressed + 1, 0)
+        cornered = self._pressed >= self.escape_ticks
+        self._escaping = cornered
+        if not cornered.any():
+            return v, w
+        z = poses[:, 0] + 1j * poses[:, 1]
+        dz = z[None, :] - z[:, None]  # (i, j): from cornered i to j
+        reach = self.safety.pair_min + self.make_way_m
+        block = (cornered[:, None] & flown[None, :] & ~cornered[None, :]
+                 & ((dz * way.conj()[:, None]).real > 0.0) & (np.abs(dz) < reach))
+        makes = block.any(axis=0)
+        away = (dz * block).sum(axis=0)
+        want = np.where(cornered, way, np.where(makes, away / np.maximum(np.abs(away), 1e-12),
+                                                1.0))
+        moved = cornered | makes
+        # Forwards or backwards, whichever the heading is nearer; aligned within half the
+        # cone's half-width (a quarter turn for one backing off) it drives, else it turns in
+        # place: its travel over the filter's horizon then stays inside the cone.
+        th = poses[:, 2]
+        angle = np.angle(want)
+        ahead_err = wrap(th - angle)
+        back_err = wrap(th + np.pi - angle)
+        back = np.abs(back_err) < np.abs(ahead_err)
+        err = np.where(back, back_err, ahead_err)
+        limit = np.where(cornered, 0.5 * half, 0.25 * np.pi)
+        speed = np.where(np.abs(err) < limit, self.escape_speed_m_s, 0.0)
+        v_out = np.where(moved, np.where(back, -speed, speed), v)
+        w_out = np.where(moved, -self.k_theta * err, w)
+        assert self._heading is not None
+        self._heading = np.where(moved, angle + np.where(back, np.pi, 0.0), self._heading)
+        self.escape_ticks_flown += int(moved.sum())
+        return v_out, w_out
 
     def _break_deadlocks(self, e_l: Array, active: Array) -> None:
         """Count, per robot, the filter-limited ticks since its slot error last fell by
@@ -167,4 +257,5 @@ class AvoidanceStage:
         v, w, limited = self.safety.apply(poses, v, w, active, self.circles, self.walls,
                                           priority, heading)
         self._limited = np.asarray(limited, dtype=bool).copy()
+        self._v_sent = np.asarray(v, dtype=float).copy()
         return v, w, limited

@@ -36,7 +36,7 @@ WEDGED = (2.98, 1.28, 1.5)  # in the gap between the lower post and the wall, fa
 BELOW = (2.95, 1.10, 1.5)  # below the gap, its slot straight up through it
 
 
-def fly(start, seconds=40.0, route_gap_m=None, leaving_turn=True):
+def fly(start, seconds=40.0, route_gap_m=None, leaving_turn=True, escape=True):
     """One robot on a slot that ends in the corridor's mouth, (3.2, 1.706), flown as a
     Flight tick does (supervisor references -> law -> avoidance field -> saturation -> safety
     filter) on held time. Its distance to the slot each tick, its closest clearance to the
@@ -44,7 +44,7 @@ def fly(start, seconds=40.0, route_gap_m=None, leaving_turn=True):
     path = WaypointPath([(3.0, 1.706), (3.2, 1.706)], 0.087)
     one = {"column": FormationSpec("column", "column", spacing_m=0.3)}
     sup = Supervisor(path, one, "column", 1, ARENA, robot_radius=R, route_gap_m=route_gap_m)
-    stage = AvoidanceStage(np.full(1, R), ARENA, 3.0)
+    stage = AvoidanceStage(np.full(1, R), ARENA, 3.0, escape=escape)
     stage.safety.leaving_turn = leaving_turn
     ctrl = VectorFieldController()
     bases = DriveBases(np.full(1, 0.028), np.full(1, 0.12))
@@ -123,8 +123,9 @@ def test_without_either_part_the_wedged_robot_stays_in_the_gap():
     routing but every held robot biased, the robot sent out of the gap never turns round:
     pinned between the post and the wall its turn flips sign on most of its 1200 ticks, the
     missions' symptom. With the filter's rule but the route seeing walls only, its route
-    still runs through the gap."""
-    err, _, flips = fly(WEDGED, leaving_turn=False)
+    still runs through the gap. (The stage's escape for cornered robots, which gets it out of
+    the gap's narrow cone by itself, is off here: it is tested in test_gap_standoff.py.)"""
+    err, _, flips = fly(WEDGED, leaving_turn=False, escape=False)
     assert err[-1] > 0.3 and flips > 900
-    err, _, _ = fly(WEDGED, route_gap_m=0.0)
+    err, _, _ = fly(WEDGED, route_gap_m=0.0, escape=False)
     assert err[-1] > 0.3
