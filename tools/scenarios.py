@@ -111,10 +111,12 @@ def longest_stall(telemetry: Path) -> dict[str, Any]:
         rows = list(csv.DictReader(f))
     names = list(dict.fromkeys(r["robot"] for r in rows))
     n = len(names)
+    best: dict[str, Any] = {"s": 0.0, "robot": None, "t_s": None, "to_end": False}
+    if n == 0:  # no tick was flown
+        return best
     t = np.array([float(r["t"]) for r in rows[::n]])
     err = np.array([float(r["e_slot"]) for r in rows]).reshape(-1, n)
     active = np.array([r["active"] == "1" for r in rows]).reshape(-1, n)
-    best: dict[str, Any] = {"s": 0.0, "robot": None, "t_s": None, "to_end": False}
     for j, name in enumerate(names):
         e = np.where(active[:, j], err[:, j], -np.inf)  # a robot out of the formation: freed
         end = _first_closer(e, STALL_PROGRESS_M)

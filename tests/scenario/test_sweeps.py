@@ -155,3 +155,6 @@ def test_a_stall_is_judged_on_the_truth_until_the_robot_gets_closer(tmp_path, mo
     path = _telemetry(tmp_path / "telemetry.csv", {"r1": [0.09, 0.04, 0.0]}, {"r1": [1, 1, 1]})
     assert scenarios.longest_stall(path) == {"s": 0.0, "robot": None, "t_s": None,
                                               "to_end": False}
+    # a run that flew no tick
+    (tmp_path / "empty.csv").write_text("t,robot,active,e_slot\n")
+    assert scenarios.longest_stall(tmp_path / "empty.csv")["s"] == 0.0
