@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from closed_loop import flight_tick
 
 from nxtform.config import ArenaConfig, CircleObstacle
 from nxtform.control import avoidance
@@ -22,7 +23,6 @@ from nxtform.control.formation import FormationSpec
 from nxtform.control.reference import WaypointPath
 from nxtform.control.tracking import VectorFieldController
 from nxtform.drive.diffdrive import DriveBases
-from nxtform.geometry import integrate_unicycle
 from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.supervisor import Supervisor
 
@@ -55,12 +55,7 @@ def fly(seconds=40.0, escape=True):
     err, clear, pair = [], np.inf, np.inf
     for k in range(int(seconds / DT)):
         t = k * DT
-        sup.update(t, pose, valid)
-        out = ctrl.compute(pose, sup.references(t), dt=DT)
-        v, w = stage.steer(pose, out, valid)
-        v, w, _ = bases.saturate(v, w, np.full(2, 15.0), 0.35)
-        v, w, _ = stage.guard(pose, v, w, valid, sup.priority)
-        pose = integrate_unicycle(pose, v, w, DT)
+        pose, _, _ = flight_tick(sup, ctrl, stage, bases, pose, valid, t, DT)
         err.append(np.hypot(*(pose[:, :2] - sup.slots(t)[:, :2]).T))
         clear = min(clear, float(obstacle_clearance(pose[:, :2], ARENA.circles_array(),
                                                     None).min()))

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from closed_loop import flight_tick
 
 from nxtform.config import ArenaConfig, CircleObstacle, RectObstacle
 from nxtform.control.avoidance import SafetyFilter, obstacle_clearance
@@ -22,7 +23,6 @@ from nxtform.control.reference import WaypointPath
 from nxtform.control.route import WallRoutes, closing_posts
 from nxtform.control.tracking import VectorFieldController
 from nxtform.drive.diffdrive import DriveBases
-from nxtform.geometry import integrate_unicycle
 from nxtform.runtime.avoidance_stage import AvoidanceStage
 from nxtform.runtime.supervisor import Supervisor
 
@@ -53,15 +53,10 @@ def fly(start, seconds=40.0, route_gap_m=None, leaving_turn=True, escape=True):
     err, clear, flips, last = [], np.inf, 0, 0.0
     for k in range(int(seconds / DT)):
         t = k * DT
-        sup.update(t, pose, valid)
-        out = ctrl.compute(pose, sup.references(t), dt=DT)
-        v, w = stage.steer(pose, out, valid)
-        v, w, _ = bases.saturate(v, w, np.full(1, 15.0), 0.35)
-        v, w, held = stage.guard(pose, v, w, valid, sup.priority)
+        pose, w, held = flight_tick(sup, ctrl, stage, bases, pose, valid, t, DT)
         if held[0]:
             flips += int(np.sign(w[0]) * last < 0.0)
             last = float(np.sign(w[0]))
-        pose = integrate_unicycle(pose, v, w, DT)
         err.append(float(np.hypot(*(pose[0, :2] - sup.slots(t)[0, :2]))))
         clear = min(clear, float(obstacle_clearance(pose[:, :2], ARENA.circles_array(),
                                                     ARENA.walls_array()).min()))
