@@ -13,8 +13,9 @@ Stalls are judged on the ground truth, apart from the product's own deadlock rul
 the formation more than STALL_FAR_M (10 cm) from its slot is stalled until it is
 STALL_PROGRESS_M (5 cm) closer than it was, or leaves the formation; each line names the
 longest stall of the run (`stall 12.3 s r2@40.0`). A stall of OPEN_WINDOW_S or more that lasts
-to the run's end makes the run STUCK (the robot was never freed); one of OPEN_WINDOW_S or more
-that ended is counted in `stalls_over_window` (freed, but late). `stall_s_max` is the longest.
+to the run's end makes the run STUCK (the robot was never freed); a run with one of
+OPEN_WINDOW_S or more that ended is counted in `stalls_over_window` (freed, but late).
+`stall_s_max` is the longest.
 
 `--hard-every N` makes every N-th scenario one of the hard family (nxtform.scenario.random:
 3-8 robots, a corridor with posts at its mouth, a wide formation whose slots would leave the
@@ -103,7 +104,8 @@ def unsettled_count(s: dict[str, Any], key: str, starts: str) -> tuple[int, int]
 def longest_stall(telemetry: Path) -> dict[str, Any]:
     """The run's longest stall on the ground truth (telemetry.csv's e_slot, the distance of
     the true pose to the slot): {"s": its length, "robot", "t_s": when it began, "to_end":
-    whether it lasted to the run's last row}; "s" 0.0 when no robot ever stalled.
+    whether it lasted to the run's last row, "to_end_s" and "freed_s": the longest of the
+    stalls that lasted to the end and of those that ended}; lengths 0.0 when none.
 
     Robot i is stalled from tick k, where it is active and e_k > STALL_FAR_M, until the first
     later tick where it is inactive or e < e_k - STALL_PROGRESS_M (or the run's end)."""
@@ -111,7 +113,8 @@ def longest_stall(telemetry: Path) -> dict[str, Any]:
         rows = list(csv.DictReader(f))
     names = list(dict.fromkeys(r["robot"] for r in rows))
     n = len(names)
-    best: dict[str, Any] = {"s": 0.0, "robot": None, "t_s": None, "to_end": False}
+    best: dict[str, Any] = {"s": 0.0, "robot": None, "t_s": None, "to_end": False,
+                            "to_end_s": 0.0, "freed_s": 0.0}
     if n == 0:  # no tick was flown
         return best
     t = np.array([float(r["t"]) for r in rows[::n]])
@@ -121,10 +124,13 @@ def longest_stall(telemetry: Path) -> dict[str, Any]:
         e = np.where(active[:, j], err[:, j], -np.inf)  # a robot out of the formation: freed
         end = _first_closer(e, STALL_PROGRESS_M)
         length = np.where(e > STALL_FAR_M, t[np.minimum(end, len(t) - 1)] - t, 0.0)
+        open_ = end >= len(t)
+        best["to_end_s"] = max(best["to_end_s"], round(float(length[open_].max(initial=0.0)), 2))
+        best["freed_s"] = max(best["freed_s"], round(float(length[~open_].max(initial=0.0)), 2))
         k = int(length.argmax())
         if length[k] > best["s"]:
-            best = {"s": round(float(length[k]), 2), "robot": name,
-                    "t_s": round(float(t[k]), 2), "to_end": bool(end[k] >= len(t))}
+            best.update(s=round(float(length[k]), 2), robot=name, t_s=round(float(t[k]), 2),
+                        to_end=bool(open_[k]))
     return best
 
 
@@ -227,7 +233,7 @@ def mission_line(k: int, name: str, outcome: dict[str, Any]) -> tuple[str, bool]
     closest = s["closest_to_slots_after_last_event_m"]
     stall = outcome["stall"]
     stuck = (closest is None or closest > STUCK_M
-             or (stall["to_end"] and stall["s"] >= OPEN_WINDOW_S))
+             or stall["to_end_s"] >= OPEN_WINDOW_S)
     clearance = s["min_obstacle_clearance_m"]
     counts = [unsettled_count(s, key, starts) for key, starts in KINDS]
     unsettled = ("  UNSETTLED" if any(u for u, _ in counts) else "") + (
@@ -261,8 +267,7 @@ def figures(rows: list[tuple[dict[str, Any], bool, dict[str, Any]]], errors: int
         "collisions": sum(s["collisions"] for s in summaries),
         "stuck": sum(stuck for _, stuck, _ in rows),
         "stall_s_max": max((st["s"] for st in stalls), default=None),
-        "stalls_over_window": sum(st["s"] >= OPEN_WINDOW_S and not st["to_end"]
-                                  for st in stalls),
+        "stalls_over_window": sum(st["freed_s"] >= OPEN_WINDOW_S for st in stalls),
         "min_pair_distance_m": round(min(pairs), 4) if pairs else None,
         "min_obstacle_clearance_m": round(min(clearances), 4) if clearances else None,
         "formation_rms_m_median": _median([s["formation_rms_m"] for s in summaries

@@ -144,17 +144,20 @@ def test_a_stall_is_judged_on_the_truth_until_the_robot_gets_closer(tmp_path, mo
     path = _telemetry(tmp_path / "telemetry.csv", {"r1": r1, "r2": r2},
                       {"r1": [1] * 20, "r2": act2})
     assert scenarios.longest_stall(path) == {"s": 4.0, "robot": "r2", "t_s": 0.0,
-                                              "to_end": False}
+                                              "to_end": False, "to_end_s": 0.0,
+                                              "freed_s": 4.0}
     # then r1 stands 40 cm off from 10 s to the run's end at 30 s: never freed
     r1 += [0.40] * 41
     path = _telemetry(tmp_path / "telemetry.csv", {"r1": r1, "r2": r2 + [0.5] * 41},
                       {"r1": [1] * 61, "r2": act2 + [0] * 41})
     assert scenarios.longest_stall(path) == {"s": 20.0, "robot": "r1", "t_s": 10.0,
-                                              "to_end": True}
+                                              "to_end": True, "to_end_s": 20.0,
+                                              "freed_s": 4.0}
     # a run that never stalled
     path = _telemetry(tmp_path / "telemetry.csv", {"r1": [0.09, 0.04, 0.0]}, {"r1": [1, 1, 1]})
     assert scenarios.longest_stall(path) == {"s": 0.0, "robot": None, "t_s": None,
-                                              "to_end": False}
+                                              "to_end": False, "to_end_s": 0.0,
+                                              "freed_s": 0.0}
     # a run that flew no tick
     (tmp_path / "empty.csv").write_text("t,robot,active,e_slot\n")
     assert scenarios.longest_stall(tmp_path / "empty.csv")["s"] == 0.0
