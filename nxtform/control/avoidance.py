@@ -33,6 +33,12 @@ import numpy as np
 from nxtform.control.tracking import ControlOutput
 from nxtform.geometry import Array, wrap
 
+# The avoidance layer's two margins, in one place (the supervisor's routing and make-way rules
+# and the free-space look-ahead use them too): a robot's orbit round an obstacle keeps this much
+# beyond its radius, and the safety filter keeps a pair of robots this much beyond their radii.
+ORBIT_MARGIN_M = 0.05
+PAIR_MARGIN_M = 0.03
+
 _EMPTY3 = np.zeros((0, 3))
 _EMPTY4 = np.zeros((0, 4))
 
@@ -233,7 +239,7 @@ class ObstacleField:
         circles: Array | None,
         rects: Array | None,
         robot_radius: Array,
-        margin_m: float = 0.05,
+        margin_m: float = ORBIT_MARGIN_M,
         influence_m: float = 0.35,
         k: float = 4.0,
         side_hysteresis: float = 0.5,
@@ -518,7 +524,7 @@ class NeighbourField:
     def __init__(
         self,
         robot_radius: Array,
-        margin_m: float = 0.05,
+        margin_m: float = ORBIT_MARGIN_M,
         influence_m: float = 0.3,
         k: float = 4.0,
         closing_ref: float = 0.05,
@@ -830,7 +836,7 @@ class SafetyFilter:
     def __init__(
         self,
         radius: Array,
-        d_margin: float = 0.03,
+        d_margin: float = PAIR_MARGIN_M,
         horizon_s: float = 0.3,
         turn_bias: float = 1.5,
         yield_share: float = 0.25,

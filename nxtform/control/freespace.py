@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nxtform.config import ArenaConfig, RectObstacle
+from nxtform.control.avoidance import ORBIT_MARGIN_M
 from nxtform.control.formation import min_slot_distance
 from nxtform.control.reference import ReferencePath
 from nxtform.geometry import Array
@@ -46,7 +47,7 @@ class FreeSpaceParams:
     # A new candidate, down or back up, is chosen to fit this many horizons where one does:
     # the choice then lasts, instead of shrinking one step each time the stretch moves on.
     lasting: int = 2
-    margin_m: float = 0.05  # clearance beyond a robot's radius (the avoidance field's margin)
+    margin_m: float = ORBIT_MARGIN_M  # clearance beyond a robot's radius (the field's)
     scale_floor: float = 0.5  # smallest fraction of a formation's spacing tried
     scale_steps: int = 5  # spacings tried per formation, 1 down to the floor
     # Scaled slots stay two radii plus this apart: beyond the robot field's orbit (two radii

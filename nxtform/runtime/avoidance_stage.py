@@ -13,6 +13,8 @@ import numpy as np
 
 from nxtform.config import ArenaConfig
 from nxtform.control.avoidance import (
+    ORBIT_MARGIN_M,
+    PAIR_MARGIN_M,
     NeighbourField,
     ObstacleField,
     SafetyFilter,
@@ -47,8 +49,8 @@ class AvoidanceStage:
         radius: Array,
         arena: ArenaConfig | None,
         k_theta: float,
-        margin_m: float = 0.05,
-        d_margin_m: float = 0.03,
+        margin_m: float = ORBIT_MARGIN_M,
+        d_margin_m: float = PAIR_MARGIN_M,
         cluster_gap_m: float | None = None,
         neighbours: bool = True,
         stall_ticks: int = 90,

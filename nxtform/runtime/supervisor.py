@@ -28,7 +28,7 @@ import numpy as np
 
 from nxtform.config import ArenaConfig
 from nxtform.control.assignment import assign_slots
-from nxtform.control.avoidance import Obstacles
+from nxtform.control.avoidance import ORBIT_MARGIN_M, PAIR_MARGIN_M, Obstacles
 from nxtform.control.choice import CandidateSet, FormationChooser, candidate_set
 from nxtform.control.deadlock import (
     DeadlockParams,
@@ -44,12 +44,6 @@ from nxtform.control.freespace import Candidate, FreeSpace, FreeSpaceParams, tar
 from nxtform.control.reference import ReferencePath, TargetState, WaypointPath
 from nxtform.control.route import WallRoutes
 from nxtform.geometry import Array
-
-# The avoidance field's orbit margin (runtime/avoidance_stage.py): a gap narrower than a
-# robot's width plus this on both sides is one a robot does not pass.
-PASS_MARGIN_M = 0.05
-# The safety filter's margin between two robots (AvoidanceStage's d_margin_m).
-AVOID_D_MARGIN_M = 0.03
 
 
 @dataclass
@@ -173,7 +167,8 @@ class Supervisor:
         # way round (`control.route`), at `route_speed_m_s`.
         # Posts closer to a wall than `route_gap_m` (default: a robot's width and both orbit
         # margins of the avoidance field; 0 turns it off) are part of the wall for routing.
-        gap = 2.0 * (robot_radius + PASS_MARGIN_M) if route_gap_m is None else route_gap_m
+        # (a gap narrower than a robot's width and its orbit margin on both sides: not passed)
+        gap = 2.0 * (robot_radius + ORBIT_MARGIN_M) if route_gap_m is None else route_gap_m
         self._routes = (WallRoutes(arena.walls_array(), np.array(
             [arena.x_min, arena.y_min, arena.x_max, arena.y_max]), robot_radius,
             posts=arena.circles_array(), gap_m=gap)
@@ -364,7 +359,7 @@ class Supervisor:
             # Make way: a robot in the way of a stalled one that is ahead of it in the
             # passing order drops back along its route too, stalled or not (on its slot).
             block = blockers(poses, self.references(t), rest, self.present, order,
-                             2 * self.robot_radius + AVOID_D_MARGIN_M + p.block_m) & ~give
+                             2 * self.robot_radius + PAIR_MARGIN_M + p.block_m) & ~give
             if block.any():
                 dw.hold_back(block, t, lag + p.yield_s)
                 events += [f"robot {i} makes way for a stalled robot ahead of it (passing "
