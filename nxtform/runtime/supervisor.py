@@ -167,7 +167,6 @@ class Supervisor:
         # way round (`control.route`), at `route_speed_m_s`.
         # Posts closer to a wall than `route_gap_m` (default: a robot's width and both orbit
         # margins of the avoidance field; 0 turns it off) are part of the wall for routing.
-        # (a gap narrower than a robot's width and its orbit margin on both sides: not passed)
         gap = 2.0 * (robot_radius + ORBIT_MARGIN_M) if route_gap_m is None else route_gap_m
         self._routes = (WallRoutes(arena.walls_array(), np.array(
             [arena.x_min, arena.y_min, arena.x_max, arena.y_max]), robot_radius,
