@@ -162,12 +162,10 @@ def obstacle_clusters(circles: Array, gap_m: float) -> Array:
     made at different moments can disagree and steer a robot into the gap between them.
     The closure is computed by squaring the (M, M) reachability matrix, log2(M) times at most.
     """
-    c = np.asarray(circles, dtype=float).reshape(-1, 3)
-    m = len(c)
+    reach = _close_pairs(circles, gap_m)
+    m = len(reach)
     if m == 0:
         return np.zeros(0, dtype=int)
-    gap = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
-    reach = (gap - c[:, None, 2] - c[None, :, 2]) < gap_m
     reach |= np.eye(m, dtype=bool)
     while True:
         nxt = (reach.astype(np.int64) @ reach.astype(np.int64)) > 0
@@ -181,11 +179,15 @@ def cluster_bridges(circles: Array, gap_m: float) -> tuple[Array, Array]:
     """The bridges of a set of circles `(M, 3)`: every pair (i < j) whose surfaces are closer
     than `gap_m`, as index arrays `(B,)` i and j (the direct links `obstacle_clusters`
     chains)."""
+    i, j = np.nonzero(np.triu(_close_pairs(circles, gap_m), 1))
+    return i, j
+
+
+def _close_pairs(circles: Array, gap_m: float) -> Array:
+    """`(M, M)` bool: the surfaces of circles i and j `(M, 3)` are closer than `gap_m`."""
     c = np.asarray(circles, dtype=float).reshape(-1, 3)
     gap = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
-    near = np.triu((gap - c[:, None, 2] - c[None, :, 2]) < gap_m, 1)
-    i, j = np.nonzero(near)
-    return i, j
+    return (gap - c[:, None, 2] - c[None, :, 2]) < gap_m
 
 
 def _smoothstep(x: Array) -> Array:

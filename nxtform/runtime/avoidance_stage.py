@@ -96,8 +96,8 @@ class AvoidanceStage:
         # The heading each robot steers for at the last `steer` (the field's), for the
         # filter: a held robot whose heading leads away from what binds it keeps its turn.
         self._heading: Array | None = None
-        # Cornered robots (`_escape`): ticks in a row each stood cornered, the robots escaping
-        # at the last tick, and robot-ticks of escape or making way so far.
+        # Cornered robots (`_escape`): ticks in a row each stood cornered, and the robots
+        # escaping at the last tick.
         self.escape = bool(escape)
         self.escape_ticks = int(escape_ticks)
         self.tight_m = float(tight_m)
@@ -109,7 +109,6 @@ class AvoidanceStage:
         self.still_m_s = 0.02  # a robot sent slower than this by the filter stands
         self._v_sent = np.zeros(n)  # the filter's last forward speeds
         self._escaping = np.zeros(n, dtype=bool)
-        self.escape_ticks_flown = 0
 
     def add_obstacle(self, x: float, y: float, r: float) -> None:
         self.circles = np.vstack([self.circles, [x, y, r]])
@@ -223,7 +222,6 @@ class AvoidanceStage:
         w_out = np.where(moved, -self.k_theta * err, w)
         assert self._heading is not None
         self._heading = np.where(moved, angle + np.where(back, np.pi, 0.0), self._heading)
-        self.escape_ticks_flown += int(moved.sum())
         return v_out, w_out
 
     def _break_deadlocks(self, e_l: Array, active: Array) -> None:
