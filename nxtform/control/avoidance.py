@@ -567,26 +567,35 @@ class NeighbourField:
         self.side[:] = 0.0
 
     def blend(
-        self, poses: Array, theta: Array, weight: Array, speed: Array, active: Array
+        self, poses: Array, theta: Array, weight: Array, speed: Array, active: Array,
+        moving: Array | None = None,
     ) -> tuple[Array, Array]:
         """Headings `theta` (N,) (the static field's, with its weights `weight`) bent around
         the other active robots, and the combined weight (the larger of the two).
 
         `speed` (N,) is each robot's forward speed command (signed), `active` which robots
         are flown; an inactive robot, or one without a finite pose, neither routes nor is
-        routed around here (the stage maps lost robots as static obstacles).
+        routed around here (the stage maps lost robots as static obstacles). `moving` (N,)
+        is each robot's speed as the others see it, along its pose heading (None: `speed`;
+        the stage passes the safety filter's last command for a robot it held). A robot
+        held still is a standing obstacle, whatever its law asks: taken at its law's speed
+        while it turned in place, its velocity swung round with it, and the others' sides
+        flipped tick after tick (tools/scenarios.py plain mission 157: four robots spun round
+        a post for 12 s, 1 m behind their slots).
         """
         theta = np.asarray(theta, dtype=float)
         n = len(theta)
         if n != len(self.radius):
             raise ValueError(f"expected {len(self.radius)} robots, got {n}")
-        if n <= SMALL_TEAM and self._neighbours_quiet(poses, theta, speed, active):
+        seen = speed if moving is None else moving
+        if n <= SMALL_TEAM and self._neighbours_quiet(poses, theta, speed, active, seen):
             # The early exits of `_blend` (no pair, or no pair in conflict), without its arrays.
             self.side[:] = 0.0
             return theta.copy(), np.asarray(weight, dtype=float)
-        return self._blend(poses, theta, weight, speed, active)
+        return self._blend(poses, theta, weight, speed, active, seen)
 
-    def _neighbours_quiet(self, poses: Array, theta: Array, speed: Array, active: Array) -> bool:
+    def _neighbours_quiet(self, poses: Array, theta: Array, speed: Array, active: Array,
+                          moving: Array) -> bool:
         """True if `_blend` certainly takes one of its early exits: no pair of flown robots, or
         every pair has one factor of its weight certainly 0 (beyond the orbit's influence, j
         behind i's heading, not closing, passing clear, or the closest approach too late).
@@ -597,28 +606,30 @@ class NeighbourField:
         p = _as_xy(poses)
         n = len(theta)
         spd = np.asarray(speed, dtype=float)
+        seen = np.asarray(moving, dtype=float)
         act = np.asarray(active, dtype=bool)
         if (p.ndim != 2 or p.shape[0] != n or p.shape[1] < 3 or spd.shape != (n,)
-                or act.shape != (n,)):
+                or seen.shape != (n,) or act.shape != (n,)):
             return False
         rows = p.tolist()
         th = theta.tolist()
         fin = np.isfinite(p).all(axis=1).tolist()
         flown = []  # per flown robot: index, x, y, cos, sin of its desired heading, its
-        # velocity along that heading and along its pose heading, its |speed|
-        for i, (row, t, sp, a, f) in enumerate(
-                zip(rows, th, spd.tolist(), act.tolist(), fin, strict=True)):
+        # velocity along that heading, its velocity as others see it (`moving` along its pose
+        # heading), its |speed| plus |moving| (the velocities' rounding scale)
+        for i, (row, t, sp, sj, a, f) in enumerate(
+                zip(rows, th, spd.tolist(), seen.tolist(), act.tolist(), fin, strict=True)):
             if not abs(t) < _ANGLE_MAX:
                 return False  # a NaN heading anywhere makes the general path's sum NaN
             if not (a and f):
                 continue
             x, y, hj = row[0], row[1], row[2]
             if not (abs(x) < _XY_MAX and abs(y) < _XY_MAX and abs(hj) < _ANGLE_MAX
-                    and abs(sp) < _SPEED_MAX):
+                    and abs(sp) < _SPEED_MAX and abs(sj) < _SPEED_MAX):
                 return False
             c, s = math.cos(t), math.sin(t)
-            flown.append((i, x, y, c, s, sp * c, sp * s, sp * math.cos(hj), sp * math.sin(hj),
-                          abs(sp)))
+            flown.append((i, x, y, c, s, sp * c, sp * s, sj * math.cos(hj), sj * math.sin(hj),
+                          abs(sp) + abs(sj)))
         soon = self.horizon_s
         for i, xi, yi, c, s, vix, viy, _, _, ai in flown:
             far2, clear = self._far2[i], self._clear[i]
@@ -657,9 +668,12 @@ class NeighbourField:
         return True
 
     def _blend(
-        self, poses: Array, theta: Array, weight: Array, speed: Array, active: Array
+        self, poses: Array, theta: Array, weight: Array, speed: Array, active: Array,
+        moving: Array | None = None,
     ) -> tuple[Array, Array]:
         """`blend`'s general numpy path, over every pair (any team size)."""
+        if moving is None:
+            moving = speed
         p = _as_xy(poses)
         ok = np.asarray(active, dtype=bool) & np.isfinite(p).all(axis=1)
         pair = self._not_self & ok[:, None] & ok[None, :]
@@ -671,10 +685,12 @@ class NeighbourField:
             # Every robot flown and seen: the masks below would keep every value as it is.
             z = p[:, 0] + 1j * p[:, 1]
             speed = np.asarray(speed, dtype=float)
+            moving = np.asarray(moving, dtype=float)
             heading_j = p[:, 2]
         else:
             z = np.where(ok, p[:, 0] + 1j * p[:, 1], 0.0)
             speed = np.where(ok, np.asarray(speed, dtype=float), 0.0)
+            moving = np.where(ok, np.asarray(moving, dtype=float), 0.0)
             heading_j = np.where(ok, p[:, 2], 0.0)
         dz = z[None, :] - z[:, None]  # from i to j
         d = np.abs(dz)
@@ -682,9 +698,10 @@ class NeighbourField:
         e = d - self._orbit
         h = np.exp(1j * theta)
         # Closing rate of i on j: (v_i - v_j) . u, with v_i along i's desired heading (the
-        # way it is about to go) and v_j along j's pose heading (all that i can know of j).
+        # way it is about to go) and v_j along j's pose heading at the speed j is seen to
+        # move (`moving`: all that i can know of j).
         vel_i = speed * h
-        vel_j = speed * np.exp(1j * heading_j)
+        vel_j = moving * np.exp(1j * heading_j)
         vrel = vel_i[:, None] - vel_j[None, :]
         closing = (vrel * u.conj()).real
         # Closest approach if both hold these velocities: at t* = dz . vrel / |vrel|^2, with

@@ -39,6 +39,9 @@ class AvoidanceStage:
     way out (centre within the filter's distance plus `make_way_m`, on the way-out side)
     backs off away from it meanwhile.
 
+    Each flip, escape and backing off is a line of `events` (`take_events`), for the run's
+    log of deadlock resolutions beside the supervisor's.
+
     `neighbours` False leaves the other robots to the filter alone; `cluster_gap_m`,
     `stall_ticks` and `escape` are there to turn the clustering, the breaker and the
     cornered robots' escape off in comparisons.
@@ -109,6 +112,14 @@ class AvoidanceStage:
         self.still_m_s = 0.02  # a robot sent slower than this by the filter stands
         self._v_sent = np.zeros(n)  # the filter's last forward speeds
         self._escaping = np.zeros(n, dtype=bool)
+        self._making = np.zeros(n, dtype=bool)  # backing off out of a cornered robot's way
+        # Resolutions since the last `take_events` (robot indices, as the supervisor's).
+        self.events: list[str] = []
+
+    def take_events(self) -> list[str]:
+        """The breaker's and the escape's resolutions since the last call, oldest first."""
+        out, self.events = self.events, []
+        return out
 
     def add_obstacle(self, x: float, y: float, r: float) -> None:
         self.circles = np.vstack([self.circles, [x, y, r]])
@@ -161,7 +172,12 @@ class AvoidanceStage:
             theta, weight = self._field.blend(poses, theta_d + flip, reach=reach)
             theta = theta - flip
         if self.neighbours is not None and len(theta_d) > 1:
-            theta, weight = self.neighbours.blend(poses, theta, weight, out.v, active)
+            # A robot the filter held on its last tick is seen by the others moving at what
+            # it was sent (standing, if held still: plain mission 157's spinning knot), the
+            # rest at their law's speed (every robot at what it was sent: the gap standoff of
+            # tests/runtime/test_gap_standoff.py no longer resolved in 60 s).
+            theta, weight = self.neighbours.blend(poses, theta, weight, out.v, active,
+                                                  np.where(self._limited, self._v_sent, out.v))
         self._heading = np.asarray(theta, dtype=float)
         if weight.max() <= 0.0:
             v, w = out.v, out.w
@@ -185,6 +201,7 @@ class AvoidanceStage:
         if self._field is None or not self.escape or not (still | self._escaping).any():
             self._pressed[:] = 0
             self._escaping[:] = False
+            self._making[:] = False
             return v, w
         # Escaping, a robot stays cornered until it is `release_m` out, not `tight_m`: just
         # out, it still faces the gap, and the law's first creep forwards took it back in.
@@ -194,8 +211,11 @@ class AvoidanceStage:
         corner = flown & (count >= 2) & (half > 0.0) & (half < self.narrow_rad)
         self._pressed = np.where(corner & (still | self._escaping), self._pressed + 1, 0)
         cornered = self._pressed >= self.escape_ticks
+        self.events += [f"robot {i} cornered against {count[i]} obstacles: drives out along "
+                        "its way out" for i in np.nonzero(cornered & ~self._escaping)[0]]
         self._escaping = cornered
         if not cornered.any():
+            self._making[:] = False
             return v, w
         z = poses[:, 0] + 1j * poses[:, 1]
         dz = z[None, :] - z[:, None]  # (i, j): from cornered i to j
@@ -203,6 +223,9 @@ class AvoidanceStage:
         block = (cornered[:, None] & flown[None, :] & ~cornered[None, :]
                  & ((dz * way.conj()[:, None]).real > 0.0) & (np.abs(dz) < reach))
         makes = block.any(axis=0)
+        self.events += [f"robot {j} backs off out of a cornered robot's way out"
+                        for j in np.nonzero(makes & ~self._making)[0]]
+        self._making = makes
         away = (dz * block).sum(axis=0)
         want = np.where(cornered, way, np.where(makes, away / np.maximum(np.abs(away), 1e-12),
                                                 1.0))
@@ -226,16 +249,22 @@ class AvoidanceStage:
 
     def _break_deadlocks(self, e_l: Array, active: Array) -> None:
         """Count, per robot, the filter-limited ticks since its slot error last fell by
-        `progress_m`; at `stall_ticks`, flip the sides of the clusters it is engaged with.
+        `progress_m` below what it was when the count began; at `stall_ticks`, flip the sides
+        of the clusters it is engaged with.
 
-        Only flown robots count: a lost one is held still by the filter while its slot moves
-        on, which is no deadlock, and it starts counting afresh when it is flown again.
+        A count begins at a robot's first held tick, from its error then: before, the
+        lowest error since its last progress was kept, so below `progress_m` no progress
+        was possible and held ticks from long before added to a later stall (plain mission
+        96: a robot flipped 1.3 s into its turn onto a post's orbit, half its 90 ticks
+        counted while it flew its slot). Reaching its slot is progress too. Only flown
+        robots count: a lost one is held still by the filter while its slot moves on,
+        which is no deadlock, and it starts counting afresh when it is flown again.
         """
         assert self._field is not None
         e = np.asarray(e_l, dtype=float)
         flown = np.asarray(active, dtype=bool)
-        progressed = (e < self._best - self.progress_m) | ~flown
-        self._best = np.where(progressed, e, self._best)
+        progressed = (e < self._best - self.progress_m) | (e <= self.progress_m) | ~flown
+        self._best = np.where(progressed | (self._stall == 0), e, self._best)
         held = self._limited & (e > self.progress_m)
         self._stall = np.where(progressed, 0, self._stall + held)
         due = self._stall >= self.stall_ticks
@@ -244,6 +273,9 @@ class AvoidanceStage:
         stuck = due & (np.abs(self._field.cluster_side) > 0).any(1)
         if stuck.any():
             self._field.flip(stuck, hold=self.stall_ticks)
+            self.events += [f"robot {i} held {self.stall_ticks} ticks by the safety filter "
+                            "without progress: passes its obstacles the other way"
+                            for i in np.nonzero(stuck)[0]]
             self._stall[stuck] = 0
             self._best[stuck] = e[stuck]
             self.flips += int(stuck.sum())

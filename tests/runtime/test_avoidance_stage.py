@@ -153,6 +153,29 @@ def test_neighbours_deflect_only_robots_on_a_collision_course():
     assert weight.tolist() == [0.0, 0.0]
 
 
+def test_a_robot_held_still_is_seen_standing_whatever_its_law_asks():
+    """Plain mission 157's knot, two of its robots: robot 1 held still by the filter 0.21 m
+    south-west of robot 0, both facing about south-east. Seen at its law's speed along its
+    pose heading, robot 1 seemed to move, and robot 0's side about it turned over as that
+    speed grew (0.20 -> 0.24 m/s: heading -0.71 -> +2.3 rad), tick after tick as the speeds
+    changed. Seen at what the filter sent it (0: standing), the side holds."""
+    field = NeighbourField(np.full(2, R))
+    poses = np.array([[1.26, 1.19, -1.1], [1.11, 1.04, -0.78]])
+    desired = np.array([-1.25, -0.80])
+    ones = np.ones(2, bool)
+    seen, standing = [], []
+    for law_speed in (0.16, 0.20, 0.24, 0.28, 0.32):
+        speed = np.array([0.28, law_speed])
+        for moving, out in ((None, seen), (np.array([0.28, 0.0]), standing)):
+            field.reset()
+            theta, weight = field.blend(poses, desired, np.zeros(2), speed, ones, moving)
+            assert weight[0] > 0.9
+            out.append((round(float(theta[0]), 2), field.side[0, 1]))
+    # the side turned over with robot 1's law speed, and robot 0 with it
+    assert {side for _, side in seen} == {-1.0, 1.0} and max(h for h, _ in seen) > 2.2
+    assert set(standing) == {(-0.71, -1.0)}  # clockwise about it, at every speed
+
+
 def test_a_robot_crossing_a_neighbours_lane_passes_behind_it():
     # Robot 0 heads up (+y) across the lane of robot 1, which drives along +x just ahead
     # of the crossing point: 0 should go behind 1 (to 0's left, clockwise about 1).
@@ -194,18 +217,30 @@ def cross(start, goals, neighbours, seconds):
     return limited, closest, None
 
 
-@pytest.mark.parametrize("n", [2, 3, 4])
+@pytest.mark.parametrize("n", [2, 3, 4, 5])
 def test_robots_crossing_through_one_point_route_around_each_other(n):
     """With the neighbours in the field the robots give way before the filter has to brake
-    them: far fewer limited ticks, and all arrive sooner (four take 45 s on the filter alone)."""
-    a = np.arange(n) * 2 * math.pi / n
-    start = np.column_stack([0.8 * np.cos(a), 0.8 * np.sin(a), a + math.pi])
-    goals = -start[:, :2]
-    lim_on, closest, t_on = cross(start, goals, True, 40.0)
-    lim_off, _, t_off = cross(start, goals, False, 60.0)
-    assert closest >= D_MIN - 1e-9
-    assert t_on is not None and t_off is not None and t_on < t_off
-    assert lim_on < 0.5 * lim_off
+    them: far fewer limited ticks, and all arrive sooner (five take 31-47 s on the filter
+    alone, 14-38 s with the field).
+
+    Flown from four starts a little off the symmetric one (each robot within a few degrees
+    of its place on the circle and of its heading): the exactly symmetric start is a single
+    degenerate case, which a change elsewhere in the field can tip either way (three robots:
+    30 limited ticks before the held robots were seen standing, 172 since; over these
+    starts 426 -> 443, and four robots' 910 -> 636)."""
+    rng = np.random.default_rng(n)
+    on, off = 0, 0
+    for _ in range(4):
+        a = np.arange(n) * 2 * math.pi / n + rng.normal(0.0, 0.05, n)
+        start = np.column_stack([0.8 * np.cos(a), 0.8 * np.sin(a),
+                                 a + math.pi + rng.normal(0.0, 0.1, n)])
+        goals = -start[:, :2]
+        lim_on, closest, t_on = cross(start, goals, True, 40.0)
+        lim_off, _, t_off = cross(start, goals, False, 90.0)
+        assert closest >= D_MIN - 1e-9
+        assert t_on is not None and t_off is not None and t_on < t_off
+        on, off = on + lim_on, off + lim_off
+    assert on < 0.5 * off
 
 
 # ------------------------------------------------------------------------ deadlock breaker
@@ -221,9 +256,13 @@ def test_a_robot_trapped_between_a_post_and_a_wall_turns_back_and_passes(post_y)
         stage = AvoidanceStage(np.full(1, R), None, 3.0, stall_ticks=stall_ticks)
         stage.walls = np.array([[1.3, post_y + 0.12, 1.8, 0.6]])
         _, clear, err = fly(stage, [(1.5, post_y, 0.06)], n=1, seconds=40.0)
-        results.append((stage.flips, clear, err))
-    (flips, clear, err), (no_flips, _, err_without) = results
+        results.append((stage.flips, clear, err, stage.take_events()))
+    (flips, clear, err, events), (no_flips, _, err_without, no_events) = results
     assert flips >= 1 and no_flips == 0
+    # each flip is a line of the run's deadlock resolutions
+    assert len(events) == flips and not no_events
+    assert events[0] == ("robot 0 held 90 ticks by the safety filter without progress: passes "
+                         "its obstacles the other way")
     assert clear >= R + 0.03 - 1e-9
     assert err[-150:].max() < 0.02  # on its slot for the last 5 s
     assert err_without[-1] > 1.0  # without the breaker it is still at the post

@@ -44,7 +44,7 @@ PATH = ((1.45, 2.2), (1.25, 2.2))
 def fly(seconds=40.0, escape=True):
     """The two robots flown as a Flight tick does (supervisor references -> law -> field ->
     saturation -> safety filter) on held time: each tick's distances to the slots `(K, 2)`,
-    the closest post clearance and the closest pair distance."""
+    the closest post clearance, the closest pair distance and the stage's events."""
     column = {"column": FormationSpec("column", "column", spacing_m=0.3)}
     sup = Supervisor(WaypointPath(list(PATH), 0.05), column, "column", 2, ARENA, robot_radius=R)
     stage = AvoidanceStage(np.full(2, R), ARENA, 3.0, escape=escape)
@@ -60,7 +60,7 @@ def fly(seconds=40.0, escape=True):
         clear = min(clear, float(obstacle_clearance(pose[:, :2], ARENA.circles_array(),
                                                     None).min()))
         pair = min(pair, float(np.hypot(*(pose[0, :2] - pose[1, :2]))))
-    return np.array(err), clear, pair
+    return np.array(err), clear, pair, stage.take_events()
 
 
 def test_the_trapped_robots_way_out_is_a_narrow_cone():
@@ -111,7 +111,7 @@ def test_the_bridge_keeps_the_field_from_leading_into_the_gap(monkeypatch):
 
 
 def test_the_standoff_at_the_gap_resolves():
-    err, clear, pair = fly()
+    err, clear, pair, events = fly()
     done = np.nonzero((err < 0.05).all(axis=1))[0]
     assert len(done) and done[0] * DT < 30.0  # both on their slots within 30 s (25.9 s)
     assert err[-150:].max() < 0.02  # and there for the last 5 s
@@ -119,10 +119,13 @@ def test_the_standoff_at_the_gap_resolves():
     # filter lets them only open those, never close them further.
     assert clear >= R + 0.0268 - 1e-4
     assert pair >= 0.2067 - 1e-4 and pair < D_MIN
+    # the escape is in the run's log of resolutions: r5 cornered, r4 backing off
+    assert "robot 0 cornered against 2 obstacles: drives out along its way out" in events
+    assert "robot 1 backs off out of a cornered robot's way out" in events
 
 
 def test_without_the_escape_the_robots_stay_in_the_standoff():
     """The test above is not vacuous: with the cornered robot's escape off, r5 still stands
     in the gap's mouth at the end (the bridge alone does not aim it into its cone)."""
-    err, _, _ = fly(escape=False)
+    err, _, _, _ = fly(escape=False)
     assert err[-1, 0] > 0.3

@@ -51,7 +51,8 @@ def test_row_through_corridor_with_post_reaches_formation(tmp_path):
     # their routes through the passage, each resolution a line of the summary's `deadlocks`.
     s = fly(tmp_path, "--mission", "tests/scenario/missions/corridor_post.yaml")
     assert s["collisions"] == 0
-    assert s["deadlocks"] and all("stalled" in d["detail"] for d in s["deadlocks"])
+    # (the avoidance stage's breaker and escape log theirs there too: "held ... ticks", ...)
+    assert any("stalled" in d["detail"] for d in s["deadlocks"])
     assert all(d is not None for d in s["switch_time_s"])
     assert s["closest_to_slots_after_last_event_m"] < 0.05
     assert s["formation_rms_m"] < 0.10
