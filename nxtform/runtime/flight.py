@@ -124,7 +124,12 @@ class Flight:
             self.wheel_max = np.minimum(self.wheel_max, cap)
             self.power_cap = capped_power(parts.motors, cap)
         self.last_error: Array = np.zeros(self.n)
-        self.last_seen: Array | None = None
+        self.last_seen: Array | None = None  # each robot's last measured pose (telemetry)
+        # What the tick flies on: each robot's pose at the reading's capture time, measured,
+        # or for one not seen, carried on from its last sighting under the commands since
+        # (`_estimate`); and the capture time each row stands at.
+        self.estimate: Array | None = None
+        self.estimate_at: Array | None = None
         self.limited_ticks = 0
         # per robot: the time the safety filter cut its command (a neighbour or a post held it)
         self.held_by_filter_s = np.zeros(self.n)
@@ -181,7 +186,7 @@ class Flight:
         if self.last_seen is None:
             self.last_seen = reading.poses.copy()
         self.last_seen[reading.valid] = reading.poses[reading.valid]
-        measured = self.last_seen
+        measured = self._estimate(reading)
         # A robot counts as present when it is seen and its brick can be reached.
         usable = reading.valid & p.sink.up_mask()
         p.supervisor.update(t - self.t0, measured, usable)
@@ -224,6 +229,28 @@ class Flight:
         self.predictor.record(t_act, v_eff, w_eff)
         self._log(t, reading, out, v, w, powers, scale, active)
         return True
+
+    def _estimate(self, reading: PoseReading) -> Array:
+        """Every robot at the reading's capture time: a robot measured (or coasted by the
+        tracker) as the reading has it; one not, carried on from the capture time it stands at
+        to this one under the commands recorded since (the predictor's), and kept there. A lost
+        robot is then avoided where it went (its last commands, the camera's delay), not where
+        it was last seen, which was up to 5 cm behind at 0.35 m/s."""
+        valid, t_cap = reading.valid, reading.t_capture
+        if self.estimate is None or self.estimate_at is None:
+            self.estimate = reading.poses.copy()
+            self.estimate_at = np.full(self.n, t_cap)
+            return self.estimate
+        est, at = self.estimate, self.estimate_at
+        est[valid] = reading.poses[valid]
+        at[valid] = t_cap
+        behind = at < t_cap
+        if behind.any():  # rare: robots not seen, grouped by the capture they stand at
+            for t_from in np.unique(at[behind]):
+                rows = behind & (at == t_from)
+                est[rows] = self.predictor.predict(est, float(t_from), t_cap)[rows]
+            at[behind] = t_cap
+        return est
 
     def _log(self, t, reading, out, v, w, powers, scale, active) -> None:
         truth = self.p.truth(t) if self.p.truth is not None else None
