@@ -183,6 +183,31 @@ def test_supervisor_rejoins_a_robot_behind_a_wall_along_its_route():
     assert summary["deadlocks"] and summary["recovery_time_s"] == []
 
 
+def test_a_robot_routed_to_a_point_at_its_feet_is_still_found_stalled():
+    """A robot standing within a radius of a wall's face is routed to the point just outside
+    the wall's grown box, 2 cm from it. That counted as being at its reference, and the
+    rule's window restarted every tick: the robot was never found (hard mission 191: a robot
+    on the face of a closing post's box, 31 cm off its slot for the last 35 s)."""
+    sup = corridor_supervisor()
+    valid = np.ones(2, dtype=bool)
+    t, dt = 0.0, 1 / 30
+    while t < 24.0:
+        sup.update(t, sup.slots(t)[:, :3], valid)
+        t += dt
+    stuck = np.array([1.93, 0.6, 0.0])  # 2 cm inside the wall's box grown by a radius
+    t_stuck = t
+    while t < t_stuck + P.window_s + 0.5:
+        poses = sup.slots(t)[:, :3]
+        poses[1] = stuck
+        sup.update(t, poses, valid)
+        t += dt
+    ref = sup.references(t)
+    assert sup.routed[1] and np.hypot(*(ref[1, :2] - stuck[:2])) < 0.03
+    events = [tr for tr in sup.transitions if tr.kind == "deadlock"]
+    assert len(events) == 1 and events[0].t_start == pytest.approx(t_stuck + P.window_s, abs=dt)
+    assert "robot 1 stalled" in events[0].detail
+
+
 def test_supervisor_replans_the_assignment_when_nothing_else_helps():
     path = LinePath((0.0, 0.0), 0.0, 0.12)
     row = {"row": FormationSpec("row", "row", spacing_m=0.4)}
