@@ -16,7 +16,6 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from nxtform.control.formation import slot_states
 from nxtform.control.predict import CommandPredictor
 from nxtform.control.tracking import Controller
 from nxtform.drive.diffdrive import DriveBases, MotorCalibration
@@ -187,7 +186,7 @@ class Flight:
         p.supervisor.update(t - self.t0, measured, usable)
         t_act = t + p.link_latency_s
         poses = self.predictor.predict(measured, reading.t_capture, t_act)
-        refs = p.supervisor.references(t_act - self.t0)
+        refs = p.supervisor.tick_references(t_act - self.t0)
         active = usable & p.supervisor.active
         # The law's state restarts for a robot out of the formation (and, if asked, for one
         # given another slot), and holds (dt 0) for one not flown now or whose command was cut
@@ -229,8 +228,9 @@ class Flight:
         truth = self.p.truth(t) if self.p.truth is not None else None
         metric_poses = truth if truth is not None else self.last_seen
         sup = self.p.supervisor
-        tgt = sup.target(t - self.t0)  # the path once: the slots, the recorder and run.mcap
-        slot_now = slot_states(tgt, sup.offsets)
+        # the path's state and the slots as the supervisor kept them for this tick
+        tgt = sup.target(t - self.t0)
+        slot_now = sup.slots(t - self.t0)
         err = np.hypot(metric_poses[:, 0] - slot_now[:, 0], metric_poses[:, 1] - slot_now[:, 1])
         self.last_error = err
         if self.recorder is not None:

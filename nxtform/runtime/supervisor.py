@@ -182,6 +182,13 @@ class Supervisor:
         self.routed = np.zeros(n, dtype=bool)  # robots heading for a corner at the last call
         self._rejoining = np.zeros(n, dtype=bool)  # taken back, the team not settled since
         self._pinned_now = np.zeros(n, dtype=bool)  # reference pinned by the arena this tick
+        # The references the deadlock check computed on this update, for `tick_references`
+        # (the loop asks for them again at the same time on the same tick): (t, refs), or
+        # None when there are none or something they depend on has changed since.
+        self._watched_refs: tuple[float, Array] | None = None
+        # The path's state and the slots at the last time asked (`target`, `_slot_states`).
+        self._target_kept: tuple[float, ReferencePath, TargetState] | None = None
+        self._slots_kept: tuple[float, ReferencePath, bytes, Array] | None = None
         # None turns the deadlock rule off (comparisons).
         self.deadlock = (DeadlockWatch(n, arena, robot_radius, deadlock)
                          if deadlock is not None else None)
@@ -192,11 +199,30 @@ class Supervisor:
         return self.present
 
     def target(self, t: float) -> TargetState:
-        return self.path.state(t)
+        """The path's state at mission time t. The last time's is kept: a tick asks for the
+        same t some five times (the path's state is a function of t alone)."""
+        kept = self._target_kept
+        if kept is not None and kept[0] == t and kept[1] is self.path:
+            return kept[2]
+        state = self.path.state(t)
+        self._target_kept = (t, self.path, state)
+        return state
 
     def slots(self, t: float) -> Array:
         """Slot states `(N, 5)` at mission time t: where the formation puts each robot."""
-        return slot_states(self.path.state(t), self.offsets)
+        return self._slot_states(t).copy()
+
+    def _slot_states(self, t: float) -> Array:
+        """`slots(t)`, the last time's kept for the same path and offsets (the references,
+        the settling check and the tick's record ask for it on the same tick): shared, so
+        read only (`slots` and `references` hand out copies)."""
+        key = self.offsets.tobytes()
+        kept = self._slots_kept
+        if kept is not None and kept[0] == t and kept[1] is self.path and kept[2] == key:
+            return kept[3]
+        out = slot_states(self.target(t), self.offsets)
+        self._slots_kept = (t, self.path, key, out)
+        return out
 
     def references(self, t: float) -> Array:
         """What each robot is asked to track `(N, 5)` at mission time t: its slot, or for a
@@ -204,7 +230,7 @@ class Supervisor:
         (its own route), at (1 + catch_up) times the path's speed. Absent robots keep their
         last slot. A Python loop over held-back robots only (the path is sampled one time at
         a time); usually there are none."""
-        refs = slot_states(self.path.state(t), self.offsets)
+        refs = self._slot_states(t).copy()
         if self.deadlock is not None:
             lag = self.deadlock.lag(t)
             # Back along the route from where the path is: once it has stopped for good, from
@@ -218,6 +244,17 @@ class Supervisor:
                     # its time on the route runs at rate (ended) or 1 + rate times the clock's
                     refs[i, 3:5] *= self.deadlock.rate[i] + (0.0 if ended else 1.0)
         return self._round_walls(refs)
+
+    def tick_references(self, t: float) -> Array:
+        """`references(t)` for the loop, right after `update`: the deadlock check's own
+        references when they were for this same t and nothing they depend on has changed
+        since (no resolution, no entry point moved), else computed anew. Once only: the
+        next call computes them. (Each computation tests every robot's way against the
+        walls: asked twice a tick, it was a third of a 4-robot tick's supervisor.)"""
+        kept, self._watched_refs = self._watched_refs, None
+        if kept is not None and kept[0] == t:
+            return kept[1]
+        return self.references(t)
 
     def _round_walls(self, refs: Array) -> Array:
         """A robot with a wall between it and its reference is given the first corner of the
@@ -277,6 +314,7 @@ class Supervisor:
 
     def update(self, t: float, poses: Array, valid: Array) -> None:
         """Roster, shape and assignment for this tick, from the poses the loop has."""
+        self._watched_refs = None
         self._last_poses = poses
         self._t = t
         changes: list[tuple[str, str]] = []
@@ -312,9 +350,11 @@ class Supervisor:
         """The deadlock rule on this tick's poses; the resolutions for robots it finds."""
         dw = self.deadlock
         assert dw is not None
-        target = self.path.state(t)
+        target = self.target(t)
         self._speed = target.v
         refs = self.references(t)
+        # kept for `tick_references` unless an entry point moves or a stall is resolved below
+        self._watched_refs = None if dw.waiting.any() else (t, refs)
         err = np.hypot(poses[:, 0] - refs[:, 0], poses[:, 1] - refs[:, 1])
         if dw.waiting.any():  # an entry point moves with the team until its robot is there
             dw.waiting &= self.present & (err >= self.entry_m)
@@ -328,6 +368,7 @@ class Supervisor:
         stall, dw.best, dw.t_best = stalled(err, dw.best, dw.t_best, t, watched, dw.params)
         dw.stalls += stall
         if stall.any():
+            self._watched_refs = None  # the resolution holds references back
             dw.t_best = np.where(stall, t, dw.t_best)  # a new window after each resolution
             dw.best = np.where(stall, err, dw.best)
             self._resolve(t, poses, stall)
@@ -405,7 +446,7 @@ class Supervisor:
         `entry_m` of it, and then catches up along the track at `rejoin_speed_m_s`: the robot
         re-enters its slot from behind, on a way the team is not on."""
         dw = self.deadlock
-        v = abs(self.path.state(t).v)
+        v = abs(self.target(t).v)
         if dw is None or v < 1e-6:
             return
         p = dw.params
@@ -479,7 +520,7 @@ class Supervisor:
         if len(idx) == 0:
             return
         slots = self.formations[self.current].slots_for(len(idx)) * self.scale
-        world = slot_states(self.path.state(t), slots)[:, :2]
+        world = slot_states(self.target(t), slots)[:, :2]
         choice = assign_slots(poses[idx, :2], world)
         self.offsets[idx] = slots[choice]
 
