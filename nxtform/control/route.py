@@ -13,6 +13,7 @@ one numpy pass over robots x walls.
 from __future__ import annotations
 
 import heapq
+import math
 
 import numpy as np
 
@@ -25,6 +26,8 @@ def segments_hit(starts: Array, ends: Array, rects: Array) -> Array:
     (x_min, y_min, x_max, y_max), by the slab test: `(n,)` bool."""
     if len(rects) == 0 or len(starts) == 0:
         return np.zeros(len(starts), dtype=bool)
+    if len(starts) * len(rects) <= SMALL_PAIRS:
+        return _small_segments_hit(starts, ends, rects)
     p = starts[:, None, :]
     d = (ends - starts)[:, None, :]
     lo, hi = rects[None, :, :2], rects[None, :, 2:]
@@ -38,6 +41,62 @@ def segments_hit(starts: Array, ends: Array, rects: Array) -> Array:
     enter = np.maximum(t_near.max(axis=-1), 0.0)
     leave = np.minimum(t_far.min(axis=-1), 1.0)
     return (enter <= leave).any(axis=1)
+
+
+# Up to this many segment-rectangle pairs `segments_hit` runs `_small_segments_hit` (Python
+# floats, no numpy call): the supervisor tests every robot's way to its reference each tick
+# (CPU time, the corridor's 3 boxes: 12 against 50 us at 4 robots, 71 against 81 at 50, the
+# two even near 70).
+SMALL_PAIRS = 160
+
+
+def _small_segments_hit(starts: Array, ends: Array, rects: Array) -> Array:
+    """`segments_hit` for a few pairs: the same slab test on Python floats, each value the
+    numpy path's (the same IEEE operations in the same order; a NaN, which numpy's min and
+    max carry to a miss, is a miss here too), so the verdicts are the same
+    (tests/control/test_small_segments_hit.py)."""
+    boxes = rects.tolist()
+    hits = [_hits_any(px, py, ex - px, ey - py, boxes)
+            for (px, py), (ex, ey) in zip(starts.tolist(), ends.tolist(), strict=True)]
+    return np.array(hits, dtype=bool)
+
+
+def _hits_any(px: float, py: float, dx: float, dy: float, boxes: list[list[float]]) -> bool:
+    """Whether the segment from (px, py) by (dx, dy) meets any of `boxes` (x_min, y_min,
+    x_max, y_max): per axis the entry and exit parameters, a slab parallel to the segment
+    met everywhere or nowhere, then the entry past 0 against the exit before 1."""
+    ix = 1.0 / dx if dx != 0.0 else 0.0
+    iy = 1.0 / dy if dy != 0.0 else 0.0
+    for x0, y0, x1, y1 in boxes:
+        if dx == 0.0:
+            if not x0 <= px <= x1:
+                continue
+            xn, xf = -math.inf, math.inf
+        else:
+            a, b = (x0 - px) * ix, (x1 - px) * ix
+            if a < b:
+                xn, xf = a, b
+            elif a >= b:
+                xn, xf = b, a
+            else:
+                continue  # a NaN: numpy's min and max give NaN, and NaN <= is False
+        if dy == 0.0:
+            if not y0 <= py <= y1:
+                continue
+            yn, yf = -math.inf, math.inf
+        else:
+            a, b = (y0 - py) * iy, (y1 - py) * iy
+            if a < b:
+                yn, yf = a, b
+            elif a >= b:
+                yn, yf = b, a
+            else:
+                continue
+        enter = xn if xn > yn else yn
+        leave = xf if xf < yf else yf
+        if (enter if enter > 0.0 else 0.0) <= (leave if leave < 1.0 else 1.0):
+            return True
+    return False
 
 
 def closing_posts(walls: Array, posts: Array, gap_m: float) -> Array:
