@@ -49,6 +49,9 @@ def from_frame(points: ArrayLike, origin: ArrayLike) -> Array:
 
 def integrate_unicycle(pose: Array, v: ArrayLike, w: ArrayLike, dt: float) -> Array:
     """Exact pose after moving for dt at constant (v, w): arcs, with the straight-line limit."""
+    if (_SCALAR_TRIG_MATCHES_NUMPY and pose.ndim == 2 and len(pose) <= SMALL_POSES
+            and np.shape(v) == np.shape(w) == (len(pose),)):
+        return _small_unicycle(pose, v, w, dt)
     v = np.asarray(v, dtype=float)
     w = np.asarray(w, dtype=float)
     th = pose[..., 2]
@@ -65,6 +68,47 @@ def integrate_unicycle(pose: Array, v: ArrayLike, w: ArrayLike, dt: float) -> Ar
     out[..., 1] = pose[..., 1] + ds * (s * sinc + c * cosc)
     out[..., 2] = wrap(th + dth)
     return out
+
+
+# Up to this many poses `integrate_unicycle` runs `_small_unicycle` (Python floats, where
+# math's sin and cos give numpy's bits): the predictor's step each tick, 8 against 44 us at
+# 4 robots on CPU time, 27 against 40 at 16.
+SMALL_POSES = 20
+
+
+def _small_unicycle(pose: Array, v: ArrayLike, w: ArrayLike, dt: float) -> Array:
+    """`integrate_unicycle` for a few poses `(N, 3)`: each step of it on Python floats, in its
+    order of operations (numpy's dth**2 is dth * dth), so the poses are its own bit for bit
+    (tests/control/test_small_unicycle.py)."""
+    rows = []
+    for (x, y, th), vi, wi in zip(pose.tolist(), np.asarray(v, dtype=float).tolist(),
+                                  np.asarray(w, dtype=float).tolist(), strict=True):
+        dth = wi * dt
+        if abs(dth) < 1e-9:
+            sinc, cosc = 1.0 - dth * dth / 6.0, dth / 2.0
+        else:
+            sinc, cosc = math.sin(dth) / dth, (1.0 - math.cos(dth)) / dth
+        ds = vi * dt
+        c, s = math.cos(th), math.sin(th)
+        rows.append((x + ds * (c * sinc - s * cosc), y + ds * (s * sinc + c * cosc),
+                     (th + dth + math.pi) % _TWO_PI - math.pi))
+    return np.array(rows, dtype=float).reshape(-1, 3)
+
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _scalar_trig_matches_numpy() -> bool:
+    """Whether math.sin and math.cos give numpy's bits on this machine (numpy may use SIMD
+    kernels of its own), the small path's condition."""
+    x = np.random.default_rng(0).uniform(-4.0, 4.0, 4096)
+    x = np.concatenate([x, x * 1e-3, x * 1e-8])
+    xs = x.tolist()
+    return (np.sin(x).tolist() == [math.sin(a) for a in xs]
+            and np.cos(x).tolist() == [math.cos(a) for a in xs])
+
+
+_SCALAR_TRIG_MATCHES_NUMPY = _scalar_trig_matches_numpy()
 
 
 def surface_clearance(xy: ArrayLike, circles: ArrayLike, walls: ArrayLike) -> Array:
