@@ -31,7 +31,7 @@ import numpy as np
 from nxtform.config import ArenaConfig, RectObstacle
 from nxtform.control.avoidance import ORBIT_MARGIN_M
 from nxtform.control.formation import min_slot_distance
-from nxtform.control.reference import ReferencePath
+from nxtform.control.reference import ReferencePath, WaypointPath
 from nxtform.geometry import Array
 
 # Far enough to stand for "to the arena's edge and beyond" for a corridor's flanks.
@@ -260,8 +260,12 @@ def scales_for(slots: Array, robot_radius: float, params: FreeSpaceParams) -> Ar
 
 
 def target_samples(path: ReferencePath, times: Array) -> Array:
-    """The target's x, y, theta `(K, 3)` at the given times."""
-    states = [path.state(t) for t in np.asarray(times, dtype=float).tolist()]
+    """The target's x, y, theta `(K, 3)` at the given times (a waypoint path's `poses`,
+    without a `TargetState` for each)."""
+    ts = np.asarray(times, dtype=float).tolist()
+    if isinstance(path, WaypointPath):
+        return np.array(path.poses(ts)).reshape(-1, 3)
+    states = [path.state(t) for t in ts]
     return np.array([(s.x, s.y, s.theta) for s in states]).reshape(-1, 3)
 
 

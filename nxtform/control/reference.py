@@ -169,6 +169,11 @@ class WaypointPath:
         # segment with `bisect`, a tenth of np.searchsorted's fixed cost (the path is sampled
         # one instant at a time, some 10 times a tick and 41 more for each look-ahead).
         self._starts: list[float] = np.cumsum([0.0] + [s.length for s in self.segments]).tolist()
+        # Each segment's numbers as Python floats, with its heading's cosine and sine and the
+        # heading wrapped (what `state` computed on every call: the same values, made once).
+        self._pieces: list[tuple[float, ...]] = [
+            (float(g.x), float(g.y), float(g.theta), float(g.curvature), math.cos(g.theta),
+             math.sin(g.theta), wrap_angle(g.theta)) for g in self.segments]
 
     @staticmethod
     def _build(pts: list[np.ndarray], r: float, loop: bool) -> list[_Segment]:
@@ -211,7 +216,18 @@ class WaypointPath:
         return segments
 
     def state(self, t: float) -> TargetState:
-        s = self.speed * max(t, 0.0)
+        x, y, th, k, moving = self._at(t)
+        v = self.speed if moving else 0.0
+        return TargetState(x, y, th, v, k * v)
+
+    def poses(self, times: list[float]) -> list[tuple[float, float, float]]:
+        """The target's (x, y, theta) at each of `times`, as `state` gives them (the
+        look-ahead samples some 40 instants a call, and needs no more)."""
+        return [self._at(t)[:3] for t in times]
+
+    def _at(self, t: float) -> tuple[float, float, float, float, bool]:
+        """(x, y, theta wrapped, curvature, moving) at time t, as Python floats."""
+        s = self.speed * max(float(t), 0.0)
         moving = True
         if self.loop:
             s = s % self.length
@@ -219,19 +235,14 @@ class WaypointPath:
             s, moving = self.length, False
         i = bisect.bisect_right(self._starts, s) - 1
         i = min(max(i, 0), len(self.segments) - 1)
-        seg = self.segments[i]
+        x0, y0, theta, k, c, sn, wrapped = self._pieces[i]
         u = s - self._starts[i]
-        k = seg.curvature
         if abs(k) < 1e-12:
-            x = seg.x + u * math.cos(seg.theta)
-            y = seg.y + u * math.sin(seg.theta)
-            th = seg.theta
-        else:
-            th = seg.theta + k * u
-            x = seg.x + (math.sin(th) - math.sin(seg.theta)) / k
-            y = seg.y - (math.cos(th) - math.cos(seg.theta)) / k
-        v = self.speed if moving else 0.0
-        return TargetState(float(x), float(y), wrap_angle(th), v, k * v)
+            return x0 + u * c, y0 + u * sn, wrapped, k, moving
+        th = theta + k * u
+        x = x0 + (math.sin(th) - sn) / k
+        y = y0 - (math.cos(th) - c) / k
+        return x, y, wrap_angle(th), k, moving
 
 
 PATH_KINDS = ("circle", "line", "figure8")
