@@ -138,7 +138,7 @@ class VectorFieldController:
     def reset(self, mask: Array | None = None) -> None:
         """Zero the integrators of the robots in `mask` (all robots when None)."""
         m = np.ones(self.u_w.shape, dtype=bool) if mask is None else np.asarray(mask, bool)
-        if m.shape == self.u_w.shape:
+        if m.shape == self.u_w.shape and m.any():  # none: the loop's usual call, nothing to do
             self.u_w = np.where(m, 0.0, self.u_w)
             self.u_v = np.where(m, 0.0, self.u_v)
             self.dwell = np.where(m, 0.0, self.dwell)

@@ -179,7 +179,10 @@ class Flight:
         reading = p.source.read(t)
         if self.last_seen is None:
             self.last_seen = reading.poses.copy()
-        self.last_seen[reading.valid] = reading.poses[reading.valid]
+        if reading.valid.all():  # the usual tick: a copy, not two masked indexings
+            self.last_seen[:] = reading.poses
+        else:
+            self.last_seen[reading.valid] = reading.poses[reading.valid]
         measured = self.last_seen
         # A robot counts as present when it is seen and its brick can be reached.
         usable = reading.valid & p.sink.up_mask()

@@ -318,13 +318,7 @@ class Supervisor:
         self._last_poses = poses
         self._t = t
         changes: list[tuple[str, str]] = []
-        unseen = ~valid
-        self._unseen_since = np.where(
-            unseen, np.where(np.isnan(self._unseen_since), t, self._unseen_since), np.nan
-        )
-        self._seen_since = np.where(valid, np.minimum(self._seen_since, t), np.inf)
-        lost = self.present & unseen & (t - self._unseen_since >= self.lost_after_s)
-        back = ~self.present & valid & (t - self._seen_since >= self.rejoin_after_s)
+        lost, back = self._roster(t, valid)
         if lost.any():
             self.present &= ~lost
             changes.append(("recovery", "lost " + ",".join(map(str, np.nonzero(lost)[0]))))
@@ -346,6 +340,24 @@ class Supervisor:
             self._watch(t, poses)
         self._check_settled(t, poses)
 
+    def _roster(self, t: float, valid: Array) -> tuple[Array, Array]:
+        """Since when each robot is unseen and seen; the robots lost and taken back now. On
+        a tick with every robot seen and present (the usual one) the same states in 2 numpy
+        calls instead of some 15."""
+        if valid.all() and self.present.all():
+            self._unseen_since = np.full(self.n, np.nan)
+            self._seen_since = np.minimum(self._seen_since, t)
+            none = np.zeros(self.n, dtype=bool)
+            return none, none.copy()
+        unseen = ~valid
+        self._unseen_since = np.where(
+            unseen, np.where(np.isnan(self._unseen_since), t, self._unseen_since), np.nan
+        )
+        self._seen_since = np.where(valid, np.minimum(self._seen_since, t), np.inf)
+        lost = self.present & unseen & (t - self._unseen_since >= self.lost_after_s)
+        back = ~self.present & valid & (t - self._seen_since >= self.rejoin_after_s)
+        return lost, back
+
     def _watch(self, t: float, poses: Array) -> None:
         """The deadlock rule on this tick's poses; the resolutions for robots it finds."""
         dw = self.deadlock
@@ -353,10 +365,11 @@ class Supervisor:
         target = self.target(t)
         self._speed = target.v
         refs = self.references(t)
+        waiting = bool(dw.waiting.any())
         # kept for `tick_references` unless an entry point moves or a stall is resolved below
-        self._watched_refs = None if dw.waiting.any() else (t, refs)
+        self._watched_refs = None if waiting else (t, refs)
         err = np.hypot(poses[:, 0] - refs[:, 0], poses[:, 1] - refs[:, 1])
-        if dw.waiting.any():  # an entry point moves with the team until its robot is there
+        if waiting:  # an entry point moves with the team until its robot is there
             dw.waiting &= self.present & (err >= self.entry_m)
             dw.t_lag = np.where(dw.waiting, t, dw.t_lag)
         held = pinned(dw.static, refs, self.robot_radius)
