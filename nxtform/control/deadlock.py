@@ -49,11 +49,36 @@ def stalled(err: Array, best: Array, t_best: Array, t: float, watched: Array,
     pinned). A robot not watched, or at its reference, restarts its window now.
     """
     err = np.asarray(err, dtype=float)
+    if len(err) <= SMALL_TEAM:
+        return _small_stalled(err, best, t_best, t, watched, params)
     calm = ~np.asarray(watched, dtype=bool) | (err <= params.off_slot_m)
     progressed = calm | (err < best - params.progress_m)
     best = np.where(progressed, err, best)
     t_best = np.where(progressed, t, t_best)
     return (t - t_best >= params.window_s) & ~calm, best, t_best
+
+
+# Up to this many robots `stalled` runs `_small_stalled` (Python floats): every tick, 14
+# against 6 us at 4 robots on CPU time.
+SMALL_TEAM = 8
+
+
+def _small_stalled(err: Array, best: Array, t_best: Array, t: float, watched: Array,
+                   params: DeadlockParams) -> tuple[Array, Array, Array]:
+    """`stalled` robot by robot on Python floats: the same comparisons and choices, so the
+    same states (tests/control/test_small_stalled.py)."""
+    stall, best_out, t_out = [], [], []
+    for e, b, tb, w in zip(err.tolist(), np.asarray(best, dtype=float).tolist(),
+                           np.asarray(t_best, dtype=float).tolist(),
+                           np.asarray(watched, dtype=bool).tolist(), strict=True):
+        calm = not w or e <= params.off_slot_m
+        progressed = calm or e < b - params.progress_m
+        tb = t if progressed else tb
+        best_out.append(e if progressed else b)
+        t_out.append(tb)
+        stall.append(t - tb >= params.window_s and not calm)
+    return (np.array(stall, dtype=bool), np.array(best_out, dtype=float),
+            np.array(t_out, dtype=float))
 
 
 def pinned(obstacles: Obstacles, refs_xy: Array, radius: float) -> Array:

@@ -286,7 +286,7 @@ def _small_team_law(law: VectorFieldController, poses: Array, refs: Array,
     the numpy law's bit for bit (tests/control/test_small_team_paths.py)."""
     team = _SmallTeam(law, poses.tolist(), refs.tolist())
     n = len(team.P)
-    dts = None if dt is None else np.broadcast_to(np.asarray(dt, dtype=float), (n,)).tolist()
+    dts = None if dt is None else _per_robot(dt, n)
     u_w, u_v, dwell = law.u_w.tolist(), law.u_v.tolist(), law.dwell.tolist()
     rows = [team.robot(i, u_w, u_v, dwell, dts) for i in range(n)]
     if law.integral and dts is not None:
@@ -294,6 +294,15 @@ def _small_team_law(law: VectorFieldController, poses: Array, refs: Array,
     v, w, e_theta, e_y = zip(*rows, strict=True)
     return ControlOutput(np.array(v), np.array(w), np.array(team.e_l), np.array(e_theta),
                          np.array(e_y), np.array(team.standing, dtype=bool))
+
+
+def _per_robot(dt: float | Array, n: int) -> list[float]:
+    """`dt` broadcast to n robots as Python floats (the loop's is one per robot already:
+    no broadcast_to: 1 against 6 us)."""
+    a = np.asarray(dt, dtype=float)
+    if a.shape == (n,):
+        return a.tolist()
+    return np.broadcast_to(a, (n,)).tolist()
 
 
 class _SmallTeam:
