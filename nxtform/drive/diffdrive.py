@@ -11,6 +11,7 @@ w / v is kept, where clipping each wheel on its own would bend the path.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -186,3 +187,80 @@ class MotorCalibration:
             robot.done()
         motors.done_reading_all()  # entries for robots not in this run are allowed
         return out, missing
+
+
+def commanded_powers(bases: DriveBases, motors: MotorCalibration, v: Array, w: Array,
+                     cap: Array | None = None) -> tuple[Array, Array, Array]:
+    """The loop's last step: the powers `(N, 2)` for body commands (v, w) `(N,)`, within `cap`
+    `(N, 2)` when given, and the body motion (v, w) those powers give. For up to SMALL_FLEET
+    robots on Python floats in one pass (the four conversions' numpy calls: 37 against 24 us
+    at 4 robots on CPU time), with the same values (tests/drive/test_commanded_powers.py);
+    numpy's conversions otherwise, or for a command that is not finite."""
+    n = len(bases.track_m)
+    if (n <= SMALL_FLEET and type(v) is np.ndarray and type(w) is np.ndarray
+            and v.shape == w.shape == (n,) and motors.gain_dps_per_power.shape == (n, 2)):
+        small = _small_commanded_powers(bases, motors, v.tolist(), w.tolist(),
+                                        None if cap is None else cap.tolist())
+        if small is not None:
+            return small
+    powers = motors.powers(bases.wheel_speeds(v, w))
+    if cap is not None:  # rounding to a whole power may not pass the cap
+        powers = np.clip(powers, -cap, cap)
+    v_eff, w_eff = bases.body_velocity(motors.wheel_speeds(powers))
+    return powers, v_eff, w_eff
+
+
+# Up to this many robots `commanded_powers` runs on Python floats: its loop grows by some
+# 4 us a robot, the numpy calls' cost hardly at all (CPU time: 24 against 36 us at 4 robots,
+# 33 against 36 at 6, the two even at 7).
+SMALL_FLEET = 6
+_RAD2DEG = 180.0 / math.pi  # np.rad2deg multiplies by this constant
+_DEG2RAD = math.pi / 180.0  # np.deg2rad likewise
+
+
+def _small_commanded_powers(bases: DriveBases, motors: MotorCalibration, v: list[float],
+                            w: list[float], cap: list[list[int]] | None
+                            ) -> tuple[Array, Array, Array] | None:
+    """`commanded_powers` robot by robot, each conversion in its numpy order of operations;
+    None for a command or a power that is not finite (numpy's cast of a NaN power has no
+    Python counterpart, and round() raises on one) or a zero divisor (numpy warns, Python
+    raises)."""
+    top, slow = motors.max_power, motors.min_speed_dps
+    powers: list[int] = []
+    vs: list[float] = []
+    ws: list[float] = []
+    caps = cap or [None] * len(v)
+    try:
+        for vi, wi, t, r, (gl, gr), (dl, dr), c in zip(
+                v, w, bases.track_m.tolist(), bases.wheel_radius_m.tolist(),
+                motors.gain_dps_per_power.tolist(), motors.deadband_power.tolist(), caps,
+                strict=True):
+            if not (math.isfinite(vi) and math.isfinite(wi)):
+                return None
+            half = 0.5 * t * wi
+            ql = _power((vi - half) / r * _RAD2DEG, gl, dl, top, slow)
+            qr = _power((vi + half) / r * _RAD2DEG, gr, dr, top, slow)
+            if c is not None:
+                ql, qr = min(max(ql, -c[0]), c[0]), min(max(qr, -c[1]), c[1])
+            powers += (ql, qr)
+            left, right = _wheel_speed(ql, gl, dl), _wheel_speed(qr, gr, dr)
+            vs.append(0.5 * r * (left + right))  # bases.body_velocity
+            ws.append(r * (right - left) / t)
+    except (ZeroDivisionError, OverflowError, ValueError):  # an infinite or NaN power
+        return None
+    return (np.array(powers, dtype=np.int64).reshape(-1, 2), np.array(vs, dtype=float),
+            np.array(ws, dtype=float))
+
+
+def _power(dps: float, gain: float, dead: float, top: float, slow: float) -> int:
+    """`MotorCalibration.powers` of one wheel speed in deg/s: sign(dps) (dead + |dps| / gain),
+    0 under `slow`, rounded half to even (as rint) and held within `top`."""
+    mag = dead + abs(dps) / gain
+    p = 0.0 if abs(dps) < slow or dps == 0.0 else (-mag if dps < 0.0 else mag)
+    return int(min(max(round(p), -top), top))
+
+
+def _wheel_speed(power: int, gain: float, dead: float) -> float:
+    """`MotorCalibration.wheel_speeds` of one whole power: sign(p) excess gain, in rad/s."""
+    sign = 1.0 if power > 0 else (-1.0 if power < 0 else 0.0)
+    return sign * max(abs(float(power)) - dead, 0.0) * gain * _DEG2RAD

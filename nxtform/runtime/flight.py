@@ -18,7 +18,7 @@ import numpy as np
 
 from nxtform.control.predict import CommandPredictor
 from nxtform.control.tracking import Controller
-from nxtform.drive.diffdrive import DriveBases, MotorCalibration
+from nxtform.drive.diffdrive import DriveBases, MotorCalibration, commanded_powers
 from nxtform.geometry import Array
 from nxtform.nominal import V_MAX_M_S
 from nxtform.reading import PoseReading
@@ -217,12 +217,9 @@ class Flight:
         self._cut = ~((np.abs(v - out.v) <= 1e-6) & (np.abs(w - out.w) <= 1e-6))
         v = np.where(active, v, 0.0)
         w = np.where(active, w, 0.0)
-        powers = p.motors.powers(p.bases.wheel_speeds(v, w))
-        if self.power_cap is not None:  # rounding to a whole power may not pass the cap
-            powers = np.clip(powers, -self.power_cap, self.power_cap)
-        p.sink.send(powers, t)
         # What the robots will really do is what the power gives, not what was asked.
-        v_eff, w_eff = p.bases.body_velocity(p.motors.wheel_speeds(powers))
+        powers, v_eff, w_eff = commanded_powers(p.bases, p.motors, v, w, self.power_cap)
+        p.sink.send(powers, t)
         self.predictor.record(t_act, v_eff, w_eff)
         self._log(t, reading, out, v, w, powers, scale, active)
         return True
