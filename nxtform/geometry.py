@@ -49,8 +49,8 @@ def from_frame(points: ArrayLike, origin: ArrayLike) -> Array:
 
 def integrate_unicycle(pose: Array, v: ArrayLike, w: ArrayLike, dt: float) -> Array:
     """Exact pose after moving for dt at constant (v, w): arcs, with the straight-line limit."""
-    if (_SCALAR_TRIG_MATCHES_NUMPY and pose.ndim == 2 and len(pose) <= SMALL_POSES
-            and np.shape(v) == np.shape(w) == (len(pose),)):
+    if (_SCALAR_TRIG_MATCHES_NUMPY and isinstance(dt, float) and pose.ndim == 2
+            and len(pose) <= SMALL_POSES and np.shape(v) == np.shape(w) == (len(pose),)):
         return _small_unicycle(pose, v, w, dt)
     v = np.asarray(v, dtype=float)
     w = np.asarray(w, dtype=float)
@@ -77,7 +77,8 @@ SMALL_POSES = 20
 
 
 def _small_unicycle(pose: Array, v: ArrayLike, w: ArrayLike, dt: float) -> Array:
-    """`integrate_unicycle` for a few poses `(N, 3)`: each step of it on Python floats, in its
+    """`integrate_unicycle` for a few poses `(N, 3)` and one `dt` (the camera's smear passes
+    one per pose, which goes the numpy way): each step of it on Python floats, in its
     order of operations (numpy's dth**2 is dth * dth), so the poses are its own bit for bit
     (tests/control/test_small_unicycle.py)."""
     rows = []

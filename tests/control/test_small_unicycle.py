@@ -40,10 +40,12 @@ def test_small_unicycle_equals_the_numpy_step(seed, monkeypatch):
         assert same(small, geometry.integrate_unicycle(pose, v, w, dt))  # the path taken
 
 
-def test_a_large_team_or_one_pose_takes_the_numpy_step(monkeypatch):
+def test_a_large_team_one_pose_or_a_dt_per_pose_take_the_numpy_step(monkeypatch):
     calls = []
     monkeypatch.setattr(geometry, "_small_unicycle", lambda *a: calls.append(1))
     big = np.zeros((geometry.SMALL_POSES + 1, 3))
     geometry.integrate_unicycle(big, np.ones(len(big)), np.ones(len(big)), 0.1)
     geometry.integrate_unicycle(np.zeros(3), 1.0, 1.0, 0.1)  # one pose (3,)
-    assert calls == []
+    few = np.zeros((3, 3))  # one dt per pose (the camera's smear)
+    out = geometry.integrate_unicycle(few, np.ones(3), np.ones(3), np.array([0.0, 0.1, 0.2]))
+    assert calls == [] and out.shape == (3, 3)
