@@ -58,8 +58,8 @@ def stalled(err: Array, best: Array, t_best: Array, t: float, watched: Array,
     return (t - t_best >= params.window_s) & ~calm, best, t_best
 
 
-# Up to this many robots `stalled` runs `_small_stalled` (Python floats): every tick, 14
-# against 6 us at 4 robots on CPU time.
+# Up to this many robots `stalled` runs `_small_stalled` (Python floats): every tick, 6.5
+# against 15 us at 4 robots on CPU time.
 SMALL_TEAM = 8
 
 

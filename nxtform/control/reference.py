@@ -167,7 +167,7 @@ class WaypointPath:
         self.length = sum(s.length for s in self.segments)
         # Where each segment starts along the path, as Python floats: `state` finds its
         # segment with `bisect`, a tenth of np.searchsorted's fixed cost (the path is sampled
-        # one instant at a time, some 10 times a tick and 41 more for each look-ahead).
+        # one instant at a time, a few times a tick and 41 more for each look-ahead).
         self._starts: list[float] = np.cumsum([0.0] + [s.length for s in self.segments]).tolist()
         # Each segment's numbers as Python floats, with its heading's cosine and sine and the
         # heading wrapped (what `state` computed on every call: the same values, made once).
@@ -226,7 +226,8 @@ class WaypointPath:
         return [self._at(t)[:3] for t in times]
 
     def _at(self, t: float) -> tuple[float, float, float, float, bool]:
-        """(x, y, theta wrapped, curvature, moving) at time t, as Python floats."""
+        """(x, y, theta wrapped, curvature) as Python floats and whether the target moves,
+        at time t."""
         s = self.speed * max(float(t), 0.0)
         moving = True
         if self.loop:

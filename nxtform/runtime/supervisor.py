@@ -200,7 +200,8 @@ class Supervisor:
 
     def target(self, t: float) -> TargetState:
         """The path's state at mission time t. The last time's is kept: a tick asks for the
-        same t some five times (the path's state is a function of t alone)."""
+        same t several times (the deadlock check, the slots, the tick's record), and the
+        path's state is a function of t alone."""
         kept = self._target_kept
         if kept is not None and kept[0] == t and kept[1] is self.path:
             return kept[2]
@@ -249,8 +250,8 @@ class Supervisor:
         """`references(t)` for the loop, right after `update`: the deadlock check's own
         references when they were for this same t and nothing they depend on has changed
         since (no resolution, no entry point moved), else computed anew. Once only: the
-        next call computes them. (Each computation tests every robot's way against the
-        walls: asked twice a tick, it was a third of a 4-robot tick's supervisor.)"""
+        next call computes them. (Each computation places the slots and tests every robot's
+        way against the walls; the loop used to ask for them twice a tick.)"""
         kept, self._watched_refs = self._watched_refs, None
         if kept is not None and kept[0] == t:
             return kept[1]
