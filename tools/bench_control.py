@@ -22,9 +22,10 @@ with any held back, which are pinned by the arena, the progress window) is timed
 50 robots on the same arena, a tick with nobody stalled (the usual one) and a tick that
 resolves a stall (a rejoin: the route sampled and the lines of sight checked, rare); the row
 adds the look-ahead's share per tick to the check (the goal: under 0.5 ms at 20 robots).
-The references the loop asks for twice a tick are timed with the routes round walls (every
-robot's way to its reference tested against the walls, one robot routed through the
-passage) and without, in the same run.
+The references (computed once a tick by the deadlock check, reused by the loop) are timed
+with the routes round walls (every robot's way to its reference tested against the walls,
+one robot routed through the passage) and without, in the same run; both as a tick's first
+call at its time (the path's state and the slots the supervisor keeps are dropped first).
 
 The whole per-tick stack is timed for 4, 20 and 50 robots as the loop runs it: `Flight.tick`
 as `fly --sim direct` builds it (the corridor arena, wedge then column, avoidance on), each
@@ -257,8 +258,8 @@ def deadlock_figures(repeat: int, look: dict[str, float]
         sup = Supervisor(path, formations, "column", n, arena)
         poses = sup.slots(10.0)[:, :3] + rng.normal(0.0, 0.01, (n, 3))
         sup.update(10.0, poses, np.ones(n, dtype=bool))
-        quiet[str(n)] = round(time_it(functools.partial(sup._watch, 10.0, poses),
-                                      repeat) / 1e3, 4)
+        quiet[str(n)] = round(time_it(functools.partial(first_call, sup, sup._watch, 10.0,
+                                                        poses), repeat) / 1e3, 4)
         one = np.arange(n) == 0
         stuck = poses.copy()
         stuck[0, :2] = (2.3, 2.2)  # beside the corridor's upper wall, its slot out of sight
@@ -275,16 +276,26 @@ def deadlock_figures(repeat: int, look: dict[str, float]
 ROUTES: dict[str, dict[str, float]] = {"with": {}, "without": {}}
 
 
+def first_call(sup, fn, *args):
+    """`fn(*args)` as a tick's first call at its time: the path's state and the slots the
+    supervisor keeps for the last time asked dropped first (`time_it` repeats one time, where
+    they would be kept from the second call on and flatter the figure)."""
+    sup._target_kept = sup._slots_kept = None
+    return fn(*args)
+
+
 def route_figures(sup, n: int, repeat: int) -> None:
-    """ms per `Supervisor.references` call on the corridor arena (twice a tick: the loop's
-    and the deadlock check's), with the routes round walls (the blocked test for every robot,
-    one robot routed through the passage) and without them, in the same run."""
+    """ms per `Supervisor.references` call on the corridor arena (the deadlock check's; the
+    loop reuses them on the same tick, `tick_references`), with the routes round walls (the
+    blocked test for every robot, one robot routed through the passage) and without them, in
+    the same run."""
     poses = sup.slots(10.0)[:, :3].copy()
     poses[0, :2] = (2.3, 2.2)  # beside the corridor's upper wall, its slot beyond it
     sup._last_poses = poses
-    with_routes = time_it(functools.partial(sup.references, 10.0), repeat) / 1e3
+    with_routes = time_it(functools.partial(first_call, sup, sup.references, 10.0),
+                          repeat) / 1e3
     routes, sup._routes = sup._routes, None
-    without = time_it(functools.partial(sup.references, 10.0), repeat) / 1e3
+    without = time_it(functools.partial(first_call, sup, sup.references, 10.0), repeat) / 1e3
     sup._routes = routes
     ROUTES["with"][str(n)] = round(with_routes, 4)
     ROUTES["without"][str(n)] = round(without, 4)
