@@ -16,10 +16,9 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from nxtform.control.formation import slot_states
 from nxtform.control.predict import CommandPredictor
 from nxtform.control.tracking import Controller
-from nxtform.drive.diffdrive import DriveBases, MotorCalibration
+from nxtform.drive.diffdrive import DriveBases, MotorCalibration, commanded_powers
 from nxtform.geometry import Array
 from nxtform.nominal import V_MAX_M_S
 from nxtform.reading import PoseReading
@@ -185,14 +184,17 @@ class Flight:
         reading = p.source.read(t)
         if self.last_seen is None:
             self.last_seen = reading.poses.copy()
-        self.last_seen[reading.valid] = reading.poses[reading.valid]
+        if reading.valid.all():  # the usual tick: a copy, not two masked indexings
+            self.last_seen[:] = reading.poses
+        else:
+            self.last_seen[reading.valid] = reading.poses[reading.valid]
         measured = self._estimate(reading)
         # A robot counts as present when it is seen and its brick can be reached.
         usable = reading.valid & p.sink.up_mask()
         p.supervisor.update(t - self.t0, measured, usable)
         t_act = t + p.link_latency_s
         poses = self.predictor.predict(measured, reading.t_capture, t_act)
-        refs = p.supervisor.references(t_act - self.t0)
+        refs = p.supervisor.tick_references(t_act - self.t0)
         active = usable & p.supervisor.active
         # The law's state restarts for a robot out of the formation (and, if asked, for one
         # given another slot), and holds (dt 0) for one not flown now or whose command was cut
@@ -209,6 +211,8 @@ class Flight:
         v, w = out.v, out.w
         if p.avoidance is not None:
             v, w = p.avoidance.steer(poses, out, active)
+            for detail in p.avoidance.take_events():  # its breaker's flips, its escapes
+                p.supervisor.log_resolution(t - self.t0, detail)
         v, w, scale = p.bases.saturate(v, w, self.wheel_max, p.v_max)
         if p.avoidance is not None:
             v, w, limited = p.avoidance.guard(poses, v, w, active,
@@ -220,12 +224,9 @@ class Flight:
         self._cut = ~((np.abs(v - out.v) <= 1e-6) & (np.abs(w - out.w) <= 1e-6))
         v = np.where(active, v, 0.0)
         w = np.where(active, w, 0.0)
-        powers = p.motors.powers(p.bases.wheel_speeds(v, w))
-        if self.power_cap is not None:  # rounding to a whole power may not pass the cap
-            powers = np.clip(powers, -self.power_cap, self.power_cap)
-        p.sink.send(powers, t)
         # What the robots will really do is what the power gives, not what was asked.
-        v_eff, w_eff = p.bases.body_velocity(p.motors.wheel_speeds(powers))
+        powers, v_eff, w_eff = commanded_powers(p.bases, p.motors, v, w, self.power_cap)
+        p.sink.send(powers, t)
         self.predictor.record(t_act, v_eff, w_eff)
         self._log(t, reading, out, v, w, powers, scale, active)
         return True
@@ -242,6 +243,10 @@ class Flight:
             self.estimate_at = np.full(self.n, t_cap)
             return self.estimate
         est, at = self.estimate, self.estimate_at
+        if valid.all():  # the usual tick: every robot seen, nobody behind
+            est[:] = reading.poses
+            at[:] = t_cap
+            return est
         est[valid] = reading.poses[valid]
         at[valid] = t_cap
         behind = at < t_cap
@@ -256,8 +261,9 @@ class Flight:
         truth = self.p.truth(t) if self.p.truth is not None else None
         metric_poses = truth if truth is not None else self.last_seen
         sup = self.p.supervisor
-        tgt = sup.target(t - self.t0)  # the path once: the slots, the recorder and run.mcap
-        slot_now = slot_states(tgt, sup.offsets)
+        # the path's state and the slots as the supervisor kept them for this tick
+        tgt = sup.target(t - self.t0)
+        slot_now = sup.slots(t - self.t0)
         err = np.hypot(metric_poses[:, 0] - slot_now[:, 0], metric_poses[:, 1] - slot_now[:, 1])
         self.last_error = err
         if self.recorder is not None:
