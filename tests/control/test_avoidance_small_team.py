@@ -10,23 +10,13 @@ import math
 
 import numpy as np
 import pytest
+from bitwise import same
 
 import nxtform.control.avoidance as avoidance
 from nxtform.control.avoidance import NeighbourField, ObstacleField, SafetyFilter
 
 CIRCLES = np.array([[1.2, 0.1, 0.12], [1.3, 0.35, 0.1], [0.6, 0.8, 0.15]])
 RECTS = np.array([[0.0, -1.6, 3.0, -1.5], [0.0, 1.5, 3.0, 1.6], [2.0, -0.3, 2.4, 0.3]])
-
-
-def same(a, b) -> bool:
-    """Equal bit for bit: dtype, shape, the sign of a zero and NaN included."""
-    a, b = np.asarray(a), np.asarray(b)
-    if a.dtype != b.dtype or a.shape != b.shape:
-        return False
-    if a.dtype.kind != "f":
-        return bool(np.array_equal(a, b))
-    return bool(np.array_equal(a, b, equal_nan=True)
-                and np.array_equal(np.signbit(a), np.signbit(b)))
 
 
 def general(monkeypatch, fn, *args, **kwargs):

@@ -150,24 +150,34 @@ def corridor_supervisor(n=2):
     return Supervisor(path, column, "column", n, arena)
 
 
-def test_supervisor_rejoins_a_robot_behind_a_wall_along_its_route():
+DT = 1 / 30
+
+
+def stand_robot_1(stuck):
+    """The corridor column flown on its slots until the path has turned south (24 s), then
+    robot 1 held at `stuck` for the rule's window and half a second: the supervisor, when it
+    was put there and the time now."""
     sup = corridor_supervisor()
     valid = np.ones(2, dtype=bool)
-    t, dt = 0.0, 1 / 30
-    while t < 24.0:  # both follow their slots exactly until the path has turned south
+    t = 0.0
+    while t < 24.0:
         sup.update(t, sup.slots(t)[:, :3], valid)
-        t += dt
+        t += DT
     assert not sup.transitions or all(tr.kind != "deadlock" for tr in sup.transitions)
-    # Robot 1 is stuck west of the wall, its slot south-east beyond it: it does not move.
-    stuck = np.array([1.9, 0.6, 0.0])
     t_stuck = t
     while t < t_stuck + P.window_s + 0.5:
         poses = sup.slots(t)[:, :3]
         poses[1] = stuck
         sup.update(t, poses, valid)
-        t += dt
+        t += DT
+    return sup, t_stuck, t
+
+
+def test_supervisor_rejoins_a_robot_behind_a_wall_along_its_route():
+    # Robot 1 is stuck west of the wall, its slot south-east beyond it: it does not move.
+    sup, t_stuck, t = stand_robot_1(np.array([1.9, 0.6, 0.0]))
     events = [tr for tr in sup.transitions if tr.kind == "deadlock"]
-    assert len(events) == 1 and events[0].t_start == pytest.approx(t_stuck + P.window_s, abs=dt)
+    assert len(events) == 1 and events[0].t_start == pytest.approx(t_stuck + P.window_s, abs=DT)
     assert "robot 1 stalled, rejoins its route" in events[0].detail
     ref, slot = sup.references(t), sup.slots(t)
     assert np.allclose(ref[0], slot[0])  # the other robot's reference is its slot
@@ -188,23 +198,12 @@ def test_a_robot_routed_to_a_point_at_its_feet_is_still_found_stalled():
     the wall's grown box, 2 cm from it. That counted as being at its reference, and the
     rule's window restarted every tick: the robot was never found (hard mission 191: a robot
     on the face of a closing post's box, 31 cm off its slot for the last 35 s)."""
-    sup = corridor_supervisor()
-    valid = np.ones(2, dtype=bool)
-    t, dt = 0.0, 1 / 30
-    while t < 24.0:
-        sup.update(t, sup.slots(t)[:, :3], valid)
-        t += dt
     stuck = np.array([1.93, 0.6, 0.0])  # 2 cm inside the wall's box grown by a radius
-    t_stuck = t
-    while t < t_stuck + P.window_s + 0.5:
-        poses = sup.slots(t)[:, :3]
-        poses[1] = stuck
-        sup.update(t, poses, valid)
-        t += dt
+    sup, t_stuck, t = stand_robot_1(stuck)
     ref = sup.references(t)
     assert sup.routed[1] and np.hypot(*(ref[1, :2] - stuck[:2])) < 0.03
     events = [tr for tr in sup.transitions if tr.kind == "deadlock"]
-    assert len(events) == 1 and events[0].t_start == pytest.approx(t_stuck + P.window_s, abs=dt)
+    assert len(events) == 1 and events[0].t_start == pytest.approx(t_stuck + P.window_s, abs=DT)
     assert "robot 1 stalled" in events[0].detail
 
 

@@ -6,20 +6,10 @@ commands, a zero track)."""
 
 import numpy as np
 import pytest
+from bitwise import same
 
 from nxtform.drive import diffdrive
 from nxtform.drive.diffdrive import DriveBases, MotorCalibration, commanded_powers
-
-
-def same(a, b) -> bool:
-    """Equal bit for bit, the sign of a zero and NaN included, and of the same dtype."""
-    a, b = np.asarray(a), np.asarray(b)
-    if a.dtype != b.dtype or a.shape != b.shape:
-        return False
-    if a.dtype.kind != "f":
-        return bool(np.array_equal(a, b))
-    return bool(np.array_equal(a, b, equal_nan=True)
-                and np.array_equal(np.signbit(a), np.signbit(b)))
 
 
 def numpy_step(bases, motors, v, w, cap):
