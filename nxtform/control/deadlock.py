@@ -41,17 +41,24 @@ class DeadlockParams:
 
 
 def stalled(err: Array, best: Array, t_best: Array, t: float, watched: Array,
-            params: DeadlockParams) -> tuple[Array, Array, Array]:
+            params: DeadlockParams, en_route: Array | None = None
+            ) -> tuple[Array, Array, Array]:
     """One tick of the rule: `(stalled, best, t_best)` per robot.
 
     `err` is each robot's distance to its reference, `best`/`t_best` the best distance since
     the last progress and its time, `watched` the robots the rule applies to (flown, not
-    pinned). A robot not watched, or at its reference, restarts its window now.
+    pinned), `en_route` those whose reference is a point on the way to their slot (a corner
+    of the way round a wall), which are never at it: that point can be at the robot's feet
+    (hard mission 191: a robot on the face of a closing post's box, routed to the point just
+    outside it, restarted its window every tick and was never found). A robot not watched,
+    or at its reference, restarts its window now.
     """
     err = np.asarray(err, dtype=float)
+    routed = (np.zeros(len(err), dtype=bool) if en_route is None
+              else np.asarray(en_route, dtype=bool))
     if len(err) <= SMALL_TEAM:
-        return _small_stalled(err, best, t_best, t, watched, params)
-    calm = ~np.asarray(watched, dtype=bool) | (err <= params.off_slot_m)
+        return _small_stalled(err, best, t_best, t, watched, params, routed)
+    calm = ~np.asarray(watched, dtype=bool) | ((err <= params.off_slot_m) & ~routed)
     progressed = calm | (err < best - params.progress_m)
     best = np.where(progressed, err, best)
     t_best = np.where(progressed, t, t_best)
@@ -64,14 +71,15 @@ SMALL_TEAM = 8
 
 
 def _small_stalled(err: Array, best: Array, t_best: Array, t: float, watched: Array,
-                   params: DeadlockParams) -> tuple[Array, Array, Array]:
+                   params: DeadlockParams, routed: Array) -> tuple[Array, Array, Array]:
     """`stalled` robot by robot on Python floats: the same comparisons and choices, so the
     same states (tests/control/test_small_stalled.py)."""
     stall, best_out, t_out = [], [], []
-    for e, b, tb, w in zip(err.tolist(), np.asarray(best, dtype=float).tolist(),
-                           np.asarray(t_best, dtype=float).tolist(),
-                           np.asarray(watched, dtype=bool).tolist(), strict=True):
-        calm = not w or e <= params.off_slot_m
+    for e, b, tb, w, r in zip(err.tolist(), np.asarray(best, dtype=float).tolist(),
+                              np.asarray(t_best, dtype=float).tolist(),
+                              np.asarray(watched, dtype=bool).tolist(), routed.tolist(),
+                              strict=True):
+        calm = not w or (e <= params.off_slot_m and not r)
         progressed = calm or e < b - params.progress_m
         tb = t if progressed else tb
         best_out.append(e if progressed else b)

@@ -385,13 +385,9 @@ class Supervisor:
             dw.pinned_s += (t - dw.t_watched) * (self.present & held)
         dw.t_watched = t
         watched = self.present & ~held
-        # A routed robot is never at its reference: its way round's first point can be at its
-        # own feet (a robot parked on the face of a closing post's box is given the point just
-        # outside it), and the window restarted there every time it flickered in and out of
-        # the box (hard mission 191: r5 held 31 cm off its slot for 35 s, never found).
-        calm_floor = dw.params.off_slot_m * (1.0 + 1e-9) + 1e-12
-        judged = np.where(self.routed, np.maximum(err, calm_floor), err)
-        stall, dw.best, dw.t_best = stalled(judged, dw.best, dw.t_best, t, watched, dw.params)
+        # a routed robot is on its way, never at its reference (`stalled`'s `en_route`)
+        stall, dw.best, dw.t_best = stalled(err, dw.best, dw.t_best, t, watched, dw.params,
+                                            self.routed)
         dw.stalls += stall
         if stall.any():
             self._watched_refs = None  # the resolution holds references back

@@ -1,6 +1,7 @@
 """The deadlock rule's tick for a small team (`deadlock._small_stalled`, Python floats, up to
 SMALL_TEAM robots) gives the numpy rule's states bit for bit, over ticks: robots calm, on
-their reference, progressing and stalled, not watched, with a NaN distance."""
+their reference, progressing and stalled, not watched, routed (never at their reference),
+with a NaN distance."""
 
 import numpy as np
 import pytest
@@ -23,10 +24,11 @@ def test_small_stalled_equals_the_numpy_rule(seed, monkeypatch):
             if rng.random() < 0.05:
                 err[0] = np.nan
             watched = rng.random(n) < 0.9
-            got = stalled(err, *state["small"], t, watched, params)
+            routed = rng.random(n) < 0.3 if k % 2 else None
+            got = stalled(err, *state["small"], t, watched, params, routed)
             with monkeypatch.context() as m:
                 m.setattr(deadlock, "SMALL_TEAM", 0)
-                want = stalled(err, *state["numpy"], t, watched, params)
+                want = stalled(err, *state["numpy"], t, watched, params, routed)
             for a, b in zip(got, want, strict=True):
                 assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
             state = {"small": got[1:], "numpy": want[1:]}
