@@ -782,8 +782,10 @@ def escape_cones(obstacles: Obstacles, xy: Array, clearance: Array, tight_m: Arr
         return np.zeros(n, dtype=int), np.ones(n, dtype=complex), np.full(n, 0.5 * np.pi)
     u, s = obstacles.nearest(_as_xy(xy))
     tight = (s - np.asarray(clearance, dtype=float)[:, None]
-             < np.broadcast_to(np.asarray(tight_m, dtype=float), (n,))[:, None])
+             < np.reshape(np.asarray(tight_m, dtype=float), (-1, 1)))
     count = tight.sum(axis=1)
+    if not (count >= 2).any():  # the usual case: every row takes the defaults below
+        return count, np.ones(n, dtype=complex), np.full(n, 0.5 * np.pi)
     out = np.where(tight, -u, 0.0)  # outward normals of the tight ones
     mean = out.sum(axis=1)
     first = out[np.arange(n), tight.argmax(axis=1)]

@@ -206,8 +206,16 @@ class AvoidanceStage:
         # Escaping, a robot stays cornered until it is `release_m` out, not `tight_m`: just
         # out, it still faces the gap, and the law's first creep forwards took it back in.
         tight = np.where(self._escaping, self.release_m, self.tight_m)
-        count, way, half = escape_cones(self._field.obstacles, poses[:, :2],
-                                        self.radius + self.safety.d_margin, tight)
+        # The cones of the robots standing or escaping only: no other row is read below (a
+        # robot neither has its count reset), and each row is its robot's alone. At 20
+        # robots, the cones of all took 0.2 ms of a tick whenever one robot stood.
+        asked = np.nonzero(still | self._escaping)[0]
+        count = np.zeros(len(flown), dtype=int)
+        way = np.ones(len(flown), dtype=complex)
+        half = np.full(len(flown), 0.5 * np.pi)
+        count[asked], way[asked], half[asked] = escape_cones(
+            self._field.obstacles, poses[asked, :2],
+            self.radius[asked] + self.safety.d_margin, tight[asked])
         corner = flown & (count >= 2) & (half > 0.0) & (half < self.narrow_rad)
         self._pressed = np.where(corner & (still | self._escaping), self._pressed + 1, 0)
         cornered = self._pressed >= self.escape_ticks
