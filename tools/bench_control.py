@@ -12,10 +12,12 @@ is timed for 4, 20 and 50 robots too, against the usual alternative: a barrier-c
 quadratic program over all pairs (as the Robotarium's `si_barrier_cert`), solved here with
 scipy's SLSQP on the same scene.
 
-The free-space look-ahead (nxtform.control.freespace, one verdict over the corridor arena for
-[wedge, column] at every spacing) is timed for 4, 20 and 50 robots too, against the same
-verdict computed slot by slot and instant by instant in plain Python (both compared). It runs
-every `period_s` (0.2 s, every 6th tick at 30 Hz), so its cost per tick is a sixth of a call.
+The free-space look-ahead (nxtform.control.freespace, the verdict over the corridor arena for
+[wedge, column] at every spacing) is timed for 4, 20 and 50 robots too, as a flight calls it
+(a period apart, so each call weighs the present and the grid's new instants, the others kept),
+against one verdict's instants all computed slot by slot in plain Python (both compared). It
+runs every `period_s` (0.2 s, every 6th tick at 30 Hz), so its cost per tick is a sixth of a
+call.
 
 The deadlock check (the supervisor's per-tick rule, nxtform.control.deadlock: the references
 with any held back, which are pinned by the arena, the progress window) is timed for 4, 20 and
@@ -61,6 +63,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse
 import functools
+import itertools
 import json
 import math
 import sys
@@ -223,12 +226,17 @@ def lookahead_figures(repeat: int) -> tuple[dict[str, float], dict[str, float]]:
         cs = candidate_set(formations, ["wedge", "column"], n, 0.09, space)
         chooser = FormationChooser(space, path)
         v = chooser.verdict(10.0, cs)
-        targets = target_samples(path, 10.0 + chooser.offsets_t)
+        targets = target_samples(path, chooser.sample_times(10.0))
         if not np.allclose(np.maximum(v.lasting_m, -5), np.maximum(
                 lookahead_loop(space, targets, cs.offsets), -5)):
             raise SystemExit("vectorised and loop look-ahead disagree")
-        ours[str(n)] = round(time_it(functools.partial(chooser.verdict, 10.0, cs),
-                                     repeat // 4) / 1e3, 4)
+        calls = itertools.count()
+
+        def flight_call(chooser=chooser, cs=cs, calls=calls):
+            # a flight's calls, a period apart over 20 s of the path and round again
+            chooser.verdict(10.0 + 0.2 * (next(calls) % 100), cs)
+
+        ours[str(n)] = round(time_it(flight_call, repeat // 4) / 1e3, 4)
         loop[str(n)] = round(time_it(functools.partial(lookahead_loop, space, targets,
                                                        cs.offsets), 3) / 1e3, 2)
         print(f"{n:4d} robots: look-ahead {ours[str(n)]:8.4f} ms/call ({len(cs.candidates)} "

@@ -31,6 +31,7 @@ at full spacing. The rule (docs/control.md, "Free space decides"):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -87,18 +88,56 @@ class FormationChooser:
         self.space = space
         self.path = path
         p = space.params
-        self.offsets_t = np.linspace(0.0, p.lasting * p.horizon_s,
-                                     p.lasting * (p.samples - 1) + 1)
-        self._k = p.samples  # the first horizon's samples
+        # The stretch's instants after the present lie on one grid of mission time, j
+        # step_s for whole j (the samples' 0.5 s spacing): a call 0.2 s after the last one
+        # shares all but about one of them, and each instant is weighed once (`verdict`).
+        self.step_s = p.horizon_s / (p.samples - 1)
+        self._ring = p.lasting * (p.samples - 1) + 1  # instants kept: the longer stretch's
+        self._weighed = np.zeros((0, self._ring))  # (S, ring): instant j's intrusion at j % ring
+        self._weighed_j = np.full(self._ring, -1, dtype=np.int64)  # the j held at each column
+        self._weighed_key: tuple[bytes, bytes, int] | None = None
         self._better_since: float | None = None
         self.last: Verdict | None = None
 
+    def _grid(self, t: float) -> tuple[int, int, int]:
+        """The grid indices of the stretch after t: the first instant after t, the last
+        within one horizon, and the last within `lasting` horizons."""
+        p = self.space.params
+        return (math.floor(t / self.step_s) + 1, math.floor((t + p.horizon_s) / self.step_s),
+                math.floor((t + p.lasting * p.horizon_s) / self.step_s))
+
+    def sample_times(self, t: float) -> Array:
+        """The instants `verdict(t)` weighs: t itself, then the grid's instants up to
+        `lasting` horizons ahead."""
+        first, _, last = self._grid(t)
+        return np.concatenate([[t], np.arange(first, last + 1) * self.step_s])
+
     def verdict(self, t: float, cs: CandidateSet, lost: Array | None = None) -> Verdict:
-        """Every candidate weighed over the stretch from t to t + horizon_s."""
-        targets = target_samples(self.path, t + self.offsets_t)
-        intr = self.space.weigh(targets, cs.offsets, lost)  # (S, K)
-        self.last = Verdict(cs.candidates, intr[:, :self._k].max(axis=1), intr[:, 0],
-                            intr.max(axis=1))
+        """Every candidate weighed over the stretch from t to t + horizon_s (and over the
+        `lasting` horizons): the present instant afresh, the grid's instants ahead of it each
+        weighed once and kept while the candidates, the lost robots' places and the free
+        space's map stay the same (before, all 41 instants were weighed at every call, the
+        look-ahead's whole cost: 0.45 / 0.84 / 1.52 ms a call at 4 / 20 / 50 robots)."""
+        first, last_h, last = self._grid(t)
+        lost_key = b"" if lost is None else np.ascontiguousarray(lost, dtype=float).tobytes()
+        key = (cs.offsets.tobytes(), lost_key, self.space.version)
+        if key != self._weighed_key or len(self._weighed) != len(cs.candidates):
+            self._weighed = np.zeros((len(cs.candidates), self._ring))
+            self._weighed_j[:] = -1
+            self._weighed_key = key
+        ahead = np.arange(first, last + 1)
+        cols = ahead % self._ring
+        new = ahead[self._weighed_j[cols] != ahead]
+        times = np.concatenate([[t], new * self.step_s])
+        intr = self.space.weigh(target_samples(self.path, times), cs.offsets, lost)  # (S, K)
+        self._weighed[:, new % self._ring] = intr[:, 1:]
+        self._weighed_j[new % self._ring] = new
+        now = intr[:, 0]
+        stretch = self._weighed[:, cols]
+        within = ahead <= last_h
+        worst = np.maximum(now, stretch[:, within].max(axis=1, initial=-np.inf))
+        lasting = np.maximum(now, stretch.max(axis=1, initial=-np.inf))
+        self.last = Verdict(cs.candidates, worst, now, lasting)
         return self.last
 
     def decide(self, t: float, cs: CandidateSet, current: Candidate | None,

@@ -36,6 +36,9 @@ from nxtform.geometry import Array
 
 # Far enough to stand for "to the arena's edge and beyond" for a corridor's flanks.
 _FAR = 1e3
+# Up to this many points, `_hard_xy` takes the rectangles in one broadcast; beyond, one at a
+# time on arrays of the points' shape (the bulk of a look-ahead over every instant).
+_FEW_POINTS = 512
 
 
 @dataclass(frozen=True)
@@ -123,6 +126,8 @@ class FreeSpace:
         self.bounds = np.array([arena.x_min, arena.y_min, arena.x_max, arena.y_max])
         self.rects = np.vstack([arena.walls_array(), corridor_flanks(arena)])
         self.circles = arena.circles_array()
+        # Counts the map's changes (`add_circle`): what was weighed before one is stale.
+        self.version = 0
 
     def hard_intrusion(self, pts: Array) -> Array:
         """Intrusion `(...)` of points `(..., 2)` into the bounds' and rectangles' margins."""
@@ -140,6 +145,16 @@ class FreeSpace:
         b, q = self.bounds, self.q
         out = np.maximum(np.maximum(b[0] + q - x, x - (b[2] - q)),
                          np.maximum(b[1] + q - y, y - (b[3] - q)))
+        if len(self.rects) and np.size(x) <= _FEW_POINTS:
+            # Few points (the look-ahead's new instants, the circles' sides): one broadcast
+            # over the rectangles, the same values, in a dozen numpy calls instead of a
+            # dozen per rectangle.
+            r = self.rects
+            xx, yy = np.asarray(x)[..., None], np.asarray(y)[..., None]
+            dx = np.maximum(r[:, 0] - xx, xx - r[:, 2])
+            dy = np.maximum(r[:, 1] - yy, yy - r[:, 3])
+            signed = np.where((dx > 0.0) & (dy > 0.0), np.hypot(dx, dy), np.maximum(dx, dy))
+            return np.maximum(out, q - signed.min(axis=-1))
         nearest: Array | None = None
         for x0, y0, x1, y1 in self.rects.tolist():
             dx = np.maximum(x0 - x, x - x1)
@@ -195,6 +210,7 @@ class FreeSpace:
     def add_circle(self, x: float, y: float, r: float) -> None:
         """A post put down during the flight: from now part of the free space's map."""
         self.circles = np.vstack([self.circles, [[x, y, r]]])
+        self.version += 1
 
     def weigh(self, targets: Array, offsets: Array, lost: Array | None = None) -> Array:
         """Largest intrusion `(S, K)` of each candidate's slots at each instant.

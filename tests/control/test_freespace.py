@@ -1,6 +1,7 @@
 """The free-space look-ahead: what fits, the scale floor, passable posts, the chooser's rule."""
 
 import numpy as np
+from bitwise import same
 
 from nxtform.config import ArenaConfig, CircleObstacle, RectObstacle
 from nxtform.control.choice import CandidateSet, FormationChooser, candidate_set
@@ -12,6 +13,7 @@ from nxtform.control.freespace import (
     Verdict,
     corridor_flanks,
     scales_for,
+    target_samples,
 )
 from nxtform.control.reference import CirclePath, WaypointPath
 from nxtform.scenario.flyable import longest_unfit
@@ -196,3 +198,35 @@ def test_near_the_edge_a_wide_wedge_goes_to_the_spacing_that_fits_in_one_switch(
     formations = [f for _, f, _ in switches]
     assert switches and switches[0][1] == "wedge" and switches[0][2] < 0.7, switches
     assert len(switches) == len(set(formations)) <= 2, switches
+
+
+def test_verdicts_along_a_flight_are_a_fresh_weighing_of_their_instants():
+    """The chooser keeps each grid instant's intrusions from call to call: along a flight
+    (calls 0.2 s apart, a post put down, a robot lost and then back) every verdict is, bit
+    for bit, what weighing all its instants afresh gives, and a call weighs the present and
+    at most one new instant unless the map or the lost robots changed."""
+    arena = ArenaConfig(0.0, 0.0, 4.0, 3.0, obstacles=(CircleObstacle(2.15, 1.74, 0.08),),
+                        walls=CORRIDOR.walls, corridors=CORRIDOR.corridors)
+    space = FreeSpace(arena, 0.09)
+    path = WaypointPath([(0.4, 1.5), (3.35, 1.5), (3.35, 2.6)], 0.12)
+    chooser = FormationChooser(space, path)
+    cs = candidate_set(FORMATIONS, ["row", "column"], 5, 0.09, space)
+    p = space.params
+    weighed: list[int] = []
+    weigh = space.weigh
+    space.weigh = lambda targets, *a: weighed.append(len(targets)) or weigh(targets, *a)
+    for i in range(150):
+        t = 0.2 * i + 0.03  # never an instant exactly one horizon ahead
+        if i == 40:
+            space.add_circle(2.0, 1.3, 0.1)
+        lost = np.array([[1.5, 1.6]]) if 60 <= i < 80 else None
+        v = chooser.verdict(t, cs, lost)
+        times = chooser.sample_times(t)
+        assert times[0] == t and len(times) == p.lasting * (p.samples - 1) + 1
+        assert np.all(np.diff(times) > 0) and times[-1] <= t + p.lasting * p.horizon_s
+        intr = weigh(target_samples(path, times), cs.offsets, lost)
+        assert same(v.now_m, intr[:, 0])
+        assert same(v.worst_m, intr[:, times <= t + p.horizon_s].max(axis=1))
+        assert same(v.lasting_m, intr.max(axis=1))
+        changed = i in (0, 40, 60, 80)
+        assert weighed[-1] == len(times) if changed else weighed[-1] <= 2

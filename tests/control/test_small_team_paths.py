@@ -239,8 +239,9 @@ def broadcast_circles(space, pts, circles, normals) -> np.ndarray:
 
 
 def test_free_space_test_equals_the_broadcast():
-    """The look-ahead's rectangle-at-a-time test gives the broadcast's values, on random
-    arenas (walls, a corridor, posts) and points inside, outside and on the walls' corners."""
+    """The look-ahead's rectangle tests (at a time, and in one broadcast for few points) give
+    the broadcast's values, on random arenas (walls, a corridor, posts) and points inside,
+    outside and on the walls' corners."""
     from nxtform.config import ArenaConfig, CircleObstacle, RectObstacle
     from nxtform.control.freespace import FreeSpace
 
@@ -254,11 +255,14 @@ def test_free_space_test_equals_the_broadcast():
         corridors = (RectObstacle(2.4, 1.2, 2.8, 1.8),) if i % 2 else ()
         space = FreeSpace(ArenaConfig(0.0, 0.0, 4.0, 3.0, posts, walls, corridors=corridors),
                           0.09)
-        pts = rng.uniform(-0.5, 4.5, (3, 7, 5, 2))
-        if len(space.rects):  # exactly on corners and edges too
-            pts[0, 0, :4] = np.column_stack([space.rects[0][[0, 2, 0, 2]],
-                                             space.rects[0][[1, 3, 3, 1]]])
-        assert same(space.hard_intrusion(pts), broadcast_hard(space, pts))
+        # Many points (a rectangle at a time) and few (one broadcast over the rectangles),
+        # the few (7 instants) kept for the circles below.
+        for shape in ((4, 41, 5, 2), (3, 7, 5, 2)):
+            pts = rng.uniform(-0.5, 4.5, shape)
+            if len(space.rects):  # exactly on corners and edges too
+                pts[0, 0, :4] = np.column_stack([space.rects[0][[0, 2, 0, 2]],
+                                                 space.rects[0][[1, 3, 3, 1]]])
+            assert same(space.hard_intrusion(pts), broadcast_hard(space, pts))
         theta = rng.uniform(-math.pi, math.pi, 7)
         normals = np.column_stack([-np.sin(theta), np.cos(theta)])
         circles = space.circles
