@@ -1,4 +1,4 @@
-"""Time one controller tick for 1, 10 and 100 robots, against a per-robot Python loop baseline.
+"""Time one controller tick for 1 to 100 robots, against a per-robot Python loop baseline.
 
 A tick here is what the loop does between a pose reading and the powers: slot references for
 the formation, the vector-field law, saturation and wheel power. The baseline computes the same
@@ -36,9 +36,11 @@ every 6th tick and the deadlock check), the prediction, the references, the law,
 avoidance stage, the saturation, the safety filter, the powers. Its parts (law, avoidance,
 look-ahead, deadlock check, the rest) are read in the same ticks, and the barrier QP is timed
 on the team's poses in the same run (the goals: 4 robots under 0.2 ms; at least 5x faster
-than the QP at every N). `--cpu` reads every figure on the process's CPU time instead of wall
-time: on a machine whose cores other jobs share it leaves out the waits for a core. BLAS runs
-one thread (OPENBLAS_NUM_THREADS, unless set): the stack runs on one core, and so the QP.
+than the QP at every N: the run prints what 5x the QP's speed leaves for the whole stack,
+beside the law alone, in the stack and as the plain-Python loop of the first rows).
+`--cpu` reads every figure on the process's CPU time instead of wall time: on a machine whose
+cores other jobs share it leaves out the waits for a core. BLAS runs one thread
+(OPENBLAS_NUM_THREADS, unless set): the stack runs on one core, and so the QP.
 
 Last line: {"bench": "control", "us_per_tick": {...}, "baseline_us_per_tick": {...},
             "avoidance_ms_per_tick": {...}, "qp_baseline_ms_per_tick": {...},
@@ -48,6 +50,7 @@ Last line: {"bench": "control", "us_per_tick": {...}, "baseline_us_per_tick": {.
             "references_routes_ms_per_call": {...}, "references_no_routes_ms_per_call": {...},
             "stack_ms_per_tick": {...}, "stack_parts_ms_per_tick": {"law": {...}, ...},
             "stack_qp_ms_per_tick": {...}, "qp_over_stack": {...}, "busy_qp_over_stack": {...},
+            "five_x_qp_budget_ms_per_tick": {...},
             "clock": "wall" | "cpu"}
 """
 
@@ -481,7 +484,7 @@ def main() -> None:
     path = CirclePath((0.0, 0.0), 3.0, 0.15)
     rng = np.random.default_rng(0)
     result: dict[str, dict[str, float]] = {"us_per_tick": {}, "baseline_us_per_tick": {}}
-    for n in (1, 10, 100):
+    for n in (1, 4, 10, 20, 50, 100):
         side = math.ceil(math.sqrt(n))
         spec = FormationSpec("grid", "custom", slots=tuple(
             (-0.3 * (i // side), 0.3 * (i % side) - 0.15 * side) for i in range(n)
@@ -509,9 +512,16 @@ def main() -> None:
     look, look_loop = lookahead_figures(args.repeat)
     dead, dead_resolve, both = deadlock_figures(args.repeat, look)
     stack, stack_parts, stack_qp = stack_figures(max(50, args.repeat // 4))
+    budget = {n: round(stack_qp[n] / 5, 4) for n in stack}
     for n in stack:
         print(f"{n:>4} robots: the QP over the whole stack: {stack_qp[n] / stack[n]:.1f}x on the "
               f"stack's poses, {qp[n] / stack[n]:.1f}x on the avoidance row's busy scene")
+        # What "5x faster than the QP" leaves for the whole stack, against the law alone: the
+        # stack's own law part, and the law as the plain-Python loop of the first rows.
+        print(f"{n:>4} robots: 5x faster than the QP on the stack's poses is {budget[n]:.4f} ms "
+              f"a tick for the whole stack; the law alone takes {stack_parts['law'][n]:.4f} ms "
+              f"of a stack tick, and {result['baseline_us_per_tick'][n] / 1e3:.4f} ms as a "
+              "plain-Python loop with its powers")
     print(json.dumps({"bench": "control", **result, "avoidance_ms_per_tick": ours,
                       "qp_baseline_ms_per_tick": qp, "lookahead_ms_per_call": look,
                       "lookahead_loop_ms_per_call": look_loop, "deadlock_ms_per_tick": dead,
@@ -522,6 +532,7 @@ def main() -> None:
                       "stack_ms_per_tick": stack, "stack_parts_ms_per_tick": stack_parts,
                       "stack_qp_ms_per_tick": stack_qp,
                       "qp_over_stack": {k: round(stack_qp[k] / stack[k], 2) for k in stack},
+                      "five_x_qp_budget_ms_per_tick": budget,
                       "busy_qp_over_stack": {k: round(qp[k] / stack[k], 2) for k in stack},
                       "clock": "cpu" if args.cpu else "wall"}))
 
