@@ -69,6 +69,11 @@ def act(op: wire.ClockOp, links: LinkSet, clock: AgentClock,
     if op.op == "flush" and pending is not None:  # before time moves from where it stands
         settle_links(links, clock.now_ns(), pending, SETTLE_WAIT_S)
     clock.hold(op.t_ns)
+    if op.op == "flush" and pending is not None:
+        # at the time it moves to, before the world's barrier reads the bricks: what falls
+        # due by then (a retry to connect) is done, its request at its brick, in every run
+        # (`LockstepClock._step`, the controller's own links)
+        settle_links(links, clock.now_ns(), pending, SETTLE_WAIT_S)
     if op.op == "hold":
         links.start()  # (started already: nothing)
     elif op.op == "settle" and pending is not None:  # after it moved: what it delivered

@@ -216,10 +216,20 @@ class LockstepClock:
             meanwhile()
 
     def _step(self, to_ns: int, meanwhile: Meanwhile | None) -> None:
-        """One advance to `to_ns`: the links flushed and settled, the world stepped, the links
-        settled again and the followers caught up."""
+        """One advance to `to_ns`: the links flushed and settled, shown the time it moves to
+        and settled there, the world stepped, the links settled again and the followers caught
+        up.
+
+        The links see `to_ns` before the world steps, and what falls due for them by then (a
+        retry to connect, a reply now overdue) they do before the world's barrier reads the
+        bricks: shown it only with the advance, a link waiting to retry started connecting
+        while the barrier read, and its first request was admitted at this advance or the next
+        by how the threads ran (tests/simlink/test_lockstep.py's loss and restore: the robot up
+        a tick apart in one run of four on a loaded machine)."""
         expect = self.links.flush(to_ns=to_ns) if self.links is not None else {}
         self.settle_connecting()  # after the flush: a link may give up in its command's turn
+        self._t_ns = max(self._t_ns, int(to_ns))
+        self.settle_connecting()  # what falls due by to_ns, its requests at the bricks
         self._advance(to_ns, expect, meanwhile)
         self.settle_connecting()
         self.links_moved()

@@ -39,6 +39,7 @@ from nxtform.timebase import NS_PER_S, ns_to_s
 from nxtform.vision.frame_bus import FrameBusReader
 
 ROOT = Path(__file__).resolve().parents[2]
+HOUR_S = 3600
 
 
 @pytest.fixture(scope="module")
@@ -420,7 +421,13 @@ def test_a_mission_on_held_time_is_acted_out_by_the_world_process(tmp_path):
 @pytest.mark.slow
 def test_sigkill_on_held_time_hands_the_world_back_and_the_leases_stop_every_motor(tmp_path):
     run_dir = tmp_path / "world"
-    wproc, info = start_test_world(run_dir, robots=4, seed=2)
+    # The world's clock an hour off this machine's: held time runs faster than the wall on a
+    # quiet machine and slower on a loaded one (load 12: 2.0 s behind, where the test had
+    # asked for its running ahead), so the offset the real-time flight below must read is
+    # made large either way.
+    start_s = time.monotonic() + HOUR_S
+    wproc, info = start_test_world(run_dir, robots=4, seed=2,
+                                   extra_args=("--clock-start-s", f"{start_s:.3f}"))
     out = tmp_path / "run"
     proc = fly(["--formation", "wedge", "--robots", "4", "--duration", "120", "--seed", "2"],
                out, env_world=run_dir / "world.json")
@@ -452,10 +459,11 @@ def test_sigkill_on_held_time_hands_the_world_back_and_the_leases_stop_every_mot
         f0 = st["frames"]
         time.sleep(0.2)
         assert world_request(info, {"cmd": "status"})["frames"] > f0
-        # its time now runs seconds ahead of the wall (held time went faster): a controller in
-        # real time reads that offset and flies it as any world
+        # its time runs on from where held time left it, an hour and the held flight's lead
+        # or lag off the wall: a controller in real time reads that offset and flies it as
+        # any world
         ahead = world_clock_offset_ns(info.control)
-        assert ahead > NS_PER_S // 2, ahead
+        assert abs(ahead - HOUR_S * NS_PER_S) < 60 * NS_PER_S, ahead
         rt = tmp_path / "realtime"
         env = {**os.environ, "NXTFORM_WORLD": str(run_dir / "world.json")}
         code, err = finish(subprocess.Popen(
