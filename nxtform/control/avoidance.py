@@ -41,6 +41,11 @@ PAIR_MARGIN_M = 0.03
 
 _EMPTY3 = np.zeros((0, 3))
 _EMPTY4 = np.zeros((0, 4))
+# `Obstacles._inside`: a point's x, -x, y, -y (its depths to a box's left, right, bottom and
+# top edges less their offsets), and minus the direction out through each edge (toward it).
+_EDGE_AXES = np.array([0, 0, 1, 1])
+_EDGE_SIGN = np.array([1.0, -1.0, 1.0, -1.0])
+_INTO_EDGE = -np.array([-1.0, 1.0, -1j, 1j])
 
 # Teams up to this size first try the quiet-tick gates (`_field_quiet`, `_neighbours_quiet`,
 # `_safety_quiet`): Python floats over the pairs, about half a microsecond each, instead of the
@@ -104,6 +109,12 @@ class Obstacles:
         self.hi = np.concatenate([c[:, :2], r[:, 2:]])[None, :, :]
         self.rad = np.concatenate([c[:, 2], np.zeros(len(r))])[None, :]
         self.n = len(c) + len(r)
+        # For `_inside`: each box's edges (left, right, bottom, top) as (1, J, 4) offsets such
+        # that a point's depth to them is [x, -x, y, -y] + offset (x - xmin, xmax - x, ...,
+        # the same floats: a + (-b) is a - b exactly), in one add instead of four
+        # subtractions and a stack (13 numpy calls instead of 27, 20-25 us less at 20 robots).
+        lo2, hi2 = self.lo[0], self.hi[0]
+        self._edge_offset = np.stack([-lo2[:, 0], hi2[:, 0], -lo2[:, 1], hi2[:, 1]], -1)[None]
 
     def offsets(self, xy: Array) -> Array:
         """`(N, J)` complex offsets from each point to each obstacle's nearest box point."""
@@ -118,7 +129,11 @@ class Obstacles:
         of the box (for a circle: toward +x) and gets minus its depth.
         """
         z = self.offsets(xy)
-        d = np.abs(z)
+        return self._from_offsets(xy, z, np.abs(z))
+
+    def _from_offsets(self, xy: Array, z: Array, d: Array) -> tuple[Array, Array]:
+        """`nearest` from the offsets `z` (`offsets(xy)`) and their lengths `d` (np.abs(z)),
+        for a caller that has them already (the safety filter's `_geometry`)."""
         if d.min() > 1e-12:
             return z / d, d - self.rad
         return self._inside(xy, z, d)
@@ -127,14 +142,9 @@ class Obstacles:
         """`nearest` where some points sit inside a box (d = 0): the nearest edge decides."""
         inside = d <= 1e-12
         u = z / np.where(inside, 1.0, d)
-        p = xy[:, None, :2]
-        lo = self.lo
-        hi = self.hi
         # Depth to each edge (left, right, bottom, top), and the direction out through it.
-        depth = np.stack([p[..., 0] - lo[..., 0], hi[..., 0] - p[..., 0],
-                          p[..., 1] - lo[..., 1], hi[..., 1] - p[..., 1]], -1)
-        out_dir = np.array([-1.0, 1.0, -1j, 1j])[np.argmin(depth, axis=-1)]
-        u = np.where(inside, -out_dir, u)
+        depth = (xy[:, _EDGE_AXES] * _EDGE_SIGN)[:, None, :] + self._edge_offset
+        u = np.where(inside, _INTO_EDGE[np.argmin(depth, axis=-1)], u)
         s = np.where(inside, -depth.min(axis=-1), d) - self.rad
         return u, s
 
@@ -894,6 +904,11 @@ class SafetyFilter:
         obstacle_min = (self.radius + self.d_margin)[:, None] + obs.rad
         self._min_all = np.where(eye > 0, -np.inf, np.concatenate([self.pair_min, obstacle_min], 1))
         self._eye = eye
+        # `_geometry`'s fallbacks, which depend on the layout only: the coincident robots'
+        # +-x (sign of column less row) and the robots' distances from obstacle surfaces.
+        self._coincident_sign = np.sign(np.arange(n + obs.n)[None, :]
+                                        - self._rows[:, None]).astype(float)
+        self._clearance = (self.radius + self.d_margin)[:, None]
         # For `_safety_quiet`: d_min per robot and constraint, and the obstacles' boxes.
         self._min_py = self._min_all.tolist()
         lo, hi = obs.lo[0].tolist(), obs.hi[0].tolist()
@@ -936,15 +951,15 @@ class SafetyFilter:
         if denom.min() >= 1e-12:
             return dz.conj() / denom, np.maximum(slack, 0.0)
         # Coincident robots: fall back to +-x, antisymmetric so that u_ji = -u_ij; a robot
-        # inside an obstacle's box: the obstacle's own nearest-edge rule.
+        # inside an obstacle's box: the obstacle's own nearest-edge rule, on the offsets
+        # and distances above (`nearest` on the poses would compute them again).
         n = len(z)
         same = denom < 1e-12
-        sign = np.sign(np.arange(dz.shape[1])[None, :] - self._rows[:, None]).astype(float)
-        u = np.where(same, sign, dz / np.where(same, 1.0, denom))
+        u = np.where(same, self._coincident_sign, dz / np.where(same, 1.0, denom))
         if obs.n:
-            uo, so = obs.nearest(poses)
+            uo, so = obs._from_offsets(poses, dz[:, n:], d[:, n:])
             u[:, n:] = uo
-            slack[:, n:] = so - (self.radius + self.d_margin)[:, None]
+            slack[:, n:] = so - self._clearance
         return u.conj(), np.maximum(slack, 0.0)
 
     def _safety_quiet(self, poses: Array, v0: Array, w0: Array, inv_share: Array) -> bool:
@@ -1031,7 +1046,9 @@ class SafetyFilter:
         n = len(need)
         ratio = need * inv_room
         closing = need[:, :n] > 0.0
-        ratio[:, :n] *= np.where(closing & closing.T, inv_share, 1.0)
+        # Multiplied where both close only: the same as by 1.0 elsewhere, without the where.
+        pairs = ratio[:, :n]
+        np.multiply(pairs, inv_share, out=pairs, where=closing & closing.T)
         return ratio
 
     def apply(
@@ -1091,20 +1108,25 @@ class SafetyFilter:
         s0 = z0.imag
         reach = reach[:, None]
 
-        def overrun(w: Array) -> Array:
-            """need / room for each robot/constraint with turn rate w (see `_overrun`).
+        def cmax_of(z0: Array, w: Array) -> Array:
+            """The largest cos between u and the travel direction over the horizon, for rows
+            of z0 turning at w (need = cmax * reach: the most i closes in T).
 
             Over the horizon the travel direction sweeps an arc of half-width |w| T / 2 about
             delta_m = delta0 + w T / 2; the largest cos on it is cos(max(|delta_m| - |w| T / 2,
             0)), 1 when the arc passes over u (any arc length, no special case for big turns).
+            Computed in place in one array (the same floats, fewer temporaries).
             """
             half = (0.5 * self.horizon_s) * w
             zm = z0 * np.exp(1j * half)[:, None]
-            mid = np.abs(np.arctan2(zm.imag, zm.real))
-            cmax = np.cos(np.maximum(mid - np.abs(half)[:, None], 0.0))
-            return self._overrun(cmax * reach, inv_room, inv_share)  # need: most i closes in T
+            mid = np.arctan2(zm.imag, zm.real)
+            np.abs(mid, out=mid)
+            np.subtract(mid, np.abs(half)[:, None], out=mid)
+            np.maximum(mid, 0.0, out=mid)
+            return np.cos(mid, out=mid)
 
-        ratio = overrun(w0)
+        cmax = cmax_of(z0, w0)
+        ratio = self._overrun(cmax * reach, inv_room, inv_share)
         worst = ratio.max(axis=1)
         if worst.max() <= 1.0:
             return v0, w0, (v0 != v_in) | (w0 != w_in)
@@ -1131,7 +1153,15 @@ class SafetyFilter:
             keep = ((zd.real * np.copysign(1.0, v0) < self.ahead_sin)
                     & (np.abs(w0) >= self.turn_bias))
         w1 = w0 + np.where(receding | keep, 0.0, 1.0 - f) * (side - w0)
-        worst = overrun(w1).max(axis=1)
+        # A row's cmax depends on its own turn rate only: the rows whose w1 has w0's bits
+        # keep theirs, and only the turned ones (the limited robots, a few of the team) are
+        # computed again (at 20 robots 15-20 us less, at 50 robots 40-60 us).
+        turned = w1.view(np.int64) != w0.view(np.int64)
+        if turned.all():
+            cmax = cmax_of(z0, w1)
+        elif turned.any():
+            cmax[turned] = cmax_of(z0[turned], w1[turned])
+        worst = self._overrun(cmax * reach, inv_room, inv_share).max(axis=1)
         # Room 0 (closer than d_min already) leaves a factor of about 1e-300: make it a stop.
         v1 = np.where(worst < 1e250, v0 / np.maximum(worst, 1.0), 0.0)
         return v1, w1, (v1 != v_in) | (w1 != w_in)
