@@ -115,6 +115,8 @@ class Obstacles:
         # subtractions and a stack (13 numpy calls instead of 27, 20-25 us less at 20 robots).
         lo2, hi2 = self.lo[0], self.hi[0]
         self._edge_offset = np.stack([-lo2[:, 0], hi2[:, 0], -lo2[:, 1], hi2[:, 1]], -1)[None]
+        # What `nearest` depends on besides the points: `_Nearest` memos are keyed by it.
+        self._boxes = self.lo.tobytes() + self.hi.tobytes() + self.rad.tobytes()
 
     def offsets(self, xy: Array) -> Array:
         """`(N, J)` complex offsets from each point to each obstacle's nearest box point."""
@@ -133,10 +135,36 @@ class Obstacles:
 
     def _from_offsets(self, xy: Array, z: Array, d: Array) -> tuple[Array, Array]:
         """`nearest` from the offsets `z` (`offsets(xy)`) and their lengths `d` (np.abs(z)),
-        for a caller that has them already (the safety filter's `_geometry`)."""
+        for a caller that has them already (`_Nearest`)."""
         if d.min() > 1e-12:
             return z / d, d - self.rad
         return self._inside(xy, z, d)
+
+    def _memo(self, xy: Array) -> _Nearest:
+        """The offsets (and `nearest`, on demand) of these points, shared by the calls of a
+        tick on the same points and boxes (the last ones kept, see `_Nearest`)."""
+        points = xy[:, :2].copy()  # a copy: the caller may write into its poses later
+        key = points.tobytes()
+        memo = _LAST_NEAREST[0]
+        if memo is not None and memo.points_key == key and memo.boxes == self._boxes:
+            return memo
+        memo = _Nearest(self, points, key)
+        _LAST_NEAREST[0] = memo
+        return memo
+
+    def _nearest_rows(self, xy: Array) -> tuple[Array, Array]:
+        """`nearest` of points `(M, 2)` that are rows of the last memo's points (bit for bit;
+        the escape's standing robots, a subset of the poses the field has just taken), read
+        from it; computed afresh otherwise. A row's values depend on that row alone."""
+        memo = _LAST_NEAREST[0]
+        if memo is not None and memo.boxes == self._boxes and len(xy) and len(memo.points):
+            bits = np.ascontiguousarray(xy[:, :2]).view(np.int64)
+            hit = (bits[:, None, :] == memo.points.view(np.int64)[None, :, :]).all(axis=2)
+            row = hit.argmax(axis=1)
+            if hit.any(axis=1).all():
+                u, s = memo.nearest(self)
+                return u[row], s[row]
+        return self.nearest(xy)
 
     def _inside(self, xy: Array, z: Array, d: Array) -> tuple[Array, Array]:
         """`nearest` where some points sit inside a box (d = 0): the nearest edge decides."""
@@ -147,6 +175,36 @@ class Obstacles:
         u = np.where(inside, _INTO_EDGE[np.argmin(depth, axis=-1)], u)
         s = np.where(inside, -depth.min(axis=-1), d) - self.rad
         return u, s
+
+
+class _Nearest:
+    """`Obstacles.offsets` and `nearest` of one set of points, for one set of boxes: a tick
+    takes them on the same poses three times (the obstacle field, the escape's cones on the
+    standing robots, the safety filter, whose obstacles are the field's while no robot is
+    lost). Keyed by the bits of the points' x, y and of the boxes (lo, hi, radius), the only
+    inputs of either result; its arrays are never written to.
+    """
+
+    __slots__ = ("boxes", "d", "points", "points_key", "s", "u", "z")
+
+    def __init__(self, obstacles: Obstacles, points: Array, points_key: bytes) -> None:
+        self.boxes = obstacles._boxes
+        self.points = points  # (N, 2) x, y, contiguous
+        self.points_key = points_key
+        self.z = obstacles.offsets(points)
+        self.d = np.abs(self.z)
+        self.u: Array | None = None
+        self.s: Array | None = None
+
+    def nearest(self, obstacles: Obstacles) -> tuple[Array, Array]:
+        """`obstacles.nearest(points)` (obstacles with these boxes), computed once."""
+        if self.u is None or self.s is None:
+            self.u, self.s = obstacles._from_offsets(self.points, self.z, self.d)
+        return self.u, self.s
+
+
+# The last `_Nearest` taken (one: a tick's calls come one after the other on the same poses).
+_LAST_NEAREST: list[_Nearest | None] = [None]
 
 
 def _as_xy(poses: Array) -> Array:
@@ -290,6 +348,12 @@ class ObstacleField:
         self._label_all = np.concatenate([self.label, self.label[bi]])
         self._member_all = self._label_all[:, None] == np.arange(len(roots))[None, :]
         self._grouped_all = np.concatenate([self._grouped, np.ones(len(bi), dtype=bool)])
+        # Every obstacle a cluster of its own and no bridge (`_member_all` the identity):
+        # each cluster's strongest member is the obstacle itself, and `_choose_sides` reads
+        # weight and cross as they are instead of through the (N, J, C) argmax.
+        self._alone = bool(len(bi) == 0 and np.array_equal(self._label_all,
+                                                            np.arange(self.obstacles.n)))
+        self._any_grouped = bool(self._grouped.any())
         # Surface distance of the orbit R_a, per robot/obstacle (and bridge) pair.
         self._orbit = np.broadcast_to(
             (self.robot_radius + self.margin_m)[:, None], (len(self.robot_radius),
@@ -406,7 +470,7 @@ class ObstacleField:
         """`Obstacles.nearest` `(N, J + B)` over the obstacles and then the bridges: unit
         vector toward the nearest point of each bridge's segment, and the distance to it less
         the bridge's radius (negative inside the capsule)."""
-        u, s = self.obstacles.nearest(xy)
+        u, s = self.obstacles._memo(xy).nearest(self.obstacles)
         if len(self._bridge_r) == 0:
             return u, s
         p = xy[:, :2].view(np.complex128)[:, :1]  # (N, 1)
@@ -477,19 +541,25 @@ class ObstacleField:
         side is then the fresh one); a released cluster forgets it.
         """
         label = self._label_all
-        if self._grouped.any():
+        if self._any_grouped:
             zc = self._centre[None, :] - _as_xy(poses)[:, :2].view(np.complex128)
             zc = zc * hc[:, None]
             cross_c = zc.imag / (np.abs(zc) + 1e-300)  # (N, C)
             cross = np.where(self._grouped_all, cross_c[:, label], cross)
-        # Per cluster: its weight is its members' largest, its cross that of its strongest
-        # member (all members carry the centre's cross when grouped; bridges are members).
-        wm = np.where(self._member_all[None, :, :], weight[:, :, None], -1.0)  # (N, J+B, C)
-        strongest = wm.argmax(axis=1)  # (N, C)
-        # Plain fancy indexing: the same elements as np.take_along_axis, at a quarter the cost.
-        rows = self._rows[:, None]
-        w_c = weight[rows, strongest]
-        cross_cl = cross[rows, strongest]
+        if self._alone:
+            # Each cluster is its obstacle: the values the general way below picks.
+            w_c, cross_cl = weight, cross
+        else:
+            # Per cluster: its weight is its members' largest, its cross that of its
+            # strongest member (all members carry the centre's cross when grouped; bridges
+            # are members).
+            wm = np.where(self._member_all[None, :, :], weight[:, :, None], -1.0)  # (N, J+B, C)
+            strongest = wm.argmax(axis=1)  # (N, C)
+            # Plain fancy indexing: the same elements as np.take_along_axis, at a quarter the
+            # cost.
+            rows = self._rows[:, None]
+            w_c = weight[rows, strongest]
+            cross_cl = cross[rows, strongest]
         prev = self.cluster_side
         renew = (prev * cross_cl < -self.side_hysteresis) | (prev == 0.0)
         held = self._hold > 0
@@ -498,6 +568,9 @@ class ObstacleField:
             self._hold = np.maximum(self._hold - 1, 0)
         side_c = np.where(renew, np.copysign(1.0, cross_cl), prev) * (w_c > 0.0)
         self.cluster_side = side_c
+        if self._alone:  # label is 0 .. J - 1: the gathers below are copies
+            self.side = side_c.copy()
+            return side_c * (weight > 0.0)
         # Every member of an engaged cluster is passed on its side, the ones weighed out
         # (not the nearest) too; the bridges' columns stay internal.
         self.side = side_c[:, self.label]
@@ -563,6 +636,7 @@ class NeighbourField:
         # Surface distance of the orbit about j, per pair: r_i + r_j + margin centre to centre.
         self._orbit = self.radius[:, None] + self.radius[None, :] + self.margin_m
         self._not_self = ~np.eye(n, dtype=bool)
+        self._orbit_clear = self._orbit + self.miss_band_m  # `_blend`'s miss threshold
         # Per pair: +1 counter-clockwise about j, -1 clockwise, 0 not engaged.
         self.side = np.zeros((n, n))
         # For `_neighbours_quiet`, per pair: the squared centre distance beyond which the orbit
@@ -677,6 +751,28 @@ class NeighbourField:
                 return False
         return True
 
+    def _weight_args(self, e: Array, closing: Array, ahead: Array, miss: Array,
+                     t_star: Array) -> Array:
+        """The smoothsteps' arguments of `_blend`'s weight factors, as the rows of one
+        (5, N, N) array: orbit, closing, ahead, miss, soon (each factor of a pair's weight is
+        0 exactly where its argument is <= 0; a NaN argument makes the weight NaN, whatever
+        the others).
+
+        Written in place into one array (the same floats as one expression each): the exit
+        test then takes their minimum, and the weight their smoothsteps, in one call each
+        instead of five (about 25 numpy calls less on a tick that weighs, 30-40 us at 20
+        robots).
+        """
+        args = np.empty((5, *e.shape))
+        a_orbit, a_closing, a_ahead, a_miss, a_soon = args
+        np.subtract(1.0, np.multiply(e, 1.0 / self.influence_m, out=a_orbit), out=a_orbit)
+        np.multiply(closing, 1.0 / self.closing_ref, out=a_closing)
+        np.multiply(ahead, 1.0 / self.release_band, out=a_ahead)
+        np.multiply(np.subtract(self._orbit_clear, miss, out=a_miss), 1.0 / self.miss_band_m,
+                    out=a_miss)
+        np.subtract(2.0, np.multiply(t_star, 2.0 / self.horizon_s, out=a_soon), out=a_soon)
+        return args
+
     def _blend(
         self, poses: Array, theta: Array, weight: Array, speed: Array, active: Array,
         moving: Array | None = None,
@@ -686,11 +782,12 @@ class NeighbourField:
             moving = speed
         p = _as_xy(poses)
         ok = np.asarray(active, dtype=bool) & np.isfinite(p).all(axis=1)
-        pair = self._not_self & ok[:, None] & ok[None, :]
+        everyone = bool(ok.all())
+        # Every robot flown and seen: every pair but the diagonal's (two numpy calls less).
+        pair = self._not_self if everyone else self._not_self & ok[:, None] & ok[None, :]
         if not pair.any():
             self.side[:] = 0.0
             return theta.copy(), np.asarray(weight, dtype=float)
-        everyone = bool(ok.all())
         if everyone:
             # Every robot flown and seen: the masks below would keep every value as it is.
             z = p[:, 0] + 1j * p[:, 1]
@@ -704,7 +801,8 @@ class NeighbourField:
             heading_j = np.where(ok, p[:, 2], 0.0)
         dz = z[None, :] - z[:, None]  # from i to j
         d = np.abs(dz)
-        u = np.where(pair & (d > 1e-12), dz / np.where(d > 1e-12, d, 1.0), 1.0)
+        apart = d > 1e-12
+        u = np.where(pair & apart, dz / np.where(apart, d, 1.0), 1.0)
         e = d - self._orbit
         h = np.exp(1j * theta)
         # Closing rate of i on j: (v_i - v_j) . u, with v_i along i's desired heading (the
@@ -713,40 +811,28 @@ class NeighbourField:
         vel_i = speed * h
         vel_j = moving * np.exp(1j * heading_j)
         vrel = vel_i[:, None] - vel_j[None, :]
+        vrel_c = vrel.conj()
         closing = (vrel * u.conj()).real
         # Closest approach if both hold these velocities: at t* = dz . vrel / |vrel|^2, with
         # the miss distance |dz - vrel t*|. A pair that would pass clear (or only after the
         # horizon) is no conflict, however close it is now: robots that have already given
         # way, or fly side by side, or follow at the same speed, go on as they are.
-        v2 = (vrel * vrel.conj()).real
-        t_star = np.where(v2 > 1e-12, (dz * vrel.conj()).real / np.maximum(v2, 1e-12), np.inf)
+        v2 = (vrel * vrel_c).real
+        t_star = np.where(v2 > 1e-12, (dz * vrel_c).real / np.maximum(v2, 1e-12), np.inf)
         miss = np.abs(dz - vrel * np.where(np.isfinite(t_star), t_star, 0.0))
         zh = u * h.conj()[:, None]  # real: cos(bearing of j from h); imag: h x u
-        # The smoothsteps' arguments: each factor of a pair's weight is 0 exactly where its
-        # argument is <= 0 (a NaN argument makes the weight NaN, whatever the others).
-        a_orbit = 1.0 - e * (1.0 / self.influence_m)
-        a_closing = closing * (1.0 / self.closing_ref)
-        a_ahead = zh.real * (1.0 / self.release_band)
-        a_miss = (self._orbit + self.miss_band_m - miss) * (1.0 / self.miss_band_m)
-        a_soon = 2.0 - t_star * (2.0 / self.horizon_s)
+        args = self._weight_args(e, closing, zh.real, miss, t_star)
         # Exact early exit (most ticks): no pair has every factor positive and no argument is
-        # NaN (their sum is NaN then, or where +inf meets -inf: the full path runs), so every
-        # weight is 0 and the result is the `big.max() <= 0` branch's below.
-        if not (pair & (a_orbit > 0.0) & (a_closing > 0.0) & (a_ahead > 0.0) & (a_miss > 0.0)
-                & (a_soon > 0.0)).any() and not np.isnan(
-                    a_orbit + a_closing + a_ahead + a_miss + a_soon).any():
+        # NaN, so every weight is 0 and the result is the `big.max() <= 0` branch's below.
+        if _weighs_nothing(args, pair):
             self.side[:] = 0.0
             return theta.copy(), np.asarray(weight, dtype=float)
-        conflict = _smoothstep(a_miss)
-        soon = _smoothstep(a_soon)
-        wgt = (
-            _smoothstep(a_orbit)
-            * _smoothstep(a_closing)
-            * _smoothstep(a_ahead)
-            * conflict
-            * soon
-            * pair
-        )
+        factor = _smoothstep(args)
+        wgt = factor[0] * factor[1]
+        wgt *= factor[2]
+        wgt *= factor[3]
+        wgt *= factor[4]
+        wgt *= pair
         big = wgt.max(axis=1)
         if big.max() <= 0.0:
             self.side[:] = 0.0
@@ -757,7 +843,7 @@ class NeighbourField:
         # side whose orbit tangent runs against j's velocity, so a robot that has to cross
         # the lane of one flying beside it drops back and crosses behind it instead of being
         # carried along abeam; with j standing or head-on, to the right (counter-clockwise).
-        cross = (u * vrel.conj()).imag / (np.abs(vrel) + 1e-12)
+        cross = (u * vrel_c).imag / (np.abs(vrel) + 1e-12)
         ccw_along_j = (-1j * u * vel_j.conj()[None, :]).real / (np.abs(vel_j)[None, :] + 1e-12)
         tie = np.where(ccw_along_j > self.ahead_sin, -1.0, 1.0)
         fresh = np.where(np.abs(cross) < self.ahead_sin, tie, np.sign(cross))
@@ -770,6 +856,19 @@ class NeighbourField:
         m = (wgt * wgt * orbit).sum(axis=1)
         blended = h * (1.0 + 1e-9 - big) + big * (m / (np.abs(m) + 1e-300))
         return np.arctan2(blended.imag, blended.real), np.maximum(weight, big)
+
+
+def _weighs_nothing(args: Array, pair: Array) -> bool:
+    """True if no pair has all of `NeighbourField._weight_args`' arguments `(5, N, N)`
+    positive (their minimum, NaN if one is, is not > 0) and none is NaN (their sum, in this
+    order, is NaN then, or where +inf meets -inf): every weight is then exactly 0."""
+    if ((args.min(axis=0) > 0.0) & pair).any():
+        return False
+    total = args[0] + args[1]
+    total += args[2]
+    total += args[3]
+    total += args[4]
+    return not np.isnan(total).any()
 
 
 def escape_cones(obstacles: Obstacles, xy: Array, clearance: Array, tight_m: Array | float
@@ -790,7 +889,7 @@ def escape_cones(obstacles: Obstacles, xy: Array, clearance: Array, tight_m: Arr
     n = len(xy)
     if obstacles.n == 0:
         return np.zeros(n, dtype=int), np.ones(n, dtype=complex), np.full(n, 0.5 * np.pi)
-    u, s = obstacles.nearest(_as_xy(xy))
+    u, s = obstacles._nearest_rows(_as_xy(xy))
     tight = (s - np.asarray(clearance, dtype=float)[:, None]
              < np.reshape(np.asarray(tight_m, dtype=float), (-1, 1)))
     count = tight.sum(axis=1)
@@ -943,21 +1042,23 @@ class SafetyFilter:
         z = poses[:, :2].view(np.complex128)[:, 0]
         dz = z[None, :] - z[:, None]
         obs = self._obstacles
+        memo = None
         if obs.n:
-            dz = np.concatenate((dz, obs.offsets(poses)), axis=1)
+            memo = obs._memo(poses)
+            dz = np.concatenate((dz, memo.z), axis=1)
         d = np.abs(dz)
         slack = d - self._min_all
         denom = d + self._eye  # 1 on the diagonal, where dz = 0 gives u = 0
         if denom.min() >= 1e-12:
             return dz.conj() / denom, np.maximum(slack, 0.0)
         # Coincident robots: fall back to +-x, antisymmetric so that u_ji = -u_ij; a robot
-        # inside an obstacle's box: the obstacle's own nearest-edge rule, on the offsets
-        # and distances above (`nearest` on the poses would compute them again).
+        # inside an obstacle's box: the obstacle's own nearest-edge rule (the memo's: the
+        # field's, most ticks).
         n = len(z)
         same = denom < 1e-12
         u = np.where(same, self._coincident_sign, dz / np.where(same, 1.0, denom))
-        if obs.n:
-            uo, so = obs._from_offsets(poses, dz[:, n:], d[:, n:])
+        if memo is not None:
+            uo, so = memo.nearest(obs)
             u[:, n:] = uo
             slack[:, n:] = so - self._clearance
         return u.conj(), np.maximum(slack, 0.0)
