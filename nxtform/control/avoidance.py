@@ -264,6 +264,16 @@ def _smoothstep(x: Array) -> Array:
     return t * t * (3.0 - 2.0 * t)
 
 
+def _smoothstep_into(x: Array) -> Array:
+    """`_smoothstep(x)` written into x, a temporary of the caller's (the same floats, with one
+    temporary instead of five): for the fields' stacked weight arguments."""
+    np.minimum(np.maximum(x, 0.0, out=x), 1.0, out=x)
+    rest = np.multiply(x, 2.0)
+    np.subtract(3.0, rest, out=rest)
+    np.multiply(x, x, out=x)
+    return np.multiply(x, rest, out=x)
+
+
 class ObstacleField:
     """The path field (docs/control.md, section 2) modified around static obstacles.
 
@@ -445,12 +455,19 @@ class ObstacleField:
         hc = np.exp(-1j * theta_d)  # conj(h), h the desired heading
         z = u * hc[:, None]  # real: h . u = cos(bearing); imag: h x u
         cross = z.imag
-        weight = _smoothstep(1.0 - e * (1.0 / self.influence_m)) * _smoothstep(
-            z.real * (1.0 / self.release_band)
-        )
+        # The smoothsteps' arguments (orbit, ahead, and clear of the reach) as the rows of one
+        # array, written in place (the same floats): one smoothstep call instead of three
+        # (12 numpy calls less, 10-15 us at 20 robots).
+        args = np.empty((2 if reach is None else 3, *e.shape))
+        np.subtract(1.0, np.multiply(e, 1.0 / self.influence_m, out=args[0]), out=args[0])
+        np.multiply(z.real, 1.0 / self.release_band, out=args[1])
         if reach is not None:
-            clear = (e - np.asarray(reach, dtype=float)[:, None]) * (1.0 / reach_band_m)
-            weight = weight * (1.0 - _smoothstep(clear))
+            clear = np.subtract(e, np.asarray(reach, dtype=float)[:, None], out=args[2])
+            np.multiply(clear, 1.0 / reach_band_m, out=clear)
+        factor = _smoothstep_into(args)
+        weight = factor[0] * factor[1]
+        if reach is not None:
+            weight *= np.subtract(1.0, factor[2], out=factor[2])
         big = weight.max(axis=1)
         if big.max() <= 0.0:
             self.side[:] = 0.0
@@ -827,7 +844,7 @@ class NeighbourField:
         if _weighs_nothing(args, pair):
             self.side[:] = 0.0
             return theta.copy(), np.asarray(weight, dtype=float)
-        factor = _smoothstep(args)
+        factor = _smoothstep_into(args)
         wgt = factor[0] * factor[1]
         wgt *= factor[2]
         wgt *= factor[3]
@@ -1205,7 +1222,8 @@ class SafetyFilter:
         th = poses[:, 2]
         # Travel direction (heading, or heading + pi when reversing), against each u:
         # z0 = exp(i delta0), delta0 = travel angle - angle of u.
-        z0 = uc * (np.exp(1j * th) * np.copysign(1.0, v0))[:, None]
+        forward = np.copysign(1.0, v0)  # +-1: the travel direction along the heading
+        z0 = uc * (np.exp(1j * th) * forward)[:, None]
         s0 = z0.imag
         reach = reach[:, None]
 
@@ -1251,7 +1269,7 @@ class SafetyFilter:
         keep = np.zeros(n, dtype=bool)
         if heading is not None and self.leaving_turn:
             zd = uc[self._rows, j] * np.exp(1j * np.asarray(heading, dtype=float))
-            keep = ((zd.real * np.copysign(1.0, v0) < self.ahead_sin)
+            keep = ((zd.real * forward < self.ahead_sin)
                     & (np.abs(w0) >= self.turn_bias))
         w1 = w0 + np.where(receding | keep, 0.0, 1.0 - f) * (side - w0)
         # A row's cmax depends on its own turn rate only: the rows whose w1 has w0's bits
