@@ -818,8 +818,8 @@ class NeighbourField:
             heading_j = np.where(ok, p[:, 2], 0.0)
         dz = z[None, :] - z[:, None]  # from i to j
         d = np.abs(dz)
-        apart = d > 1e-12
-        u = np.where(pair & apart, dz / np.where(apart, d, 1.0), 1.0)
+        apart = d > 1e-12  # False on the diagonal (d = 0): with everyone, pair & apart
+        u = np.where(apart if everyone else pair & apart, dz / np.where(apart, d, 1.0), 1.0)
         e = d - self._orbit
         h = np.exp(1j * theta)
         # Closing rate of i on j: (v_i - v_j) . u, with v_i along i's desired heading (the
@@ -844,11 +844,9 @@ class NeighbourField:
         if _weighs_nothing(args, pair):
             self.side[:] = 0.0
             return theta.copy(), np.asarray(weight, dtype=float)
-        factor = _smoothstep_into(args)
-        wgt = factor[0] * factor[1]
-        wgt *= factor[2]
-        wgt *= factor[3]
-        wgt *= factor[4]
+        # The factors' product in their order (a reduction over the outer axis multiplies
+        # row after row: the same floats as f0 * f1 * f2 * f3 * f4, in one call).
+        wgt = np.multiply.reduce(_smoothstep_into(args), axis=0)
         wgt *= pair
         big = wgt.max(axis=1)
         if big.max() <= 0.0:
@@ -910,15 +908,16 @@ def escape_cones(obstacles: Obstacles, xy: Array, clearance: Array, tight_m: Arr
     tight = (s - np.asarray(clearance, dtype=float)[:, None]
              < np.reshape(np.asarray(tight_m, dtype=float), (-1, 1)))
     count = tight.sum(axis=1)
-    if not (count >= 2).any():  # the usual case: every row takes the defaults below
+    several = count >= 2
+    if not several.any():  # the usual case: every row takes the defaults below
         return count, np.ones(n, dtype=complex), np.full(n, 0.5 * np.pi)
     out = np.where(tight, -u, 0.0)  # outward normals of the tight ones
     mean = out.sum(axis=1)
     first = out[np.arange(n), tight.argmax(axis=1)]
-    ref = np.where(np.abs(mean) > 1e-9, mean / np.maximum(np.abs(mean), 1e-300), first)
+    size = np.abs(mean)
+    ref = np.where(size > 1e-9, mean / np.maximum(size, 1e-300), first)
     ref = np.where(count > 0, ref, 1.0)
     off = np.angle(out * ref.conj()[:, None])  # each normal's angle from the reference
-    several = count >= 2
     hi = np.where(several, np.where(tight, off, -np.inf).max(axis=1), 0.0)
     lo = np.where(several, np.where(tight, off, np.inf).min(axis=1), 0.0)
     half = np.where(several, 0.5 * (np.pi - (hi - lo)), 0.5 * np.pi)
