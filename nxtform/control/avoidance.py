@@ -41,6 +41,11 @@ PAIR_MARGIN_M = 0.03
 
 _EMPTY3 = np.zeros((0, 3))
 _EMPTY4 = np.zeros((0, 4))
+# `Obstacles._inside`: a point's x, -x, y, -y (its depths to a box's left, right, bottom and
+# top edges less their offsets), and minus the direction out through each edge (toward it).
+_EDGE_AXES = np.array([0, 0, 1, 1])
+_EDGE_SIGN = np.array([1.0, -1.0, 1.0, -1.0])
+_INTO_EDGE = -np.array([-1.0, 1.0, -1j, 1j])
 
 # Teams up to this size first try the quiet-tick gates (`_field_quiet`, `_neighbours_quiet`,
 # `_safety_quiet`): Python floats over the pairs, about half a microsecond each, instead of the
@@ -104,6 +109,14 @@ class Obstacles:
         self.hi = np.concatenate([c[:, :2], r[:, 2:]])[None, :, :]
         self.rad = np.concatenate([c[:, 2], np.zeros(len(r))])[None, :]
         self.n = len(c) + len(r)
+        # For `_inside`: each box's edges (left, right, bottom, top) as (1, J, 4) offsets such
+        # that a point's depth to them is [x, -x, y, -y] + offset (x - xmin, xmax - x, ...,
+        # the same floats: a + (-b) is a - b exactly), in one add instead of four
+        # subtractions and a stack (13 numpy calls instead of 27, 20-25 us less at 20 robots).
+        lo2, hi2 = self.lo[0], self.hi[0]
+        self._edge_offset = np.stack([-lo2[:, 0], hi2[:, 0], -lo2[:, 1], hi2[:, 1]], -1)[None]
+        # What `nearest` depends on besides the points: `_Nearest` memos are keyed by it.
+        self._boxes = self.lo.tobytes() + self.hi.tobytes() + self.rad.tobytes()
 
     def offsets(self, xy: Array) -> Array:
         """`(N, J)` complex offsets from each point to each obstacle's nearest box point."""
@@ -118,25 +131,80 @@ class Obstacles:
         of the box (for a circle: toward +x) and gets minus its depth.
         """
         z = self.offsets(xy)
-        d = np.abs(z)
+        return self._from_offsets(xy, z, np.abs(z))
+
+    def _from_offsets(self, xy: Array, z: Array, d: Array) -> tuple[Array, Array]:
+        """`nearest` from the offsets `z` (`offsets(xy)`) and their lengths `d` (np.abs(z)),
+        for a caller that has them already (`_Nearest`)."""
         if d.min() > 1e-12:
             return z / d, d - self.rad
         return self._inside(xy, z, d)
+
+    def _memo(self, xy: Array) -> _Nearest:
+        """The offsets (and `nearest`, on demand) of these points, shared by the calls of a
+        tick on the same points and boxes (the last ones kept, see `_Nearest`)."""
+        points = xy[:, :2].copy()  # a copy: the caller may write into its poses later
+        key = points.tobytes()
+        memo = _LAST_NEAREST[0]
+        if memo is not None and memo.points_key == key and memo.boxes == self._boxes:
+            return memo
+        memo = _Nearest(self, points, key)
+        _LAST_NEAREST[0] = memo
+        return memo
+
+    def _nearest_rows(self, xy: Array) -> tuple[Array, Array]:
+        """`nearest` of points `(M, 2)` that are rows of the last memo's points (bit for bit;
+        the escape's standing robots, a subset of the poses the field has just taken), read
+        from it; computed afresh otherwise. A row's values depend on that row alone."""
+        memo = _LAST_NEAREST[0]
+        if memo is not None and memo.boxes == self._boxes and len(xy) and len(memo.points):
+            bits = np.ascontiguousarray(xy[:, :2]).view(np.int64)
+            hit = (bits[:, None, :] == memo.points.view(np.int64)[None, :, :]).all(axis=2)
+            row = hit.argmax(axis=1)
+            if hit.any(axis=1).all():
+                u, s = memo.nearest(self)
+                return u[row], s[row]
+        return self.nearest(xy)
 
     def _inside(self, xy: Array, z: Array, d: Array) -> tuple[Array, Array]:
         """`nearest` where some points sit inside a box (d = 0): the nearest edge decides."""
         inside = d <= 1e-12
         u = z / np.where(inside, 1.0, d)
-        p = xy[:, None, :2]
-        lo = self.lo
-        hi = self.hi
         # Depth to each edge (left, right, bottom, top), and the direction out through it.
-        depth = np.stack([p[..., 0] - lo[..., 0], hi[..., 0] - p[..., 0],
-                          p[..., 1] - lo[..., 1], hi[..., 1] - p[..., 1]], -1)
-        out_dir = np.array([-1.0, 1.0, -1j, 1j])[np.argmin(depth, axis=-1)]
-        u = np.where(inside, -out_dir, u)
+        depth = (xy[:, _EDGE_AXES] * _EDGE_SIGN)[:, None, :] + self._edge_offset
+        u = np.where(inside, _INTO_EDGE[np.argmin(depth, axis=-1)], u)
         s = np.where(inside, -depth.min(axis=-1), d) - self.rad
         return u, s
+
+
+class _Nearest:
+    """`Obstacles.offsets` and `nearest` of one set of points, for one set of boxes: a tick
+    takes them on the same poses three times (the obstacle field, the escape's cones on the
+    standing robots, the safety filter, whose obstacles are the field's while no robot is
+    lost). Keyed by the bits of the points' x, y and of the boxes (lo, hi, radius), the only
+    inputs of either result; its arrays are never written to.
+    """
+
+    __slots__ = ("boxes", "d", "points", "points_key", "s", "u", "z")
+
+    def __init__(self, obstacles: Obstacles, points: Array, points_key: bytes) -> None:
+        self.boxes = obstacles._boxes
+        self.points = points  # (N, 2) x, y, contiguous
+        self.points_key = points_key
+        self.z = obstacles.offsets(points)
+        self.d = np.abs(self.z)
+        self.u: Array | None = None
+        self.s: Array | None = None
+
+    def nearest(self, obstacles: Obstacles) -> tuple[Array, Array]:
+        """`obstacles.nearest(points)` (obstacles with these boxes), computed once."""
+        if self.u is None or self.s is None:
+            self.u, self.s = obstacles._from_offsets(self.points, self.z, self.d)
+        return self.u, self.s
+
+
+# The last `_Nearest` taken (one: a tick's calls come one after the other on the same poses).
+_LAST_NEAREST: list[_Nearest | None] = [None]
 
 
 def _as_xy(poses: Array) -> Array:
@@ -194,6 +262,16 @@ def _smoothstep(x: Array) -> Array:
     """0 for x <= 0, 1 for x >= 1, and 3x^2 - 2x^3 between: C1, so headings blend without kinks."""
     t = np.minimum(np.maximum(x, 0.0), 1.0)
     return t * t * (3.0 - 2.0 * t)
+
+
+def _smoothstep_into(x: Array) -> Array:
+    """`_smoothstep(x)` written into x, a temporary of the caller's (the same floats, with one
+    temporary instead of five): for the fields' stacked weight arguments."""
+    np.minimum(np.maximum(x, 0.0, out=x), 1.0, out=x)
+    rest = np.multiply(x, 2.0)
+    np.subtract(3.0, rest, out=rest)
+    np.multiply(x, x, out=x)
+    return np.multiply(x, rest, out=x)
 
 
 class ObstacleField:
@@ -280,6 +358,12 @@ class ObstacleField:
         self._label_all = np.concatenate([self.label, self.label[bi]])
         self._member_all = self._label_all[:, None] == np.arange(len(roots))[None, :]
         self._grouped_all = np.concatenate([self._grouped, np.ones(len(bi), dtype=bool)])
+        # Every obstacle a cluster of its own and no bridge (`_member_all` the identity):
+        # each cluster's strongest member is the obstacle itself, and `_choose_sides` reads
+        # weight and cross as they are instead of through the (N, J, C) argmax.
+        self._alone = bool(len(bi) == 0 and np.array_equal(self._label_all,
+                                                            np.arange(self.obstacles.n)))
+        self._any_grouped = bool(self._grouped.any())
         # Surface distance of the orbit R_a, per robot/obstacle (and bridge) pair.
         self._orbit = np.broadcast_to(
             (self.robot_radius + self.margin_m)[:, None], (len(self.robot_radius),
@@ -371,12 +455,19 @@ class ObstacleField:
         hc = np.exp(-1j * theta_d)  # conj(h), h the desired heading
         z = u * hc[:, None]  # real: h . u = cos(bearing); imag: h x u
         cross = z.imag
-        weight = _smoothstep(1.0 - e * (1.0 / self.influence_m)) * _smoothstep(
-            z.real * (1.0 / self.release_band)
-        )
+        # The smoothsteps' arguments (orbit, ahead, and clear of the reach) as the rows of one
+        # array, written in place (the same floats): one smoothstep call instead of three
+        # (12 numpy calls less, 10-15 us at 20 robots).
+        args = np.empty((2 if reach is None else 3, *e.shape))
+        np.subtract(1.0, np.multiply(e, 1.0 / self.influence_m, out=args[0]), out=args[0])
+        np.multiply(z.real, 1.0 / self.release_band, out=args[1])
         if reach is not None:
-            clear = (e - np.asarray(reach, dtype=float)[:, None]) * (1.0 / reach_band_m)
-            weight = weight * (1.0 - _smoothstep(clear))
+            clear = np.subtract(e, np.asarray(reach, dtype=float)[:, None], out=args[2])
+            np.multiply(clear, 1.0 / reach_band_m, out=clear)
+        factor = _smoothstep_into(args)
+        weight = factor[0] * factor[1]
+        if reach is not None:
+            weight *= np.subtract(1.0, factor[2], out=factor[2])
         big = weight.max(axis=1)
         if big.max() <= 0.0:
             self.side[:] = 0.0
@@ -396,7 +487,7 @@ class ObstacleField:
         """`Obstacles.nearest` `(N, J + B)` over the obstacles and then the bridges: unit
         vector toward the nearest point of each bridge's segment, and the distance to it less
         the bridge's radius (negative inside the capsule)."""
-        u, s = self.obstacles.nearest(xy)
+        u, s = self.obstacles._memo(xy).nearest(self.obstacles)
         if len(self._bridge_r) == 0:
             return u, s
         p = xy[:, :2].view(np.complex128)[:, :1]  # (N, 1)
@@ -467,19 +558,25 @@ class ObstacleField:
         side is then the fresh one); a released cluster forgets it.
         """
         label = self._label_all
-        if self._grouped.any():
+        if self._any_grouped:
             zc = self._centre[None, :] - _as_xy(poses)[:, :2].view(np.complex128)
             zc = zc * hc[:, None]
             cross_c = zc.imag / (np.abs(zc) + 1e-300)  # (N, C)
             cross = np.where(self._grouped_all, cross_c[:, label], cross)
-        # Per cluster: its weight is its members' largest, its cross that of its strongest
-        # member (all members carry the centre's cross when grouped; bridges are members).
-        wm = np.where(self._member_all[None, :, :], weight[:, :, None], -1.0)  # (N, J+B, C)
-        strongest = wm.argmax(axis=1)  # (N, C)
-        # Plain fancy indexing: the same elements as np.take_along_axis, at a quarter the cost.
-        rows = self._rows[:, None]
-        w_c = weight[rows, strongest]
-        cross_cl = cross[rows, strongest]
+        if self._alone:
+            # Each cluster is its obstacle: the values the general way below picks.
+            w_c, cross_cl = weight, cross
+        else:
+            # Per cluster: its weight is its members' largest, its cross that of its
+            # strongest member (all members carry the centre's cross when grouped; bridges
+            # are members).
+            wm = np.where(self._member_all[None, :, :], weight[:, :, None], -1.0)  # (N, J+B, C)
+            strongest = wm.argmax(axis=1)  # (N, C)
+            # Plain fancy indexing: the same elements as np.take_along_axis, at a quarter the
+            # cost.
+            rows = self._rows[:, None]
+            w_c = weight[rows, strongest]
+            cross_cl = cross[rows, strongest]
         prev = self.cluster_side
         renew = (prev * cross_cl < -self.side_hysteresis) | (prev == 0.0)
         held = self._hold > 0
@@ -488,6 +585,9 @@ class ObstacleField:
             self._hold = np.maximum(self._hold - 1, 0)
         side_c = np.where(renew, np.copysign(1.0, cross_cl), prev) * (w_c > 0.0)
         self.cluster_side = side_c
+        if self._alone:  # label is 0 .. J - 1: the gathers below are copies
+            self.side = side_c.copy()
+            return side_c * (weight > 0.0)
         # Every member of an engaged cluster is passed on its side, the ones weighed out
         # (not the nearest) too; the bridges' columns stay internal.
         self.side = side_c[:, self.label]
@@ -553,6 +653,7 @@ class NeighbourField:
         # Surface distance of the orbit about j, per pair: r_i + r_j + margin centre to centre.
         self._orbit = self.radius[:, None] + self.radius[None, :] + self.margin_m
         self._not_self = ~np.eye(n, dtype=bool)
+        self._orbit_clear = self._orbit + self.miss_band_m  # `_blend`'s miss threshold
         # Per pair: +1 counter-clockwise about j, -1 clockwise, 0 not engaged.
         self.side = np.zeros((n, n))
         # For `_neighbours_quiet`, per pair: the squared centre distance beyond which the orbit
@@ -667,6 +768,28 @@ class NeighbourField:
                 return False
         return True
 
+    def _weight_args(self, e: Array, closing: Array, ahead: Array, miss: Array,
+                     t_star: Array) -> Array:
+        """The smoothsteps' arguments of `_blend`'s weight factors, as the rows of one
+        (5, N, N) array: orbit, closing, ahead, miss, soon (each factor of a pair's weight is
+        0 exactly where its argument is <= 0; a NaN argument makes the weight NaN, whatever
+        the others).
+
+        Written in place into one array (the same floats as one expression each): the exit
+        test then takes their minimum, and the weight their smoothsteps, in one call each
+        instead of five (about 25 numpy calls less on a tick that weighs, 30-40 us at 20
+        robots).
+        """
+        args = np.empty((5, *e.shape))
+        a_orbit, a_closing, a_ahead, a_miss, a_soon = args
+        np.subtract(1.0, np.multiply(e, 1.0 / self.influence_m, out=a_orbit), out=a_orbit)
+        np.multiply(closing, 1.0 / self.closing_ref, out=a_closing)
+        np.multiply(ahead, 1.0 / self.release_band, out=a_ahead)
+        np.multiply(np.subtract(self._orbit_clear, miss, out=a_miss), 1.0 / self.miss_band_m,
+                    out=a_miss)
+        np.subtract(2.0, np.multiply(t_star, 2.0 / self.horizon_s, out=a_soon), out=a_soon)
+        return args
+
     def _blend(
         self, poses: Array, theta: Array, weight: Array, speed: Array, active: Array,
         moving: Array | None = None,
@@ -676,11 +799,12 @@ class NeighbourField:
             moving = speed
         p = _as_xy(poses)
         ok = np.asarray(active, dtype=bool) & np.isfinite(p).all(axis=1)
-        pair = self._not_self & ok[:, None] & ok[None, :]
+        everyone = bool(ok.all())
+        # Every robot flown and seen: every pair but the diagonal's (two numpy calls less).
+        pair = self._not_self if everyone else self._not_self & ok[:, None] & ok[None, :]
         if not pair.any():
             self.side[:] = 0.0
             return theta.copy(), np.asarray(weight, dtype=float)
-        everyone = bool(ok.all())
         if everyone:
             # Every robot flown and seen: the masks below would keep every value as it is.
             z = p[:, 0] + 1j * p[:, 1]
@@ -694,7 +818,8 @@ class NeighbourField:
             heading_j = np.where(ok, p[:, 2], 0.0)
         dz = z[None, :] - z[:, None]  # from i to j
         d = np.abs(dz)
-        u = np.where(pair & (d > 1e-12), dz / np.where(d > 1e-12, d, 1.0), 1.0)
+        apart = d > 1e-12  # False on the diagonal (d = 0): with everyone, pair & apart
+        u = np.where(apart if everyone else pair & apart, dz / np.where(apart, d, 1.0), 1.0)
         e = d - self._orbit
         h = np.exp(1j * theta)
         # Closing rate of i on j: (v_i - v_j) . u, with v_i along i's desired heading (the
@@ -703,40 +828,26 @@ class NeighbourField:
         vel_i = speed * h
         vel_j = moving * np.exp(1j * heading_j)
         vrel = vel_i[:, None] - vel_j[None, :]
+        vrel_c = vrel.conj()
         closing = (vrel * u.conj()).real
         # Closest approach if both hold these velocities: at t* = dz . vrel / |vrel|^2, with
         # the miss distance |dz - vrel t*|. A pair that would pass clear (or only after the
         # horizon) is no conflict, however close it is now: robots that have already given
         # way, or fly side by side, or follow at the same speed, go on as they are.
-        v2 = (vrel * vrel.conj()).real
-        t_star = np.where(v2 > 1e-12, (dz * vrel.conj()).real / np.maximum(v2, 1e-12), np.inf)
+        v2 = (vrel * vrel_c).real
+        t_star = np.where(v2 > 1e-12, (dz * vrel_c).real / np.maximum(v2, 1e-12), np.inf)
         miss = np.abs(dz - vrel * np.where(np.isfinite(t_star), t_star, 0.0))
         zh = u * h.conj()[:, None]  # real: cos(bearing of j from h); imag: h x u
-        # The smoothsteps' arguments: each factor of a pair's weight is 0 exactly where its
-        # argument is <= 0 (a NaN argument makes the weight NaN, whatever the others).
-        a_orbit = 1.0 - e * (1.0 / self.influence_m)
-        a_closing = closing * (1.0 / self.closing_ref)
-        a_ahead = zh.real * (1.0 / self.release_band)
-        a_miss = (self._orbit + self.miss_band_m - miss) * (1.0 / self.miss_band_m)
-        a_soon = 2.0 - t_star * (2.0 / self.horizon_s)
+        args = self._weight_args(e, closing, zh.real, miss, t_star)
         # Exact early exit (most ticks): no pair has every factor positive and no argument is
-        # NaN (their sum is NaN then, or where +inf meets -inf: the full path runs), so every
-        # weight is 0 and the result is the `big.max() <= 0` branch's below.
-        if not (pair & (a_orbit > 0.0) & (a_closing > 0.0) & (a_ahead > 0.0) & (a_miss > 0.0)
-                & (a_soon > 0.0)).any() and not np.isnan(
-                    a_orbit + a_closing + a_ahead + a_miss + a_soon).any():
+        # NaN, so every weight is 0 and the result is the `big.max() <= 0` branch's below.
+        if _weighs_nothing(args, pair):
             self.side[:] = 0.0
             return theta.copy(), np.asarray(weight, dtype=float)
-        conflict = _smoothstep(a_miss)
-        soon = _smoothstep(a_soon)
-        wgt = (
-            _smoothstep(a_orbit)
-            * _smoothstep(a_closing)
-            * _smoothstep(a_ahead)
-            * conflict
-            * soon
-            * pair
-        )
+        # The factors' product in their order (a reduction over the outer axis multiplies
+        # row after row: the same floats as f0 * f1 * f2 * f3 * f4, in one call).
+        wgt = np.multiply.reduce(_smoothstep_into(args), axis=0)
+        wgt *= pair
         big = wgt.max(axis=1)
         if big.max() <= 0.0:
             self.side[:] = 0.0
@@ -747,7 +858,7 @@ class NeighbourField:
         # side whose orbit tangent runs against j's velocity, so a robot that has to cross
         # the lane of one flying beside it drops back and crosses behind it instead of being
         # carried along abeam; with j standing or head-on, to the right (counter-clockwise).
-        cross = (u * vrel.conj()).imag / (np.abs(vrel) + 1e-12)
+        cross = (u * vrel_c).imag / (np.abs(vrel) + 1e-12)
         ccw_along_j = (-1j * u * vel_j.conj()[None, :]).real / (np.abs(vel_j)[None, :] + 1e-12)
         tie = np.where(ccw_along_j > self.ahead_sin, -1.0, 1.0)
         fresh = np.where(np.abs(cross) < self.ahead_sin, tie, np.sign(cross))
@@ -760,6 +871,19 @@ class NeighbourField:
         m = (wgt * wgt * orbit).sum(axis=1)
         blended = h * (1.0 + 1e-9 - big) + big * (m / (np.abs(m) + 1e-300))
         return np.arctan2(blended.imag, blended.real), np.maximum(weight, big)
+
+
+def _weighs_nothing(args: Array, pair: Array) -> bool:
+    """True if no pair has all of `NeighbourField._weight_args`' arguments `(5, N, N)`
+    positive (their minimum, NaN if one is, is not > 0) and none is NaN (their sum, in this
+    order, is NaN then, or where +inf meets -inf): every weight is then exactly 0."""
+    if ((args.min(axis=0) > 0.0) & pair).any():
+        return False
+    total = args[0] + args[1]
+    total += args[2]
+    total += args[3]
+    total += args[4]
+    return not np.isnan(total).any()
 
 
 def escape_cones(obstacles: Obstacles, xy: Array, clearance: Array, tight_m: Array | float
@@ -780,19 +904,20 @@ def escape_cones(obstacles: Obstacles, xy: Array, clearance: Array, tight_m: Arr
     n = len(xy)
     if obstacles.n == 0:
         return np.zeros(n, dtype=int), np.ones(n, dtype=complex), np.full(n, 0.5 * np.pi)
-    u, s = obstacles.nearest(_as_xy(xy))
+    u, s = obstacles._nearest_rows(_as_xy(xy))
     tight = (s - np.asarray(clearance, dtype=float)[:, None]
              < np.reshape(np.asarray(tight_m, dtype=float), (-1, 1)))
     count = tight.sum(axis=1)
-    if not (count >= 2).any():  # the usual case: every row takes the defaults below
+    several = count >= 2
+    if not several.any():  # the usual case: every row takes the defaults below
         return count, np.ones(n, dtype=complex), np.full(n, 0.5 * np.pi)
     out = np.where(tight, -u, 0.0)  # outward normals of the tight ones
     mean = out.sum(axis=1)
     first = out[np.arange(n), tight.argmax(axis=1)]
-    ref = np.where(np.abs(mean) > 1e-9, mean / np.maximum(np.abs(mean), 1e-300), first)
+    size = np.abs(mean)
+    ref = np.where(size > 1e-9, mean / np.maximum(size, 1e-300), first)
     ref = np.where(count > 0, ref, 1.0)
     off = np.angle(out * ref.conj()[:, None])  # each normal's angle from the reference
-    several = count >= 2
     hi = np.where(several, np.where(tight, off, -np.inf).max(axis=1), 0.0)
     lo = np.where(several, np.where(tight, off, np.inf).min(axis=1), 0.0)
     half = np.where(several, 0.5 * (np.pi - (hi - lo)), 0.5 * np.pi)
@@ -894,6 +1019,11 @@ class SafetyFilter:
         obstacle_min = (self.radius + self.d_margin)[:, None] + obs.rad
         self._min_all = np.where(eye > 0, -np.inf, np.concatenate([self.pair_min, obstacle_min], 1))
         self._eye = eye
+        # `_geometry`'s fallbacks, which depend on the layout only: the coincident robots'
+        # +-x (sign of column less row) and the robots' distances from obstacle surfaces.
+        self._coincident_sign = np.sign(np.arange(n + obs.n)[None, :]
+                                        - self._rows[:, None]).astype(float)
+        self._clearance = (self.radius + self.d_margin)[:, None]
         # For `_safety_quiet`: d_min per robot and constraint, and the obstacles' boxes.
         self._min_py = self._min_all.tolist()
         lo, hi = obs.lo[0].tolist(), obs.hi[0].tolist()
@@ -928,23 +1058,25 @@ class SafetyFilter:
         z = poses[:, :2].view(np.complex128)[:, 0]
         dz = z[None, :] - z[:, None]
         obs = self._obstacles
+        memo = None
         if obs.n:
-            dz = np.concatenate((dz, obs.offsets(poses)), axis=1)
+            memo = obs._memo(poses)
+            dz = np.concatenate((dz, memo.z), axis=1)
         d = np.abs(dz)
         slack = d - self._min_all
         denom = d + self._eye  # 1 on the diagonal, where dz = 0 gives u = 0
         if denom.min() >= 1e-12:
             return dz.conj() / denom, np.maximum(slack, 0.0)
         # Coincident robots: fall back to +-x, antisymmetric so that u_ji = -u_ij; a robot
-        # inside an obstacle's box: the obstacle's own nearest-edge rule.
+        # inside an obstacle's box: the obstacle's own nearest-edge rule (the memo's: the
+        # field's, most ticks).
         n = len(z)
         same = denom < 1e-12
-        sign = np.sign(np.arange(dz.shape[1])[None, :] - self._rows[:, None]).astype(float)
-        u = np.where(same, sign, dz / np.where(same, 1.0, denom))
-        if obs.n:
-            uo, so = obs.nearest(poses)
+        u = np.where(same, self._coincident_sign, dz / np.where(same, 1.0, denom))
+        if memo is not None:
+            uo, so = memo.nearest(obs)
             u[:, n:] = uo
-            slack[:, n:] = so - (self.radius + self.d_margin)[:, None]
+            slack[:, n:] = so - self._clearance
         return u.conj(), np.maximum(slack, 0.0)
 
     def _safety_quiet(self, poses: Array, v0: Array, w0: Array, inv_share: Array) -> bool:
@@ -1031,7 +1163,9 @@ class SafetyFilter:
         n = len(need)
         ratio = need * inv_room
         closing = need[:, :n] > 0.0
-        ratio[:, :n] *= np.where(closing & closing.T, inv_share, 1.0)
+        # Multiplied where both close only: the same as by 1.0 elsewhere, without the where.
+        pairs = ratio[:, :n]
+        np.multiply(pairs, inv_share, out=pairs, where=closing & closing.T)
         return ratio
 
     def apply(
@@ -1087,24 +1221,30 @@ class SafetyFilter:
         th = poses[:, 2]
         # Travel direction (heading, or heading + pi when reversing), against each u:
         # z0 = exp(i delta0), delta0 = travel angle - angle of u.
-        z0 = uc * (np.exp(1j * th) * np.copysign(1.0, v0))[:, None]
+        forward = np.copysign(1.0, v0)  # +-1: the travel direction along the heading
+        z0 = uc * (np.exp(1j * th) * forward)[:, None]
         s0 = z0.imag
         reach = reach[:, None]
 
-        def overrun(w: Array) -> Array:
-            """need / room for each robot/constraint with turn rate w (see `_overrun`).
+        def cmax_of(z0: Array, w: Array) -> Array:
+            """The largest cos between u and the travel direction over the horizon, for rows
+            of z0 turning at w (need = cmax * reach: the most i closes in T).
 
             Over the horizon the travel direction sweeps an arc of half-width |w| T / 2 about
             delta_m = delta0 + w T / 2; the largest cos on it is cos(max(|delta_m| - |w| T / 2,
             0)), 1 when the arc passes over u (any arc length, no special case for big turns).
+            Computed in place in one array (the same floats, fewer temporaries).
             """
             half = (0.5 * self.horizon_s) * w
             zm = z0 * np.exp(1j * half)[:, None]
-            mid = np.abs(np.arctan2(zm.imag, zm.real))
-            cmax = np.cos(np.maximum(mid - np.abs(half)[:, None], 0.0))
-            return self._overrun(cmax * reach, inv_room, inv_share)  # need: most i closes in T
+            mid = np.arctan2(zm.imag, zm.real)
+            np.abs(mid, out=mid)
+            np.subtract(mid, np.abs(half)[:, None], out=mid)
+            np.maximum(mid, 0.0, out=mid)
+            return np.cos(mid, out=mid)
 
-        ratio = overrun(w0)
+        cmax = cmax_of(z0, w0)
+        ratio = self._overrun(cmax * reach, inv_room, inv_share)
         worst = ratio.max(axis=1)
         if worst.max() <= 1.0:
             return v0, w0, (v0 != v_in) | (w0 != w_in)
@@ -1128,10 +1268,18 @@ class SafetyFilter:
         keep = np.zeros(n, dtype=bool)
         if heading is not None and self.leaving_turn:
             zd = uc[self._rows, j] * np.exp(1j * np.asarray(heading, dtype=float))
-            keep = ((zd.real * np.copysign(1.0, v0) < self.ahead_sin)
+            keep = ((zd.real * forward < self.ahead_sin)
                     & (np.abs(w0) >= self.turn_bias))
         w1 = w0 + np.where(receding | keep, 0.0, 1.0 - f) * (side - w0)
-        worst = overrun(w1).max(axis=1)
+        # A row's cmax depends on its own turn rate only: the rows whose w1 has w0's bits
+        # keep theirs, and only the turned ones (the limited robots, a few of the team) are
+        # computed again (at 20 robots 15-20 us less, at 50 robots 40-60 us).
+        turned = w1.view(np.int64) != w0.view(np.int64)
+        if turned.all():
+            cmax = cmax_of(z0, w1)
+        elif turned.any():
+            cmax[turned] = cmax_of(z0[turned], w1[turned])
+        worst = self._overrun(cmax * reach, inv_room, inv_share).max(axis=1)
         # Room 0 (closer than d_min already) leaves a factor of about 1e-300: make it a stop.
         v1 = np.where(worst < 1e250, v0 / np.maximum(worst, 1.0), 0.0)
         return v1, w1, (v1 != v_in) | (w1 != w_in)
