@@ -1,11 +1,12 @@
 """Small helpers shared by the tests: bounded waiting, ending a subprocess cleanly, a busy
-process for load."""
+process for load, and the slack timing bounds take on an overloaded machine."""
 
 from __future__ import annotations
 
 import subprocess
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 # A process that takes a core at normal priority (nice 0, SCHED_OTHER), whatever the test
 # process's own: the load the tests that fly beside busy processes mean, the same on every
@@ -57,3 +58,23 @@ def start_test_world(run_dir, robots: int, seed: int, *, linger_s: float = 5.0,
                                  formations=root / "configs/formations.yaml", mission=mission))
     return start_world(sc.for_world(), run_dir, root / "calibration/camera.yaml", linger_s=linger_s,
                        extra_args=extra_args)
+
+
+def cpu_pressure() -> float:
+    """Share of the last 10 s in which some runnable task waited for a CPU (Linux PSI), %."""
+    try:
+        first = Path("/proc/pressure/cpu").read_text().splitlines()[0]
+        return float(first.split()[1].split("=")[1])
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+def slack() -> float:
+    """1, or 2 when other jobs keep more work runnable than there are cores (CPU pressure over
+    50 %): then whole processes stall for 100-360 ms and timing bounds are checked at twice
+    their size (the test prints so)."""
+    p = cpu_pressure()
+    if p > 50.0:
+        print(f"machine overloaded (CPU pressure {p:.0f} %): timing bounds x2")
+        return 2.0
+    return 1.0

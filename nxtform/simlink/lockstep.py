@@ -18,6 +18,7 @@ by their leases as on a real floor. Protocol in `hw_mock.lockstep` (the world's 
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable
 from typing import Any, Protocol, TypeVar
@@ -57,17 +58,19 @@ CONNECT_WAIT_S = 1.5
 OFFSET_GOOD_RTT_NS = 300_000
 
 
-def world_clock_offset_ns(control_path: str, tries: int = 25) -> int:
+def world_clock_offset_ns(control_path: str, tries: int = 25, budget_s: float = 2.0) -> int:
     """The world's time minus `time.monotonic_ns()`, in ns (0 for a world that never was in
     lockstep and started on this machine's clock; after lockstep its time runs on from where
-    the controller left it): the midpoint of the quickest of up to `tries` round trips, which
-    is wrong by at most half that round trip. It stops at the first under
-    `OFFSET_GOOD_RTT_NS`; on a loaded machine it takes more (at load 5, the quickest of 5 once
-    left a handed-back world's frames looking younger than their capture: a median age below
-    0 at the controller's ticks)."""
+    the controller left it): the midpoint of the quickest round trip, which is wrong by at
+    most half of it. It stops at the first under `OFFSET_GOOD_RTT_NS`; else it takes `tries`
+    of them, and more for up to `budget_s` of wall time in all: on a loaded machine the
+    quickest of 5 once left a handed-back world's frames looking younger than their capture
+    (a median age below 0 at the controller's ticks, load 5), and the quickest of 25 did too
+    (-7.5 ms, load 10-12)."""
     best: tuple[int, int] | None = None
+    t_end = time.monotonic() + budget_s
     with JsonLinesClient(control_path, REPLY_TIMEOUT_S) as client:
-        for _ in range(tries):
+        for k in itertools.count():
             t0 = time.monotonic_ns()
             reply = client.ask({"cmd": "clock"})
             t1 = time.monotonic_ns()
@@ -75,7 +78,7 @@ def world_clock_offset_ns(control_path: str, tries: int = 25) -> int:
                 raise WorldLinkError("another controller holds the world's clock")
             if best is None or t1 - t0 < best[0]:
                 best = (t1 - t0, int(reply["t_ns"]) - (t0 + t1) // 2)
-            if best[0] <= OFFSET_GOOD_RTT_NS:
+            if best[0] <= OFFSET_GOOD_RTT_NS or (k + 1 >= tries and time.monotonic() > t_end):
                 break
     assert best is not None
     return best[1]

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import finish, start_test_world
+from support import finish, slack, start_test_world
 
 from hw_mock.firmware import BRAKE
 from nxtform.simlink.world import WorldInfo, stop_world, world_request
@@ -98,26 +98,6 @@ def motors_running(info: WorldInfo) -> bool:
 def motors_driving(info: WorldInfo) -> bool:
     """Any motor powered above its own deadband (one below it stands still under power)."""
     return bool(np.any(world_request(info, {"cmd": "status"})["driving"]))
-
-
-def cpu_pressure() -> float:
-    """Share of the last 10 s in which some runnable task waited for a CPU (Linux PSI), %."""
-    try:
-        first = Path("/proc/pressure/cpu").read_text().splitlines()[0]
-        return float(first.split()[1].split("=")[1])
-    except (OSError, IndexError, ValueError):
-        return 0.0
-
-
-def slack() -> float:
-    """1, or 2 when other jobs keep more work runnable than there are cores (CPU pressure over
-    50 %): then whole processes stall for 100-360 ms and timing bounds are checked at twice
-    their size (the test prints so)."""
-    p = cpu_pressure()
-    if p > 50.0:
-        print(f"machine overloaded (CPU pressure {p:.0f} %): timing bounds x2")
-        return 2.0
-    return 1.0
 
 
 def summary(out: Path) -> dict:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import BUSY, finish, start_test_world, wait_for
+from support import BUSY, finish, slack, start_test_world, wait_for
 
 from hw_mock.bt_timing import BtTiming
 from hw_mock.clock import WorldClock
@@ -451,7 +451,7 @@ def test_sigkill_on_held_time_hands_the_world_back_and_the_leases_stop_every_mot
             time.sleep(0.01)
         assert idle_at is not None, "motors still driven 3 s after SIGKILL"
         print(f"SIGKILL on held time -> world free and every motor idle: {idle_at - t_kill:.3f} s")
-        assert idle_at - t_kill < 0.5
+        assert idle_at - t_kill < 0.5 * slack()  # the world runs free: real time
         # nobody braked them: the lease ran out on ordinary commands
         assert any(p["power"] != 0 for ports in st["last_set"].values() for p in ports.values())
         assert "lockstep ended" in (run_dir / "world.log").read_text()
