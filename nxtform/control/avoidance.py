@@ -799,7 +799,8 @@ def escape_cones(obstacles: Obstacles, xy: Array, clearance: Array, tight_m: Arr
 
 
 def steer_to_heading(
-    out: ControlOutput, poses: Array, theta_new: Array, weight: Array, k_theta: float = 3.0
+    out: ControlOutput, poses: Array, theta_new: Array, weight: Array, k_theta: float = 3.0,
+    aligned: bool = True,
 ) -> tuple[Array, Array]:
     """Commands that follow the blended heading, from the path controller's own output.
 
@@ -812,7 +813,13 @@ def steer_to_heading(
     """
     err = wrap(poses[:, 2] - theta_new)
     w = (1.0 - weight) * (out.w + k_theta * out.e_theta) - k_theta * err
-    v = out.v * (1.0 - weight + weight * np.maximum(np.cos(err), 0.0))
+    along = weight * np.maximum(np.cos(err), 0.0)
+    v = out.v * (1.0 - weight + along)
+    if aligned and out.v_aligned is not None:
+        # Where the law's speed once aligned is the larger, the field's share goes at it.
+        faster = np.abs(out.v_aligned) > np.abs(out.v)
+        if faster.any():
+            v = np.where(faster, out.v * (1.0 - weight) + out.v_aligned * along, v)
     return v, w
 
 
