@@ -868,7 +868,7 @@ class SafetyFilter:
         yield_share: float = 0.25,
         ahead_sin: float = 0.26,
         leaving_turn: bool = True,
-        crossing_turn: bool = True,
+        crossing_turn: bool = False,
     ) -> None:
         if d_margin < 0 or horizon_s <= 0 or not 0.0 <= yield_share <= 0.5:
             raise ValueError("expected d_margin >= 0, horizon_s > 0 and 0 <= yield_share <= 0.5")

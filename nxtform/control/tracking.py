@@ -195,17 +195,7 @@ class VectorFieldController:
         v_al = self._aligned(f, theta_t, speed_t, s_arc, u_v, v_c)
         floored = np.zeros(n, dtype=bool)
         if not self.reverse_allowed:
-            off = np.minimum(1.0, np.abs(f.e_y) / self.creep_offset_m)
-            floor = speed_t * (self.creep + (1.0 - self.creep) * off)
-            below = v_c < floor
-            if stands:
-                floored = ~standing & below
-                v_c = np.where(standing, v_c, np.maximum(v_c, floor))
-                v_al = np.where(standing, v_al, np.maximum(v_al, floor))
-            else:
-                floored = below
-                v_c = np.maximum(v_c, floor)
-                v_al = np.maximum(v_al, floor)
+            v_c, v_al, floored = self._creep_floor(f.e_y, speed_t, standing, stands, v_c, v_al)
 
         # V2: heading error to the field, and the field's rate along the robot's motion.
         rel = theta_c - theta_t
@@ -229,6 +219,18 @@ class VectorFieldController:
             v_c, w_c, e_theta = self._park(poses, refs, standing, phi, e_l, v_c, w_c, e_theta)
             v_al = np.where(standing, v_c, v_al)
         return ControlOutput(v_c, w_c, e_l, e_theta, e_y, standing, v_al)
+
+    def _creep_floor(self, e_y: Array, speed_t: Array, standing: Array, stands: bool,
+                     v_c: Array, v_al: Array) -> tuple[Array, Array, Array]:
+        """(v_c, v_aligned, floored): both speeds raised to the creep floor (docs/control.md
+        4.4) except where the target stands, and which robots' v_c it raised."""
+        off = np.minimum(1.0, np.abs(e_y) / self.creep_offset_m)
+        floor = speed_t * (self.creep + (1.0 - self.creep) * off)
+        below = v_c < floor
+        if stands:
+            return (np.where(standing, v_c, np.maximum(v_c, floor)),
+                    np.where(standing, v_al, np.maximum(v_al, floor)), ~standing & below)
+        return np.maximum(v_c, floor), np.maximum(v_al, floor), below
 
     def _aligned(self, f: vectorfield.FieldSample, theta_t: Array, speed_t: Array,
                  s_arc: Array, u_v: Array | float, v_c: Array) -> Array:
