@@ -799,8 +799,7 @@ def escape_cones(obstacles: Obstacles, xy: Array, clearance: Array, tight_m: Arr
 
 
 def steer_to_heading(
-    out: ControlOutput, poses: Array, theta_new: Array, weight: Array, k_theta: float = 3.0,
-    aligned: bool = True,
+    out: ControlOutput, poses: Array, theta_new: Array, weight: Array, k_theta: float = 3.0
 ) -> tuple[Array, Array]:
     """Commands that follow the blended heading, from the path controller's own output.
 
@@ -813,13 +812,7 @@ def steer_to_heading(
     """
     err = wrap(poses[:, 2] - theta_new)
     w = (1.0 - weight) * (out.w + k_theta * out.e_theta) - k_theta * err
-    along = weight * np.maximum(np.cos(err), 0.0)
-    v = out.v * (1.0 - weight + along)
-    if aligned and out.v_aligned is not None:
-        # Where the law's speed once aligned is the larger, the field's share goes at it.
-        faster = np.abs(out.v_aligned) > np.abs(out.v)
-        if faster.any():
-            v = np.where(faster, out.v * (1.0 - weight) + out.v_aligned * along, v)
+    v = out.v * (1.0 - weight + weight * np.maximum(np.cos(err), 0.0))
     return v, w
 
 
@@ -868,7 +861,6 @@ class SafetyFilter:
         yield_share: float = 0.25,
         ahead_sin: float = 0.26,
         leaving_turn: bool = True,
-        crossing_turn: bool = False,
     ) -> None:
         if d_margin < 0 or horizon_s <= 0 or not 0.0 <= yield_share <= 0.5:
             raise ValueError("expected d_margin >= 0, horizon_s > 0 and 0 <= yield_share <= 0.5")
@@ -880,8 +872,6 @@ class SafetyFilter:
         self.ahead_sin = float(ahead_sin)
         # False biases a leaving robot's turn like any other (comparisons; see `apply`).
         self.leaving_turn = bool(leaving_turn)
-        # False biases a robot turning across its binding constraint like any other (`apply`).
-        self.crossing_turn = bool(crossing_turn)
         n = len(self.radius)
         self.pair_min = self.radius[:, None] + self.radius[None, :] + self.d_margin
         self._rows = np.arange(n)
@@ -1042,25 +1032,6 @@ class SafetyFilter:
         ratio[:, :n] *= np.where(closing & closing.T, inv_share, 1.0)
         return ratio
 
-    def _crossing(self, z_travel: Array, z_target: Array, w0: Array) -> Array:
-        """Per robot `(N,)`: its own turn carries its travel direction across the binding
-        constraint's direction u, the short way, to the heading it steers for on u's other
-        side, at least as fast as the bias. `z_travel` and `z_target` are exp(i angle from u)
-        of the travel direction now and of the one steered for.
-
-        Why: the bias turns a held robot away from u, the field's turn back toward its heading
-        beyond u; once the bias has turned it past 90 degrees from that heading the steer's
-        forward speed is 0 and the filter, with nothing to limit, lets the field's turn
-        through, the next tick the speed is back and so is the bias. The robot dithered a
-        tenth of a radian either side for seconds on end, held at the filter's distance of a
-        lost robot or a post (plain mission 27, hard mission 61). Turning in place is always
-        safe, and the speed is limited again for the turn as kept.
-        """
-        a = np.angle(z_travel)
-        b = np.angle(z_target)
-        across = (a * b < 0.0) & (np.abs(a) + np.abs(b) < np.pi)
-        return across & (w0 * (b - a) > 0.0) & (np.abs(w0) >= self.turn_bias)
-
     def apply(
         self,
         poses: Array,
@@ -1155,11 +1126,8 @@ class SafetyFilter:
         keep = np.zeros(n, dtype=bool)
         if heading is not None and self.leaving_turn:
             zd = uc[self._rows, j] * np.exp(1j * np.asarray(heading, dtype=float))
-            travel_sign = np.copysign(1.0, v0)
-            keep = ((zd.real * travel_sign < self.ahead_sin)
+            keep = ((zd.real * np.copysign(1.0, v0) < self.ahead_sin)
                     & (np.abs(w0) >= self.turn_bias))
-            if self.crossing_turn:
-                keep |= self._crossing(z0[self._rows, j], zd * travel_sign, w0)
         w1 = w0 + np.where(receding | keep, 0.0, 1.0 - f) * (side - w0)
         worst = overrun(w1).max(axis=1)
         # Room 0 (closer than d_min already) leaves a factor of about 1e-300: make it a stop.

@@ -65,13 +65,9 @@ class AvoidanceStage:
         narrow_rad: float = 0.25 * np.pi,
         escape_speed_m_s: float = 0.1,
         make_way_m: float = 0.1,
-        aligned_speed: bool = True,
     ) -> None:
         self.radius = np.asarray(radius, dtype=float)
         self.k_theta = k_theta
-        # A robot the field steers goes at the law's speed once aligned where that is the
-        # larger (`steer_to_heading`'s `aligned`); False: the law's speed for its heading.
-        self.aligned_speed = bool(aligned_speed)
         self.margin_m = margin_m
         # Posts closer than this (surface to surface) are passed on one side as one obstacle;
         # None: the field's default, a robot's width plus both orbit margins.
@@ -186,8 +182,7 @@ class AvoidanceStage:
         if weight.max() <= 0.0:
             v, w = out.v, out.w
         else:
-            v, w = steer_to_heading(out, poses, theta, weight, self.k_theta,
-                                    aligned=self.aligned_speed)
+            v, w = steer_to_heading(out, poses, theta, weight, self.k_theta)
         return self._escape(poses, v, w, active)
 
     def _escape(self, poses: Array, v: Array, w: Array, active: Array) -> tuple[Array, Array]:

@@ -188,26 +188,6 @@ def test_steer_to_heading_with_zero_weight_is_the_controller():
     assert np.allclose(v, out.v, atol=1e-12) and np.allclose(w, out.w, atol=1e-12)
 
 
-def test_a_robot_the_field_turns_away_from_its_slot_goes_at_its_aligned_speed():
-    """Behind its slot and facing away from its path (the field sending it round a post), the
-    law's own speed is the creep floor, a fifth of the slot's; the speed once aligned is the
-    slot's and the catch-up. Steered by the field along its heading, the robot goes at the
-    latter; with weight 0 it still goes at the law's (docs/control.md, 5b)."""
-    ctrl = VectorFieldController()
-    refs = slot_states(LinePath((0.0, 0.0), 0.0, 0.15).state(1.0), np.zeros((1, 2)))
-    poses = np.array([[refs[0, 0] - 0.4, 0.0, math.pi]])  # 0.4 m behind, facing back
-    out = ctrl.compute(poses, refs)
-    assert out.v[0] == pytest.approx(0.2 * 0.15)  # the creep floor
-    assert out.v_aligned[0] == pytest.approx(0.15 + ctrl.k_l * 0.4)
-    heading = poses[:, 2]  # the field's heading: straight on
-    v, _ = steer_to_heading(out, poses, heading, np.ones(1), ctrl.k_theta)
-    assert v[0] == pytest.approx(out.v_aligned[0])
-    v, _ = steer_to_heading(out, poses, heading, np.ones(1), ctrl.k_theta, aligned=False)
-    assert v[0] == pytest.approx(out.v[0])
-    v, _ = steer_to_heading(out, poses, heading, np.zeros(1), ctrl.k_theta)
-    assert v[0] == out.v[0]
-
-
 def run_line_past_obstacle(circles, rects, speed=0.12, steps=2500, dt=0.02):
     """A robot on a LinePath along +x from the origin, with the obstacle field in the loop."""
     path = LinePath((0.0, 0.0), 0.0, speed)

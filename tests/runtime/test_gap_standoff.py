@@ -41,22 +41,16 @@ OUTSIDE = (2.169, 2.585, -2.03)
 PATH = ((1.45, 2.2), (1.25, 2.2))
 
 
-def fly(seconds=40.0, escape=True, aligned_speed=False, start=(TRAPPED, OUTSIDE)):
+def fly(seconds=40.0, escape=True):
     """The two robots flown as a Flight tick does (supervisor references -> law -> field ->
     saturation -> safety filter) on held time: each tick's distances to the slots `(K, 2)`,
-    the closest post clearance, the closest pair distance and the stage's events.
-
-    `aligned_speed` False (the stage as the standoff was measured, docs/control.md 5b): a
-    robot the field steers goes at the law's speed for its heading, not at the speed once
-    aligned; the tests of the escape and the bridges fly that. The shipped stage is flown
-    from many starts below (`test_most_starts_near_the_standoff_resolve`)."""
+    the closest post clearance, the closest pair distance and the stage's events."""
     column = {"column": FormationSpec("column", "column", spacing_m=0.3)}
     sup = Supervisor(WaypointPath(list(PATH), 0.05), column, "column", 2, ARENA, robot_radius=R)
-    stage = AvoidanceStage(np.full(2, R), ARENA, 3.0, escape=escape,
-                           aligned_speed=aligned_speed)
+    stage = AvoidanceStage(np.full(2, R), ARENA, 3.0, escape=escape)
     ctrl = VectorFieldController()
     bases = DriveBases(np.full(2, 0.028), np.full(2, 0.12))
-    pose = np.array(start, dtype=float)
+    pose = np.array([TRAPPED, OUTSIDE], dtype=float)
     valid = np.ones(2, dtype=bool)
     err, clear, pair = [], np.inf, np.inf
     for k in range(int(seconds / DT)):
@@ -135,29 +129,3 @@ def test_without_the_escape_the_robots_stay_in_the_standoff():
     in the gap's mouth at the end (the bridge alone does not aim it into its cone)."""
     err, _, _, _ = fly(escape=False)
     assert err[-1, 0] > 0.3
-
-
-def nearby_starts(count=7, seed=0):
-    """The test's start and `count` others, each robot moved up to 1 cm and 0.1 rad off it."""
-    rng = np.random.default_rng(seed)
-    base = np.array([TRAPPED, OUTSIDE])
-    return [base] + [base + np.column_stack([rng.uniform(-0.01, 0.01, (2, 2)),
-                                             rng.uniform(-0.1, 0.1, 2)])
-                     for _ in range(count)]
-
-
-def resolved(aligned_speed):
-    """How many of `nearby_starts` have both robots on their slots within 45 s."""
-    return sum(bool((fly(45.0, aligned_speed=aligned_speed, start=s)[0] < 0.05).all(1).any())
-               for s in nearby_starts())
-
-
-@pytest.mark.slow
-def test_more_starts_near_the_standoff_resolve_with_the_aligned_speed():
-    """The standoff is a knife edge. At the law's speed for its heading (as measured above),
-    1 of these 8 starts resolves within 45 s, the test's own. With the shipped stage, a robot
-    the field steers round the cluster goes at the law's speed once aligned instead of the
-    creep floor, and 4 do, but not the test's own start: r5 cycles between the escape and
-    the breaker's flips (over 16 such starts, 2 against 11; docs/control.md 5b)."""
-    assert resolved(aligned_speed=True) >= 3
-    assert resolved(aligned_speed=False) <= 2
