@@ -56,6 +56,9 @@ CONNECT_WAIT_S = 1.5
 
 # A round trip this quick bounds the offset's error well enough (half of it): stop there.
 OFFSET_GOOD_RTT_NS = 300_000
+# After the first tries, one this quick will do (the offset then wrong by at most 1 ms): a
+# machine whose round trips are never under OFFSET_GOOD_RTT_NS does not wait the whole budget.
+OFFSET_FAIR_RTT_NS = 2_000_000
 
 
 def world_clock_offset_ns(control_path: str, tries: int = 25, budget_s: float = 2.0) -> int:
@@ -63,10 +66,10 @@ def world_clock_offset_ns(control_path: str, tries: int = 25, budget_s: float = 
     lockstep and started on this machine's clock; after lockstep its time runs on from where
     the controller left it): the midpoint of the quickest round trip, which is wrong by at
     most half of it. It stops at the first under `OFFSET_GOOD_RTT_NS`; else it takes `tries`
-    of them, and more for up to `budget_s` of wall time in all: on a loaded machine the
-    quickest of 5 once left a handed-back world's frames looking younger than their capture
-    (a median age below 0 at the controller's ticks, load 5), and the quickest of 25 did too
-    (-7.5 ms, load 10-12)."""
+    of them, and more while none is under `OFFSET_FAIR_RTT_NS`, for up to `budget_s` of wall
+    time in all: on a loaded machine the quickest of 5 once left a handed-back world's frames
+    looking younger than their capture (a median age below 0 at the controller's ticks, load
+    5), and the quickest of 25 did too (-7.5 ms, load 10-12)."""
     best: tuple[int, int] | None = None
     t_end = time.monotonic() + budget_s
     with JsonLinesClient(control_path, REPLY_TIMEOUT_S) as client:
@@ -78,7 +81,8 @@ def world_clock_offset_ns(control_path: str, tries: int = 25, budget_s: float = 
                 raise WorldLinkError("another controller holds the world's clock")
             if best is None or t1 - t0 < best[0]:
                 best = (t1 - t0, int(reply["t_ns"]) - (t0 + t1) // 2)
-            if best[0] <= OFFSET_GOOD_RTT_NS or (k + 1 >= tries and time.monotonic() > t_end):
+            if best[0] <= OFFSET_GOOD_RTT_NS or (k + 1 >= tries and (
+                    best[0] <= OFFSET_FAIR_RTT_NS or time.monotonic() > t_end)):
                 break
     assert best is not None
     return best[1]
