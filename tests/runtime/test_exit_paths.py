@@ -128,8 +128,10 @@ def test_signal_brakes_every_motor(world, tmp_path, sig, code, status):
         assert motors_running(world[0])
         t_sig = time.monotonic()
         proc.send_signal(sig)
-        got, err = finish(proc)
-        assert time.monotonic() - t_sig < 10.0
+        # the run's end (its telemetry, run.mcap and figure written) on a loaded machine
+        # too (a run of this file overran 20 s beside three sweeps); the brakes are timed below
+        got, err = finish(proc, 20.0 * slack())
+        assert time.monotonic() - t_sig < 10.0 * slack()
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -177,7 +179,7 @@ def test_camera_silence_stops_every_robot_and_ends_the_run(world, tmp_path):
         assert motors_running(info)
         t_off = time.monotonic()
         world_request(info, {"cmd": "camera", "on": False})
-        code, err = finish(proc)
+        code, err = finish(proc, 20.0 * slack())
     finally:
         world_request(info, {"cmd": "camera", "on": True})
         if proc.poll() is None:
