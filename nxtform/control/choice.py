@@ -95,7 +95,7 @@ class FormationChooser:
         self._ring = p.lasting * (p.samples - 1) + 1  # instants kept: the longer stretch's
         self._weighed = np.zeros((0, self._ring))  # (S, ring): instant j's intrusion at j % ring
         self._weighed_j = np.full(self._ring, -1, dtype=np.int64)  # the j held at each column
-        self._weighed_key: tuple[bytes, bytes, int] | None = None
+        self._weighed_key: tuple[tuple[int, ...], bytes, bytes, int] | None = None
         self._better_since: float | None = None
         self.last: Verdict | None = None
 
@@ -120,18 +120,19 @@ class FormationChooser:
         look-ahead's whole cost: 0.45 / 0.84 / 1.52 ms a call at 4 / 20 / 50 robots)."""
         first, last_h, last = self._grid(t)
         lost_key = b"" if lost is None else np.ascontiguousarray(lost, dtype=float).tobytes()
-        key = (cs.offsets.tobytes(), lost_key, self.space.version)
-        if key != self._weighed_key or len(self._weighed) != len(cs.candidates):
+        key = (cs.offsets.shape, cs.offsets.tobytes(), lost_key, self.space.version)
+        if key != self._weighed_key:
             self._weighed = np.zeros((len(cs.candidates), self._ring))
             self._weighed_j[:] = -1
             self._weighed_key = key
         ahead = np.arange(first, last + 1)
         cols = ahead % self._ring
-        new = ahead[self._weighed_j[cols] != ahead]
+        fresh = self._weighed_j[cols] != ahead
+        new = ahead[fresh]
         times = np.concatenate([[t], new * self.step_s])
         intr = self.space.weigh(target_samples(self.path, times), cs.offsets, lost)  # (S, K)
-        self._weighed[:, new % self._ring] = intr[:, 1:]
-        self._weighed_j[new % self._ring] = new
+        self._weighed[:, cols[fresh]] = intr[:, 1:]
+        self._weighed_j[cols[fresh]] = new
         now = intr[:, 0]
         stretch = self._weighed[:, cols]
         within = ahead <= last_h
