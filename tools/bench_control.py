@@ -161,15 +161,17 @@ def qp_barrier(poses, v, d_min: float, gamma: float = 100.0):
 
 def avoidance_figures(repeat: int) -> tuple[dict[str, float], dict[str, float]]:
     """ms a tick for 4, 20, 50 robots: nxtform's avoidance layer and the QP baseline."""
-    from nxtform.control.avoidance import ObstacleField, SafetyFilter
+    from nxtform.control.avoidance import NearestShare, ObstacleField, SafetyFilter
 
     rng = np.random.default_rng(0)
     ours: dict[str, float] = {}
     qp: dict[str, float] = {}
     for n in (4, 20, 50):
         radius = np.full(n, 0.09)
-        field = ObstacleField(bench_avoidance.CIRCLES, bench_avoidance.RECTS, radius)
-        safety = SafetyFilter(radius)
+        share = NearestShare()  # as the avoidance stage shares one
+        field = ObstacleField(bench_avoidance.CIRCLES, bench_avoidance.RECTS, radius,
+                              nearest=share)
+        safety = SafetyFilter(radius, nearest=share)
         poses, v, w = bench_avoidance.scene(n, rng)
         active = np.ones(n, dtype=bool)
         theta_d = poses[:, 2] + rng.normal(0.0, 0.1, n)

@@ -100,9 +100,13 @@ class Obstacles:
     unit vector from p toward the nearest point. The safety filter relies on that bound.
     """
 
-    def __init__(self, circles: Array | None, rects: Array | None) -> None:
+    def __init__(self, circles: Array | None, rects: Array | None,
+                 share: NearestShare | None = None) -> None:
         c, r = _as_obstacles(circles, rects)
         self.circles, self.rects = c, r
+        # Where `_memo` keeps its last points' offsets: one per owner of a tick's calls (the
+        # avoidance stage hands the same one to its field and its filter).
+        self.share = NearestShare() if share is None else share
         # Corners as (1, J, 2) x, y pairs: the clamp then works on both axes at once, and its
         # (N, J, 2) result reads as complex x + iy without a copy.
         self.lo = np.concatenate([c[:, :2], r[:, :2]])[None, :, :]
@@ -145,18 +149,18 @@ class Obstacles:
         tick on the same points and boxes (the last ones kept, see `_Nearest`)."""
         points = xy[:, :2].copy()  # a copy: the caller may write into its poses later
         key = points.tobytes()
-        memo = _LAST_NEAREST[0]
+        memo = self.share.last
         if memo is not None and memo.points_key == key and memo.boxes == self._boxes:
             return memo
         memo = _Nearest(self, points, key)
-        _LAST_NEAREST[0] = memo
+        self.share.last = memo
         return memo
 
     def _nearest_rows(self, xy: Array) -> tuple[Array, Array]:
         """`nearest` of points `(M, 2)` that are rows of the last memo's points (bit for bit;
         the escape's standing robots, a subset of the poses the field has just taken), read
         from it; computed afresh otherwise. A row's values depend on that row alone."""
-        memo = _LAST_NEAREST[0]
+        memo = self.share.last
         if memo is not None and memo.boxes == self._boxes and len(xy) and len(memo.points):
             bits = np.ascontiguousarray(xy[:, :2]).view(np.int64)
             hit = (bits[:, None, :] == memo.points.view(np.int64)[None, :, :]).all(axis=2)
@@ -203,8 +207,18 @@ class _Nearest:
         return self.u, self.s
 
 
-# The last `_Nearest` taken (one: a tick's calls come one after the other on the same poses).
-_LAST_NEAREST: list[_Nearest | None] = [None]
+class NearestShare:
+    """The last `_Nearest` taken by the `Obstacles` that share this (one is enough: a tick's
+    calls come one after the other on the same poses). Whoever runs those calls owns it."""
+
+    __slots__ = ("last",)
+
+    def __init__(self) -> None:
+        self.last: _Nearest | None = None
+
+    def clear(self) -> None:
+        """Forget the last points: the next query computes afresh."""
+        self.last = None
 
 
 def _as_xy(poses: Array) -> Array:
@@ -312,6 +326,9 @@ class ObstacleField:
     the influence radius R_a + influence_m, and 0 once the obstacle is behind (|b| >= 90
     degrees), when following the path no longer closes on it. Several obstacles combine as the
     w^2-weighted mean of their orbit headings, blended with theta_d by the largest weight.
+
+    `nearest`: the nearest-point memo its obstacles keep (`NearestShare`), to share with the
+    escape and the safety filter of the same ticks; its own when not given.
     """
 
     def __init__(
@@ -325,10 +342,11 @@ class ObstacleField:
         side_hysteresis: float = 0.5,
         release_band: float = 0.2,
         cluster_gap_m: float | None = None,
+        nearest: NearestShare | None = None,
     ) -> None:
         if margin_m < 0 or influence_m <= 0 or k <= 0 or release_band <= 0:
             raise ValueError("margin must be >= 0; influence, k and release band > 0")
-        self.obstacles = Obstacles(circles, rects)
+        self.obstacles = Obstacles(circles, rects, nearest)
         self.robot_radius = np.asarray(robot_radius, dtype=float).reshape(-1)
         self.margin_m = float(margin_m)
         self.influence_m = float(influence_m)
@@ -977,6 +995,9 @@ class SafetyFilter:
     it already turns toward it at least as fast as the bias would; biased, a robot sent back
     out of a gap at a wall's corner was turned back into it each time its turn swept across
     the post, and stayed.
+
+    `nearest`: the nearest-point memo to share with the `ObstacleField` of the same ticks
+    (`NearestShare`), so that poses the field has just taken are not measured again.
     """
 
     def __init__(
@@ -988,6 +1009,7 @@ class SafetyFilter:
         yield_share: float = 0.25,
         ahead_sin: float = 0.26,
         leaving_turn: bool = True,
+        nearest: NearestShare | None = None,
     ) -> None:
         if d_margin < 0 or horizon_s <= 0 or not 0.0 <= yield_share <= 0.5:
             raise ValueError("expected d_margin >= 0, horizon_s > 0 and 0 <= yield_share <= 0.5")
@@ -1008,7 +1030,9 @@ class SafetyFilter:
         self._share_key: bytes | None = None
         self._share_cache = self._inv_share_by_index
         self._obstacle_key: tuple[bytes, bytes] | None = None
-        self._set_obstacles(Obstacles(None, None))
+        # The obstacles' nearest-point memo, shared with the field of the same tick if given.
+        self._nearest = NearestShare() if nearest is None else nearest
+        self._set_obstacles(Obstacles(None, None, self._nearest))
 
     def _set_obstacles(self, obs: Obstacles) -> None:
         """Precompute d_min for every constraint column: the N robots first, then the K
@@ -1050,7 +1074,7 @@ class SafetyFilter:
         r = _EMPTY4 if rects is None else np.asarray(rects, dtype=float)
         key = (c.tobytes() + bytes(c.shape), r.tobytes() + bytes(r.shape))
         if key != self._obstacle_key:
-            self._set_obstacles(Obstacles(c, r))
+            self._set_obstacles(Obstacles(c, r, self._nearest))
             self._obstacle_key = key
 
     def _geometry(self, poses: Array) -> tuple[Array, Array]:

@@ -15,6 +15,7 @@ from nxtform.config import ArenaConfig
 from nxtform.control.avoidance import (
     ORBIT_MARGIN_M,
     PAIR_MARGIN_M,
+    NearestShare,
     NeighbourField,
     ObstacleField,
     SafetyFilter,
@@ -75,7 +76,10 @@ class AvoidanceStage:
         self.circles = arena.circles_array() if arena is not None else np.zeros((0, 3))
         # The arena's edges are walls too: a detour must not take a robot off the floor.
         self.walls = arena.walls_and_edges_array() if arena is not None else np.zeros((0, 4))
-        self.safety = SafetyFilter(self.radius, d_margin=d_margin_m)
+        # One nearest-point memo for the tick's obstacle queries on the same poses: the
+        # field's, the escape's (on the field's obstacles) and the filter's.
+        self._nearest = NearestShare()
+        self.safety = SafetyFilter(self.radius, d_margin=d_margin_m, nearest=self._nearest)
         # The other robots as moving obstacles in the field (None: only the filter keeps
         # robots apart, braking them without changing where they are sent).
         self.neighbours = NeighbourField(self.radius) if neighbours else None
@@ -154,7 +158,8 @@ class AvoidanceStage:
             if key != self._field_key:
                 self._field = ObstacleField(circles, self.walls, self.radius,
                                             margin_m=self.margin_m,
-                                            cluster_gap_m=self.cluster_gap_m)
+                                            cluster_gap_m=self.cluster_gap_m,
+                                            nearest=self._nearest)
                 self._field_key = key
             assert self._field is not None
             self._break_deadlocks(out.e_l, active)

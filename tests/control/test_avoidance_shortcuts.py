@@ -8,8 +8,13 @@ circles' centres, NaN, signed zeros)."""
 import numpy as np
 import pytest
 
-import nxtform.control.avoidance as avoidance
-from nxtform.control.avoidance import ObstacleField, Obstacles, SafetyFilter, escape_cones
+from nxtform.control.avoidance import (
+    NearestShare,
+    ObstacleField,
+    Obstacles,
+    SafetyFilter,
+    escape_cones,
+)
 from nxtform.geometry import Array
 
 CIRCLES = np.array([[0.5, 0.5, 0.05], [1.0, 0.2, 0.1], [1.5, 1.5, 0.03]])
@@ -72,13 +77,15 @@ def test_shared_nearest_queries_equal_fresh_ones():
     rng = np.random.default_rng(12)
     n = 12
     radius = np.full(n, 0.09)
-    kept, fresh = ObstacleField(CIRCLES, RECTS, radius), ObstacleField(CIRCLES, RECTS, radius)
-    guard, guard_fresh = SafetyFilter(radius), SafetyFilter(radius)
+    share = NearestShare()  # kept's and guard's, as the avoidance stage shares one
+    kept = ObstacleField(CIRCLES, RECTS, radius, nearest=share)
+    fresh = ObstacleField(CIRCLES, RECTS, radius)
+    guard, guard_fresh = SafetyFilter(radius, nearest=share), SafetyFilter(radius)
     for _ in range(150):
         poses = points(rng, n)
         theta = rng.uniform(-np.pi, np.pi, n)
         a = kept.blend(poses, theta)
-        avoidance._LAST_NEAREST[0] = None
+        share.clear()
         assert same(a, fresh.blend(poses, theta))
         kept.blend(poses, theta)  # the memo of these poses again
         rows = np.nonzero(rng.uniform(size=n) < 0.5)[0]
@@ -86,19 +93,19 @@ def test_shared_nearest_queries_equal_fresh_ones():
             xy = np.nan_to_num(poses[rows, :2])
             args = (radius[rows] + 0.03, 0.02)
             got = escape_cones(kept.obstacles, xy, *args)
-            avoidance._LAST_NEAREST[0] = None
+            share.clear()
             assert same(got, escape_cones(kept.obstacles, xy, *args))
             kept.blend(poses, theta)
         v, w = rng.uniform(-0.2, 0.2, n), rng.uniform(-2.0, 2.0, n)
         active = np.ones(n, dtype=bool)
         before = poses.copy()
         got = guard.apply(poses, v, w, active, CIRCLES, RECTS)
-        avoidance._LAST_NEAREST[0] = None
+        share.clear()
         assert same(got, guard_fresh.apply(before, v, w, active, CIRCLES, RECTS))
         kept.blend(poses, theta)
         poses[:, :2] += 0.5  # written into after the calls: the memo keeps its own copy
         got = guard.apply(poses, v, w, active, CIRCLES, RECTS)
-        avoidance._LAST_NEAREST[0] = None
+        share.clear()
         assert same(got, guard_fresh.apply(poses, v, w, active, CIRCLES, RECTS))
 
 
