@@ -149,11 +149,7 @@ class FreeSpace:
             # Few points (the look-ahead's new instants, the circles' sides): one broadcast
             # over the rectangles, the same values, in a dozen numpy calls instead of a
             # dozen per rectangle.
-            r = self.rects
-            xx, yy = np.asarray(x)[..., None], np.asarray(y)[..., None]
-            dx = np.maximum(r[:, 0] - xx, xx - r[:, 2])
-            dy = np.maximum(r[:, 1] - yy, yy - r[:, 3])
-            signed = np.where((dx > 0.0) & (dy > 0.0), np.hypot(dx, dy), np.maximum(dx, dy))
+            signed = self._rect_distances(np.asarray(x), np.asarray(y))
             return np.maximum(out, q - signed.min(axis=-1))
         nearest: Array | None = None
         for x0, y0, x1, y1 in self.rects.tolist():
@@ -166,18 +162,24 @@ class FreeSpace:
             out = np.maximum(out, q - nearest)
         return out
 
+    def _rect_distances(self, x: Array, y: Array) -> Array:
+        """Signed distance `(..., K)` from the points `x`, `y` (one shape) to each rectangle:
+        max(dx, dy) of the per-axis gaps, their hypot beyond a corner (both gaps > 0)."""
+        r = self.rects
+        xx, yy = x[..., None], y[..., None]
+        dx = np.maximum(r[:, 0] - xx, xx - r[:, 2])
+        dy = np.maximum(r[:, 1] - yy, yy - r[:, 3])
+        return np.where((dx > 0.0) & (dy > 0.0), np.hypot(dx, dy), np.maximum(dx, dy))
+
     def in_narrows(self, pts: Array, half_width: float) -> bool:
         """Whether any robot at `pts` `(n, 2)` is closer to a wall or a corridor's flank than
         `half_width` plus a robot's clearance: still in a passage a formation that wide would
-        not fit through (switching to it now would send robots into the walls)."""
+        not fit through (switching to it now would send robots into the walls). A robot
+        inside a rectangle (distance <= 0) is closer than any positive reach."""
         if len(self.rects) == 0 or len(pts) == 0:
             return False
-        r = self.rects
-        x, y = pts[:, None, 0], pts[:, None, 1]
-        dx = np.maximum(r[:, 0] - x, x - r[:, 2])
-        dy = np.maximum(r[:, 1] - y, y - r[:, 3])
-        outside = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
-        return bool(np.any(outside < self.q + half_width))
+        reach = self.q + half_width
+        return bool(np.any(self._rect_distances(pts[:, 0], pts[:, 1]) < reach))
 
     def circle_intrusion(self, pts: Array, circles: Array, normals: Array) -> Array:
         """Intrusion `(S, K, n)` of slot points `(S, K, n, 2)` into the margins of circles

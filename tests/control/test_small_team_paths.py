@@ -220,6 +220,18 @@ def broadcast_hard(space, pts: np.ndarray) -> np.ndarray:
     return out
 
 
+def narrows_plainly(space, team: np.ndarray, half_width: float) -> bool:
+    """`FreeSpace.in_narrows` as the exterior distance to each rectangle against the reach."""
+    if len(space.rects) == 0:
+        return False
+    r = space.rects
+    x, y = team[:, None, 0], team[:, None, 1]
+    dx = np.maximum(r[:, 0] - x, x - r[:, 2])
+    dy = np.maximum(r[:, 1] - y, y - r[:, 3])
+    outside = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
+    return bool(np.any(outside < space.q + half_width))
+
+
 def broadcast_circles(space, pts, circles, normals) -> np.ndarray:
     """The circles' intrusion as one (points x circles) broadcast."""
     if len(circles) == 0:
@@ -263,6 +275,12 @@ def test_free_space_test_equals_the_broadcast():
                 pts[0, 0, :4] = np.column_stack([space.rects[0][[0, 2, 0, 2]],
                                                  space.rects[0][[1, 3, 3, 1]]])
             assert same(space.hard_intrusion(pts), broadcast_hard(space, pts))
+            # The narrows test, a team at a time: any robot within its reach of a rectangle
+            # (distance outside it, 0 inside), against the plain exterior distance.
+            for team in pts.reshape(-1, 5, 2)[:12]:
+                for half_width in (0.0, 0.15, 0.6):
+                    assert space.in_narrows(team, half_width) == narrows_plainly(
+                        space, team, half_width)
         theta = rng.uniform(-math.pi, math.pi, 7)
         normals = np.column_stack([-np.sin(theta), np.cos(theta)])
         circles = space.circles
