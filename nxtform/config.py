@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import re
+import reprlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +24,17 @@ T = TypeVar("T")
 
 
 _MISSING = object()
+
+# A wrong value as an error shows it: whole when short, else its first entries (a mission's
+# `formations:` given the formations file's whole mapping stays one readable line).
+_SHOWN = reprlib.Repr()  # (keyword arguments only from Python 3.12)
+_SHOWN.maxlevel, _SHOWN.maxdict, _SHOWN.maxstring, _SHOWN.maxother = 2, 4, 60, 60
+_SHOWN.maxlist = _SHOWN.maxtuple = _SHOWN.maxset = 6
+
+
+def shown(value: Any) -> str:
+    """`repr(value)`, cut to its first entries and characters when long."""
+    return _SHOWN.repr(value)
 
 
 @dataclass
@@ -39,7 +51,7 @@ class Section:
         return f"{self.source}: {path or '<top level>'}"
 
     def fail(self, key: str | None, expected: str, got: Any = _MISSING) -> ConfigError:
-        tail = "" if got is _MISSING else f", got {got!r}"
+        tail = "" if got is _MISSING else f", got {shown(got)}"
         return ConfigError(f"{self.where(key)}: expected {expected}{tail}")
 
     def has(self, key: str) -> bool:
@@ -136,7 +148,7 @@ class Section:
         for i, item in enumerate(value):
             name = f"{self.prefix}.{key}[{i}]" if self.prefix else f"{key}[{i}]"
             if not isinstance(item, dict):
-                raise ConfigError(f"{self.source}: {name}: expected a mapping, got {item!r}")
+                raise ConfigError(f"{self.source}: {name}: expected a mapping, got {shown(item)}")
             out.append(Section(item, self.source, name))
         return out
 

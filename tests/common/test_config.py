@@ -114,3 +114,21 @@ def test_marker_only_fleet_loads_for_tracking_but_not_for_driving(tmp_path):
                      "marker_height_m: 0.12}")
     with pytest.raises(ConfigError, match=r"robots\[1\]\.marker_id: expected a value not used"):
         load_markers(dup)
+
+
+def test_a_long_wrong_value_is_shown_by_its_first_entries(tmp_path):
+    """A wrong value is quoted whole when short and cut to its first entries when long: a
+    mission given the formations file's whole mapping, or a fleet's robot as a long list."""
+    from nxtform.control.formation import load_formations
+    from nxtform.scenario.mission import load_mission
+
+    with pytest.raises(ConfigError) as err:
+        load_mission("configs/formations.yaml", load_formations("configs/formations.yaml"))
+    line = str(err.value)
+    assert line.startswith("configs/formations.yaml: formations: expected a list of formation "
+                           "names, got {'box': ")
+    assert line.endswith(", ...}") and len(line) < 300 and "\n" not in line
+    p = fleet_file(tmp_path, "[" + ", ".join(str(i) for i in range(50)) + "]")
+    with pytest.raises(ConfigError, match=r"robots\[0\]: expected a mapping, got \[0, 1, 2, 3, "
+                       r"4, 5, \.\.\.\]$"):
+        load_fleet(p)
