@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import finish, start_test_world, wait_for
+from support import finish, slack, start_test_world, wait_for
 
 from nxtform.agents import wire
 from nxtform.agents.agent import LEASE_MODEL, LEASE_S
@@ -117,14 +117,20 @@ def test_only_the_named_controller_drives_the_agents_robots(world, tmp_path):
         # the real controller: driven; a captured command replayed: dropped
         good = wire.Command("ctl", "a1", links.seq.next(), ("r1", "r2"), ((60, 60), (60, 60)))
         payload = _publish(session, net.key, good.body())
+        # Commanded at 30 Hz until the world's bricks drive: within 20 ticks on a quiet
+        # machine; on a loaded one the agent's process may stall for longer.
+        t_end = time.monotonic() + 5.0 * slack()
         for _ in range(20):
+            links.command(np.array([[60, 60], [60, 60]]))
+            time.sleep(1 / 30)
+        while not _driving(info) and time.monotonic() < t_end:
             links.command(np.array([[60, 60], [60, 60]]))
             time.sleep(1 / 30)
         assert _driving(info)
         k = wire.cmd_key("lab", "a1")
         rogue.put(k, payload, attachment=wire.sign(net.key, k, payload))
         links.stop_all()
-        assert wait_for(lambda: not _driving(info), 1.0)
+        assert wait_for(lambda: not _driving(info), 1.0 * slack())
 
         def rejected() -> dict:
             st = links.last_state.get("a1", {})
