@@ -17,6 +17,10 @@ to the run's end makes the run STUCK (the robot was never freed); a run with one
 OPEN_WINDOW_S or more that ended is counted in `stalls_over_window` (freed, but late).
 `stall_s_max` is the longest.
 
+A run whose summary says `settled: false` (the team never all within 5 cm of its slots for
+good, so its RMS is over the whole flight, reshuffles included) is marked NOT-SETTLED and
+counted in `runs_not_settled`; `formation_rms_m_p90` and `_max` go with the median.
+
 `--hard-every N` makes every N-th scenario one of the hard family (nxtform.scenario.random:
 3-8 robots, a corridor with posts at its mouth, a wide formation whose slots would leave the
 arena, two robots lost at once, obstacles dropped just ahead of the team); hard draws the
@@ -246,6 +250,7 @@ def mission_line(k: int, name: str, outcome: dict[str, Any]) -> tuple[str, bool]
         f"recovery {s['recovery_time_s']} stall {stall['s']:.1f} s"
         + (f" {stall['robot']}@{stall['t_s']:.1f}" if stall["robot"] else "")
         + f"{'  STUCK' if stuck else ''}{unsettled}"
+        + ("" if s["settled"] else "  NOT-SETTLED")
     )
     return line, stuck
 
@@ -261,6 +266,7 @@ def figures(rows: list[tuple[dict[str, Any], bool, dict[str, Any]]], errors: int
     clearances = [s["min_obstacle_clearance_m"] for s in summaries
                   if s["min_obstacle_clearance_m"] is not None]
     pairs = [s["min_pair_distance_m"] for s in summaries]
+    rms = [s["formation_rms_m"] for s in summaries if s["formation_rms_m"] is not None]
     return {
         "bench": "scenarios",
         "runs": len(rows),
@@ -270,8 +276,10 @@ def figures(rows: list[tuple[dict[str, Any], bool, dict[str, Any]]], errors: int
         "stalls_over_window": sum(st["freed_s"] >= OPEN_WINDOW_S for st in stalls),
         "min_pair_distance_m": round(min(pairs), 4) if pairs else None,
         "min_obstacle_clearance_m": round(min(clearances), 4) if clearances else None,
-        "formation_rms_m_median": _median([s["formation_rms_m"] for s in summaries
-                                           if s["formation_rms_m"] is not None]),
+        "formation_rms_m_median": _median(rms),
+        "formation_rms_m_p90": _quantile(rms, 0.9),
+        "formation_rms_m_max": round(max(rms), 4) if rms else None,
+        "runs_not_settled": sum(not s["settled"] for s in summaries),
         "switch_time_s_median": _median(switches),
         "switch_time_s_p90": _quantile(switches, 0.9),
         "switch_time_s_max": round(max(switches), 3) if switches else None,

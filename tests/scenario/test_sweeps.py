@@ -161,3 +161,32 @@ def test_a_stall_is_judged_on_the_truth_until_the_robot_gets_closer(tmp_path, mo
     # a run that flew no tick
     (tmp_path / "empty.csv").write_text("t,robot,active,e_slot\n")
     assert scenarios.longest_stall(tmp_path / "empty.csv")["s"] == 0.0
+
+
+def test_a_run_that_never_settled_is_marked_and_counted(monkeypatch):
+    """A run whose team never settled (its RMS is over the whole flight, reshuffles and all)
+    says NOT-SETTLED on its line and counts in `runs_not_settled`, beside the RMS's p90 and
+    largest: a median alone hid the edge missions' 30-38 cm."""
+    monkeypatch.syspath_prepend(str(TOOL.parent))
+    import scenarios
+
+    from nxtform.scenario.random import Redrawn
+
+    def summary(rms: float, settled: bool) -> dict:
+        return {"mission": "m", "robots": 4, "formation": "wedge", "collisions": 0,
+                "min_pair_distance_m": 0.25, "min_obstacle_clearance_m": None,
+                "formation_rms_m": rms, "settled": settled, "duration_s": 60.0,
+                "switch_time_s": [], "recovery_time_s": [],
+                "closest_to_slots_after_last_event_m": 0.01}
+
+    stall = {"s": 0.0, "robot": None, "t_s": 0.0, "to_end_s": 0.0, "freed_s": 0.0}
+    runs = [summary(0.01 * i, True) for i in range(1, 10)] + [summary(0.316, False)]
+    rows = []
+    for s in runs:
+        line, stuck = scenarios.mission_line(1, "m", {"summary": s, "stall": stall})
+        assert line.endswith("NOT-SETTLED") == (not s["settled"]) and not stuck
+        rows.append((s, stuck, stall))
+    got = scenarios.figures(rows, 0, 0, Redrawn())
+    assert got["runs_not_settled"] == 1
+    assert got["formation_rms_m_median"] == 0.055 and got["formation_rms_m_max"] == 0.316
+    assert 0.09 <= got["formation_rms_m_p90"] <= 0.316
