@@ -19,7 +19,9 @@ OPEN_WINDOW_S or more that ended is counted in `stalls_over_window` (freed, but 
 
 A run whose summary says `settled: false` (the team never all within 5 cm of its slots for
 good, so its RMS is over the whole flight, reshuffles included) is marked NOT-SETTLED and
-counted in `runs_not_settled`; `formation_rms_m_p90` and `_max` go with the median.
+counted in `runs_not_settled`; `formation_rms_m_p90` and `_max` go with the median. Each
+line's `hold` and `formation_rms_holding_m_median` / `_max` are the RMS over the robots holding
+their slots (summary.json's `formation_rms_holding_m`: no reshuffle, re-join, pin or route).
 
 `--hard-every N` makes every N-th scenario one of the hard family (nxtform.scenario.random:
 3-8 robots, a corridor with posts at its mouth, a wide formation whose slots would leave the
@@ -246,7 +248,8 @@ def mission_line(k: int, name: str, outcome: dict[str, Any]) -> tuple[str, bool]
         f"{k:3d} {s['mission']:>12} robots {s['robots']} {s['formation']:>8} collisions "
         f"{s['collisions']} min pair {s['min_pair_distance_m']:.3f} m clearance "
         f"{clearance if clearance is not None else math.nan:.3f} m rms "
-        f"{100 * (s['formation_rms_m'] or 0):.1f} cm switch {s['switch_time_s']} "
+        f"{100 * (s['formation_rms_m'] or 0):.1f} cm hold "
+        f"{100 * (s.get('formation_rms_holding_m') or 0):.1f} cm switch {s['switch_time_s']} "
         f"recovery {s['recovery_time_s']} stall {stall['s']:.1f} s"
         + (f" {stall['robot']}@{stall['t_s']:.1f}" if stall["robot"] else "")
         + f"{'  STUCK' if stuck else ''}{unsettled}"
@@ -267,6 +270,8 @@ def figures(rows: list[tuple[dict[str, Any], bool, dict[str, Any]]], errors: int
                   if s["min_obstacle_clearance_m"] is not None]
     pairs = [s["min_pair_distance_m"] for s in summaries]
     rms = [s["formation_rms_m"] for s in summaries if s["formation_rms_m"] is not None]
+    hold = [s["formation_rms_holding_m"] for s in summaries
+            if s.get("formation_rms_holding_m") is not None]
     return {
         "bench": "scenarios",
         "runs": len(rows),
@@ -279,6 +284,8 @@ def figures(rows: list[tuple[dict[str, Any], bool, dict[str, Any]]], errors: int
         "formation_rms_m_median": _median(rms),
         "formation_rms_m_p90": _quantile(rms, 0.9),
         "formation_rms_m_max": round(max(rms), 4) if rms else None,
+        "formation_rms_holding_m_median": _median(hold),
+        "formation_rms_holding_m_max": round(max(hold), 4) if hold else None,
         "runs_not_settled": sum(not s["settled"] for s in summaries),
         "switch_time_s_median": _median(switches),
         "switch_time_s_p90": _quantile(switches, 0.9),

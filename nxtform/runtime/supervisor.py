@@ -181,6 +181,9 @@ class Supervisor:
         self.entry_m = 0.3
         self.routed = np.zeros(n, dtype=bool)  # robots heading for a corner at the last call
         self._rejoining = np.zeros(n, dtype=bool)  # taken back, the team not settled since
+        # Sent to a new slot by a switch or a recovery, and not on it (within settle_tol_m)
+        # since: re-forming, not holding (its error is the reshuffle, not the tracking).
+        self._reforming = np.zeros(n, dtype=bool)
         self._pinned_now = np.zeros(n, dtype=bool)  # reference pinned by the arena this tick
         # The references the deadlock check computed on this update, for `tick_references`
         # (the loop asks for them again at the same time on the same tick): (t, refs), or
@@ -278,10 +281,12 @@ class Supervisor:
     @property
     def holding(self) -> Array:
         """Robots holding their slots `(N,)`, for the summary's formation RMS over them: in the
-        formation, and not re-joining (taken back, the team not settled since), pinned (the
+        formation, and not re-joining (taken back, the team not settled since), re-forming
+        (sent to a new slot by a switch or a recovery, not on it since), pinned (the
         reference within a robot's radius of the arena) or routed round a wall. A state, not
         an error threshold: a robot holding its slot badly still counts."""
-        return self.present & ~self._rejoining & ~self._pinned_now & ~self.routed
+        return (self.present & ~self._rejoining & ~self._reforming & ~self._pinned_now
+                & ~self.routed)
 
     @property
     def priority(self) -> Array | None:
@@ -343,6 +348,8 @@ class Supervisor:
                 self._enter_from_behind(t, poses, back)
             for kind, detail in changes:
                 self.transitions.append(Transition(kind, t, detail))
+            if any(kind in ("switch", "recovery") for kind, _ in changes):
+                self._reforming |= self.present
         if self.deadlock is not None:
             self._watch(t, poses)
         self._check_settled(t, poses)
@@ -552,10 +559,13 @@ class Supervisor:
             return
         refs = self.slots(t)
         err = np.hypot(poses[:, 0] - refs[:, 0], poses[:, 1] - refs[:, 1])
-        if np.all(err[self.present] < self.settle_tol_m):
+        on_slot = err < self.settle_tol_m
+        self._reforming &= ~on_slot
+        if np.all(on_slot[self.present]):
             for tr in pending:
                 tr.t_done = t
             self._rejoining[:] = False
+            self._reforming[:] = False
             if self.deadlock is not None:
                 self.deadlock.count[:] = 0
 

@@ -1,5 +1,6 @@
 """Which robots hold their slots (Supervisor.holding) and the formation RMS over them
-(report.holding_rms): a state, re-joining or pinned robots apart, not an error threshold."""
+(report.holding_rms): a state, re-joining, re-forming or pinned robots apart, not an error
+threshold."""
 
 import numpy as np
 
@@ -34,6 +35,35 @@ def test_a_robot_taken_back_is_not_holding_until_the_team_settles():
     t += dt
     sup.update(t, sup.slots(t)[:, :3], valid)  # on its slot: the team settles
     assert sup.holding.all()
+
+
+def test_robots_sent_to_new_slots_by_a_switch_re_form_until_each_is_on_its_own():
+    """After a switch each robot is re-forming, not holding, until it is within the settle
+    tolerance of its new slot: its error is the reshuffle, not the formation's tracking. A
+    robot on its slot holds again while another is still on its way."""
+    shapes = {**ROW, "column": FormationSpec("column", "column", spacing_m=0.4)}
+    sup = Supervisor(LinePath((0.5, 1.5), 0.0, 0.1), shapes, "row", 3, None)
+    valid = np.ones(3, dtype=bool)
+    t, dt = 0.0, 0.1
+    sup.update(t, sup.slots(t)[:, :3], valid)
+    assert sup.holding.all()
+    row = sup.slots(t)[:, :3]
+    sup.switch("column")
+    t += dt
+    sup.update(t, row, valid)  # the robots where the row had them
+    assert sup.current == "column" and not sup.holding.any()
+    on_new = sup.slots(t)[:, :3]
+    moved = np.hypot(*(on_new[:, :2] - row[:, :2]).T) > 0.02
+    assert moved.sum() >= 2  # a real reshuffle
+    first = int(np.nonzero(moved)[0][0])
+    poses = row.copy()
+    poses[first] = on_new[first]
+    t += dt
+    sup.update(t, poses, valid)  # one robot on its new slot, the others where they were
+    assert sup.holding[first] and not sup.holding[moved & (np.arange(3) != first)].any()
+    t += dt
+    sup.update(t, sup.slots(t)[:, :3], valid)  # all on their slots: the switch settles
+    assert sup.holding.all() and sup.transitions[-1].t_done == t
 
 
 def test_formation_rms_over_holding_robots_is_apart_from_the_others():

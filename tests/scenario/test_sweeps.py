@@ -176,6 +176,7 @@ def test_a_run_that_never_settled_is_marked_and_counted(monkeypatch):
         return {"mission": "m", "robots": 4, "formation": "wedge", "collisions": 0,
                 "min_pair_distance_m": 0.25, "min_obstacle_clearance_m": None,
                 "formation_rms_m": rms, "settled": settled, "duration_s": 60.0,
+                "formation_rms_holding_m": 0.009 if settled else 0.011,
                 "switch_time_s": [], "recovery_time_s": [],
                 "closest_to_slots_after_last_event_m": 0.01}
 
@@ -190,3 +191,6 @@ def test_a_run_that_never_settled_is_marked_and_counted(monkeypatch):
     assert got["runs_not_settled"] == 1
     assert got["formation_rms_m_median"] == 0.055 and got["formation_rms_m_max"] == 0.316
     assert 0.09 <= got["formation_rms_m_p90"] <= 0.316
+    assert got["formation_rms_holding_m_median"] == 0.009
+    assert got["formation_rms_holding_m_max"] == 0.011
+    assert " rms 31.6 cm hold 1.1 cm " in line
