@@ -265,6 +265,33 @@ def cluster_bridges(circles: Array, gap_m: float) -> tuple[Array, Array]:
     return i, j
 
 
+def wall_bound_sides(circles: Array, rects: Array, gap_m: float) -> tuple[Array, Array]:
+    """Per circle `(M,)`: the unit vector (complex) from its centre toward the nearest point of
+    the nearest rectangle `(K, 4)` (a wall, the arena's edge) when its surface is closer to it
+    than `gap_m`, the gap a robot cannot pass through, else 0; and that gap (inf: no wall).
+
+    The obstacle field passes such a post on the side away from that wall: chosen from h x u
+    like any other, half the times it led the robot into the gap, where the escape and the
+    deadlock rule had to take it back out (plain sweep missions 96, 107, 147: a post 0.14-0.19
+    m from the arena's edge)."""
+    c = np.asarray(circles, dtype=float).reshape(-1, 3)
+    r = np.asarray(rects, dtype=float).reshape(-1, 4)
+    out = np.zeros(len(c), dtype=complex)
+    if len(c) == 0 or len(r) == 0:
+        return out, np.full(len(c), math.inf)
+    centre = c[:, None, :2]
+    near = np.minimum(np.maximum(centre, r[None, :, :2]), r[None, :, 2:])  # (M, K, 2)
+    off = (near - centre) @ np.array([1.0, 1j])  # (M, K)
+    dist = np.abs(off)
+    k = dist.argmin(axis=1)
+    rows = np.arange(len(c))
+    d = dist[rows, k]
+    gap = d - c[:, 2]
+    bound = (gap < gap_m) & (d > 1e-9)  # (a centre inside a wall: no side is open)
+    out[bound] = off[rows, k][bound] / d[bound]
+    return out, np.where(bound, gap, math.inf)
+
+
 def _close_pairs(circles: Array, gap_m: float) -> Array:
     """`(M, M)` bool: the surfaces of circles i and j `(M, 3)` are closer than `gap_m`."""
     c = np.asarray(circles, dtype=float).reshape(-1, 3)
@@ -320,6 +347,10 @@ class ObstacleField:
     hard sweep mission 108: a robot taken into a 0.23 m gap between posts, 3 cm from both,
     and held there 32 s). The capsule's orbit runs round the cluster's outside, and a robot
     inside it is turned out of it, the way it came in.
+
+    Walls: a cluster with a post closer to a rectangle (a wall, the arena's edge) than
+    `cluster_gap_m` is passed on the side away from it (`wall_bound_sides`), its side chosen
+    from h x w with w toward the wall instead of h x u: there is no way between them.
 
     The weight of obstacle j is smoothstep(1 - e / influence_m) * smoothstep(cos b /
     release_band), with b the obstacle's bearing from the desired heading: 1 inside R_a, 0 at
@@ -393,6 +424,31 @@ class ObstacleField:
                                  np.zeros(len(self.obstacles.rects), dtype=complex)])
         wsum = (area[:, None] * self.member).sum(axis=0)
         self._centre = (area * centre) @ self.member / np.where(wsum > 0, wsum, 1.0)
+        # Posts alone against a wall (`wall_bound_sides`; a cluster of one circle): passed on
+        # the side away from it, whatever h x u says, and not flipped into the gap by `flip`.
+        # Not a cluster of several: one wall's side for all of it sent robots round the far
+        # side of posts at a corridor's mouth, because a lost robot of the cluster stood in
+        # the corridor 0.23 m from its wall (hard mission 61, its longest stall 29.8 -> 44.3 s).
+        # A robot already in the gap (beyond the cluster's closest post toward its wall, and
+        # within that post's and a robot's radius of the line between them) is not: it
+        # leaves the way it steers, by h x u.
+        toward, wall_gap = wall_bound_sides(self.obstacles.circles, self.obstacles.rects, gap)
+        n_r = len(self.obstacles.rects)
+        toward = np.concatenate([toward, np.zeros(n_r, dtype=complex)])
+        wall = (toward @ self.member) * (size == 1)  # (C,)
+        size_w = np.abs(wall)
+        self._wall_bound = size_w > 1e-9
+        self._wall_dir = np.where(self._wall_bound, wall / np.where(self._wall_bound, size_w,
+                                                                      1.0), 0.0)
+        self._any_wall_bound = bool(self._wall_bound.any())
+        anchor = np.where(self.member, np.concatenate([wall_gap, np.full(n_r, math.inf)])[:, None],
+                          math.inf).argmin(axis=0, keepdims=False) if len(roots) else \
+            np.zeros(0, dtype=int)  # (C,) the member closest to its wall
+        self._wall_anchor = centre[anchor]
+        self._wall_reach = (np.concatenate([self.obstacles.circles[:, 2], np.zeros(n_r)])[anchor]
+                            + float(self.robot_radius.max(initial=0.0)))
+        # Per robot/cluster: the wall's side held on the last blend (`flip` leaves it).
+        self._wall_kept = np.zeros((len(self.robot_radius), len(roots)), dtype=bool)
         # Per robot/cluster: the side every obstacle of the cluster is passed on.
         self.cluster_side = np.zeros((len(self.robot_radius), len(roots)))
         # Per robot: blends left during which a side forced by `flip` is not renewed.
@@ -426,17 +482,19 @@ class ObstacleField:
         self.side[:] = 0.0
         self.cluster_side[:] = 0.0
         self._hold[:] = 0
+        self._wall_kept[:] = False
 
     def flip(self, robots: Array, hold: int = 90) -> None:
         """Pass every cluster these robots (bool `(N,)`) are engaged with on the other side,
         held for `hold` blends whatever h x u says (a released cluster still forgets it).
 
-        The way out of a trap the side rule walked into (a post next to a wall, a gap too
-        narrow for the robot): the stage calls it for a robot that the safety filter has held
-        without progress toward its slot for a while.
+        The way out of a trap the side rule walked into (a gap too narrow for the robot):
+        the stage calls it for a robot that the safety filter has held without progress
+        toward its slot for a while. A cluster against a wall keeps its side: the other one
+        is the gap.
         """
         robots = np.asarray(robots, dtype=bool)
-        self.cluster_side[robots] *= -1.0
+        self.cluster_side[robots] *= np.where(self._wall_kept[robots], 1.0, -1.0)
         self._hold[robots] = hold
 
     def blend(self, poses: Array, theta_d: Array, reach: Array | None = None,
@@ -595,6 +653,18 @@ class ObstacleField:
             rows = self._rows[:, None]
             w_c = weight[rows, strongest]
             cross_cl = cross[rows, strongest]
+        if self._any_wall_bound:
+            # Against a wall: the side from h x w, w toward the wall (the wall "on the left"
+            # is passed on the right, as an obstacle is), not from where the robot stands;
+            # unless the robot is in the gap already, or its heading leads away from the wall
+            # (more than 120 degrees from w): then it is on the wall's side of the post, and
+            # leaves the way it steers, by h x u.
+            p = _as_xy(poses)[:, :2].view(np.complex128)  # (N, 1)
+            rel = (p - self._wall_anchor[None, :]) * self._wall_dir.conj()[None, :]  # (N, C)
+            in_gap = (rel.real > 0.0) & (np.abs(rel.imag) < self._wall_reach[None, :])
+            hw = self._wall_dir[None, :] * hc[:, None]  # (N, C): real h . w, imag h x w
+            self._wall_kept = self._wall_bound[None, :] & ~in_gap & (hw.real > -0.5)
+            cross_cl = np.where(self._wall_kept, hw.imag, cross_cl)
         prev = self.cluster_side
         renew = (prev * cross_cl < -self.side_hysteresis) | (prev == 0.0)
         held = self._hold > 0

@@ -12,6 +12,7 @@ from nxtform.control.avoidance import (
     SafetyFilter,
     obstacle_clearance,
     steer_to_heading,
+    wall_bound_sides,
 )
 from nxtform.control.formation import FormationSpec, slot_states
 from nxtform.control.reference import LinePath
@@ -208,23 +209,46 @@ def run_line_past_obstacle(circles, rects, speed=0.12, steps=2500, dt=0.02):
 
 
 @pytest.mark.parametrize(
-    ("circles", "rects", "side"),
+    ("circles", "rects", "side", "margin"),
     [
-        (np.array([[1.0, 0.0, 0.1]]), None, -1.0),  # dead ahead: passes on the right
-        (np.array([[1.0, 0.03, 0.1]]), None, -1.0),  # a bit left of the path: passes right
-        (np.array([[1.0, -0.03, 0.12]]), None, 1.0),  # a bit right of it: passes left
-        (None, np.array([[0.9, -0.1, 1.1, 0.1]]), -1.0),  # a block across the path
+        (np.array([[1.0, 0.0, 0.1]]), None, -1.0, 0.05),  # dead ahead: passes on the right
+        (np.array([[1.0, 0.03, 0.1]]), None, -1.0, 0.05),  # a bit left of the path: right
+        (np.array([[1.0, -0.03, 0.12]]), None, 1.0, 0.05),  # a bit right of it: left
+        (None, np.array([[0.9, -0.1, 1.1, 0.1]]), -1.0, 0.05),  # a block across the path
+        # A bit left of the path, but a wall 0.13 m below the post closes the right: the
+        # way between them is narrower than the robot, so it passes left (and vice versa),
+        # crossing in front of the post: the field's 5 cm is not kept on that turn (3.1 cm
+        # here; in a flight the safety filter keeps its own 3 cm).
+        (np.array([[1.0, 0.03, 0.1]]), np.array([[0.6, -0.6, 1.4, -0.2]]), 1.0, 0.025),
+        (np.array([[1.0, -0.03, 0.12]]), np.array([[0.6, 0.22, 1.4, 0.6]]), -1.0, 0.025),
     ],
 )
-def test_passes_an_obstacle_on_a_line_with_margin_and_rejoins(circles, rects, side):
+def test_passes_an_obstacle_on_a_line_with_margin_and_rejoins(circles, rects, side, margin):
     log = run_line_past_obstacle(circles, rects)
     t, x, y, clear, e_y, e_l = log.T
-    assert clear.min() >= 0.05  # the field's margin_m
+    assert clear.min() >= margin  # the field's margin_m, or less where it crosses
     abeam = np.argmin(np.abs(x - 1.0))
     assert np.sign(y[abeam]) == side and abs(y[abeam]) > 0.2
     # Back on the path and on its slot within 2 cm, and staying there, by the end.
     off = np.nonzero((np.abs(e_y) >= 0.02) | (e_l >= 0.02))[0]
     assert t[off[-1]] < 30.0, f"still {abs(e_y[-1]):.3f} m off the path at the end"
+
+
+def test_a_post_against_a_wall_keeps_its_open_side_through_a_flip():
+    """The breaker's flip sends a robot round its obstacles the other way, except a post
+    against a wall: its other side is the gap. A free post's side is flipped."""
+    circles = np.array([[1.0, 0.03, 0.1], [1.0, 1.5, 0.1]])  # against the wall; free
+    wall = np.array([[0.6, -0.6, 1.4, -0.2]])
+    toward, gap = wall_bound_sides(circles, wall, 0.28)
+    assert np.allclose(toward, [-1j, 0.0]) and np.allclose(gap, [0.13, np.inf])
+    field = ObstacleField(circles, wall, np.full(2, R))
+    poses = np.array([[0.7, 0.0, 0.0], [0.7, 1.5, 0.0]])
+    field.blend(poses, np.zeros(2))
+    before = field.side[:, :2].copy()
+    assert before[0, 0] == -1.0 and before[1, 1] != 0.0  # each engaged with its own post
+    field.flip(np.ones(2, dtype=bool))
+    field.blend(poses, np.zeros(2))
+    assert field.side[0, 0] == before[0, 0] and field.side[1, 1] == -before[1, 1]
 
 
 # ---------------------------------------------------------------------------- safety filter

@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pytest
 
+from nxtform.control import avoidance
 from nxtform.control.avoidance import (
     NeighbourField,
     ObstacleField,
@@ -247,17 +248,28 @@ def test_robots_crossing_through_one_point_route_around_each_other(n):
 
 
 @pytest.mark.parametrize("post_y", [-0.03, 0.0])
-def test_a_robot_trapped_between_a_post_and_a_wall_turns_back_and_passes(post_y):
-    """The side rule sends a robot whose path runs just left of a post between it and a wall
-    6 cm beyond it, too narrow to pass: the filter holds it there. After `stall_ticks`
-    limited ticks without progress the stage flips its side and it goes round the far side."""
-    results = []
-    for stall_ticks in (90, 10**9):  # the breaker, and none
+def test_a_post_with_a_wall_just_beyond_it_is_passed_on_its_open_side(post_y, monkeypatch):
+    """A robot whose path runs just left of a post with a wall 6 cm beyond it, too narrow to
+    pass: the field passes the post on the side the wall leaves open (`wall_bound_sides`),
+    and the robot goes round the far side at once, with the breaker or without it. With the
+    field blind to the wall, as before, h x u sent it into the gap, the filter held it there,
+    and only the breaker's flip, after `stall_ticks` limited ticks without progress, took it
+    round the far side: still the way out of a trap the side rule walks into."""
+
+    def flown(stall_ticks: int):
         stage = AvoidanceStage(np.full(1, R), None, 3.0, stall_ticks=stall_ticks)
         stage.walls = np.array([[1.3, post_y + 0.12, 1.8, 0.6]])
         _, clear, err = fly(stage, [(1.5, post_y, 0.06)], n=1, seconds=40.0)
-        results.append((stage.flips, clear, err, stage.take_events()))
-    (flips, clear, err, events), (no_flips, _, err_without, no_events) = results
+        return stage.flips, clear, err, stage.take_events()
+
+    for stall_ticks in (90, 10**9):  # the breaker, and none: not needed
+        flips, clear, err, events = flown(stall_ticks)
+        assert flips == 0 and not events
+        assert clear >= R + 0.03 - 1e-9
+        assert err[-150:].max() < 0.02  # on its slot for the last 5 s
+    monkeypatch.setattr(avoidance, "wall_bound_sides", lambda c, r, gap: (
+        np.zeros(len(c), dtype=complex), np.full(len(c), np.inf)))
+    (flips, clear, err, events), (no_flips, _, err_without, no_events) = flown(90), flown(10**9)
     assert flips >= 1 and no_flips == 0
     # each flip is a line of the run's deadlock resolutions
     assert len(events) == flips and not no_events
