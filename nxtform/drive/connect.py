@@ -19,6 +19,7 @@ import nxt.brick
 
 from nxtform.config import BrickAddress
 from nxtform.drive.connect_errors import BrickConnectError, devfile_error
+from nxtform.drive.nxt_adapter import read_packet
 from nxtform.drive.rfcomm import DEFAULT_CONNECT_TIMEOUT_S, connect_bluetooth
 from nxtform.drive.usb_brick import connect_usb
 
@@ -32,11 +33,21 @@ class NoCttyDevFileSock(nxt.backend.devfile.DevFileSock):
     first brick's tty as its controlling terminal, and is sent SIGHUP, which ends it, when that
     link hangs up: an rfcomm link dropping, a lost mock brick's pty closing."""
 
+    # A reply's bytes all come within this of asking for it (the probes' and the
+    # calibration's replies; the links read through `nxt_link.CountingSock` with their own).
+    reply_timeout_s = 2.0
+
     def connect(self) -> nxt.brick.Brick:
         fd = os.open(self._filename, os.O_RDWR | os.O_NOCTTY)
         self._device = os.fdopen(fd, "r+b", buffering=0)
         tty.setraw(self._device)  # as nxt-python's own: unbuffered, raw
         return nxt.brick.Brick(self)
+
+    def recv(self) -> bytes:
+        """One packet, whole (`nxt_adapter.read_packet`): nxt-python's own recv takes what
+        one read returns, and a raw tty hands over what has come, so on a loaded machine a
+        reply's 2-byte length came as 1 byte (struct.error in `nxtform doctor`'s probe)."""
+        return read_packet(self, self.reply_timeout_s)
 
 
 def connect_devfile(path: str) -> nxt.brick.Brick:
