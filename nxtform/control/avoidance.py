@@ -265,10 +265,10 @@ def cluster_bridges(circles: Array, gap_m: float) -> tuple[Array, Array]:
     return i, j
 
 
-def wall_bound_sides(circles: Array, rects: Array, gap_m: float) -> tuple[Array, Array]:
+def wall_bound_sides(circles: Array, rects: Array, gap_m: float) -> Array:
     """Per circle `(M,)`: the unit vector (complex) from its centre toward the nearest point of
     the nearest rectangle `(K, 4)` (a wall, the arena's edge) when its surface is closer to it
-    than `gap_m`, the gap a robot cannot pass through, else 0; and that gap (inf: no wall).
+    than `gap_m`, the gap a robot cannot pass through; 0 for a circle with room all round.
 
     The obstacle field passes such a post on the side away from that wall: chosen from h x u
     like any other, half the times it led the robot into the gap, where the escape and the
@@ -278,7 +278,7 @@ def wall_bound_sides(circles: Array, rects: Array, gap_m: float) -> tuple[Array,
     r = np.asarray(rects, dtype=float).reshape(-1, 4)
     out = np.zeros(len(c), dtype=complex)
     if len(c) == 0 or len(r) == 0:
-        return out, np.full(len(c), math.inf)
+        return out
     centre = c[:, None, :2]
     near = np.minimum(np.maximum(centre, r[None, :, :2]), r[None, :, 2:])  # (M, K, 2)
     off = (near - centre) @ np.array([1.0, 1j])  # (M, K)
@@ -286,10 +286,9 @@ def wall_bound_sides(circles: Array, rects: Array, gap_m: float) -> tuple[Array,
     k = dist.argmin(axis=1)
     rows = np.arange(len(c))
     d = dist[rows, k]
-    gap = d - c[:, 2]
-    bound = (gap < gap_m) & (d > 1e-9)  # (a centre inside a wall: no side is open)
+    bound = (d - c[:, 2] < gap_m) & (d > 1e-9)  # (a centre inside a wall: no side is open)
     out[bound] = off[rows, k][bound] / d[bound]
-    return out, np.where(bound, gap, math.inf)
+    return out
 
 
 def _close_pairs(circles: Array, gap_m: float) -> Array:
@@ -348,9 +347,10 @@ class ObstacleField:
     and held there 32 s). The capsule's orbit runs round the cluster's outside, and a robot
     inside it is turned out of it, the way it came in.
 
-    Walls: a cluster with a post closer to a rectangle (a wall, the arena's edge) than
+    Walls: a post alone (no cluster) closer to a rectangle (a wall, the arena's edge) than
     `cluster_gap_m` is passed on the side away from it (`wall_bound_sides`), its side chosen
-    from h x w with w toward the wall instead of h x u: there is no way between them.
+    from h x w with w toward the wall instead of h x u: there is no way between them. A robot
+    already in that gap, or heading away from the wall, leaves by h x u.
 
     The weight of obstacle j is smoothstep(1 - e / influence_m) * smoothstep(cos b /
     release_band), with b the obstacle's bearing from the desired heading: 1 inside R_a, 0 at
@@ -424,28 +424,24 @@ class ObstacleField:
                                  np.zeros(len(self.obstacles.rects), dtype=complex)])
         wsum = (area[:, None] * self.member).sum(axis=0)
         self._centre = (area * centre) @ self.member / np.where(wsum > 0, wsum, 1.0)
-        # Posts alone against a wall (`wall_bound_sides`; a cluster of one circle): passed on
-        # the side away from it, whatever h x u says, and not flipped into the gap by `flip`.
-        # Not a cluster of several: one wall's side for all of it sent robots round the far
-        # side of posts at a corridor's mouth, because a lost robot of the cluster stood in
-        # the corridor 0.23 m from its wall (hard mission 61, its longest stall 29.8 -> 44.3 s).
-        # A robot already in the gap (beyond the cluster's closest post toward its wall, and
-        # within that post's and a robot's radius of the line between them) is not: it
-        # leaves the way it steers, by h x u.
-        toward, wall_gap = wall_bound_sides(self.obstacles.circles, self.obstacles.rects, gap)
+        # Posts alone against a wall (`wall_bound_sides`: no robot passes between them) are
+        # passed on the side away from it, from h x w with w toward the wall, whatever h x u
+        # says, and `flip` leaves that side (`_choose_sides`). Not for a robot already in the
+        # gap (beyond the post toward the wall, within the post's and a robot's radius of the
+        # line between them) or heading away from the wall: it leaves the way it steers. Not
+        # for a cluster of several posts: one wall's side for all of it sent robots round the
+        # far side of hard mission 61's corridor mouth, where a lost robot of the cluster
+        # stood 0.23 m from a wall (its longest stall 29.8 -> 44.3 s).
         n_r = len(self.obstacles.rects)
-        toward = np.concatenate([toward, np.zeros(n_r, dtype=complex)])
-        wall = (toward @ self.member) * (size == 1)  # (C,)
-        size_w = np.abs(wall)
-        self._wall_bound = size_w > 1e-9
-        self._wall_dir = np.where(self._wall_bound, wall / np.where(self._wall_bound, size_w,
-                                                                      1.0), 0.0)
+        one = (self.member.argmax(axis=0) if len(roots)
+               else np.zeros(0, dtype=int))  # (C,) a member of each cluster
+        toward = np.concatenate([wall_bound_sides(self.obstacles.circles, self.obstacles.rects,
+                                                  gap), np.zeros(n_r, dtype=complex)])
+        self._wall_dir = toward[one] * (size == 1)  # (C,) 0: not a post alone by a wall
+        self._wall_bound = self._wall_dir != 0.0
         self._any_wall_bound = bool(self._wall_bound.any())
-        anchor = np.where(self.member, np.concatenate([wall_gap, np.full(n_r, math.inf)])[:, None],
-                          math.inf).argmin(axis=0, keepdims=False) if len(roots) else \
-            np.zeros(0, dtype=int)  # (C,) the member closest to its wall
-        self._wall_anchor = centre[anchor]
-        self._wall_reach = (np.concatenate([self.obstacles.circles[:, 2], np.zeros(n_r)])[anchor]
+        self._wall_anchor = centre[one]
+        self._wall_reach = (np.concatenate([self.obstacles.circles[:, 2], np.zeros(n_r)])[one]
                             + float(self.robot_radius.max(initial=0.0)))
         # Per robot/cluster: the wall's side held on the last blend (`flip` leaves it).
         self._wall_kept = np.zeros((len(self.robot_radius), len(roots)), dtype=bool)

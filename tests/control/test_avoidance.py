@@ -239,8 +239,8 @@ def test_a_post_against_a_wall_keeps_its_open_side_through_a_flip():
     against a wall: its other side is the gap. A free post's side is flipped."""
     circles = np.array([[1.0, 0.03, 0.1], [1.0, 1.5, 0.1]])  # against the wall; free
     wall = np.array([[0.6, -0.6, 1.4, -0.2]])
-    toward, gap = wall_bound_sides(circles, wall, 0.28)
-    assert np.allclose(toward, [-1j, 0.0]) and np.allclose(gap, [0.13, np.inf])
+    assert np.allclose(wall_bound_sides(circles, wall, 0.28), [-1j, 0.0])
+    assert np.allclose(wall_bound_sides(circles, wall, 0.12), [0.0, 0.0])  # 0.13 m: open
     field = ObstacleField(circles, wall, np.full(2, R))
     poses = np.array([[0.7, 0.0, 0.0], [0.7, 1.5, 0.0]])
     field.blend(poses, np.zeros(2))

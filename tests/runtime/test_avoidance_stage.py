@@ -267,8 +267,8 @@ def test_a_post_with_a_wall_just_beyond_it_is_passed_on_its_open_side(post_y, mo
         assert flips == 0 and not events
         assert clear >= R + 0.03 - 1e-9
         assert err[-150:].max() < 0.02  # on its slot for the last 5 s
-    monkeypatch.setattr(avoidance, "wall_bound_sides", lambda c, r, gap: (
-        np.zeros(len(c), dtype=complex), np.full(len(c), np.inf)))
+    monkeypatch.setattr(avoidance, "wall_bound_sides",
+                        lambda c, r, gap: np.zeros(len(c), dtype=complex))
     (flips, clear, err, events), (no_flips, _, err_without, no_events) = flown(90), flown(10**9)
     assert flips >= 1 and no_flips == 0
     # each flip is a line of the run's deadlock resolutions
