@@ -347,8 +347,9 @@ class ObstacleField:
     and held there 32 s). The capsule's orbit runs round the cluster's outside, and a robot
     inside it is turned out of it, the way it came in.
 
-    Walls: a post alone (no cluster) closer to a rectangle (a wall, the arena's edge) than
-    `cluster_gap_m` is passed on the side away from it (`wall_bound_sides`), its side chosen
+    Walls: a post alone (no cluster) closer to a rectangle (a wall, the arena's edge) than a
+    robot can pass the safety filter (its width plus the filter's margin on both sides) is
+    passed on the side away from it (`wall_bound_sides`), its side chosen
     from h x w with w toward the wall instead of h x u: there is no way between them. A robot
     already in that gap, or heading away from the wall, leaves by h x u.
 
@@ -435,8 +436,13 @@ class ObstacleField:
         n_r = len(self.obstacles.rects)
         one = (self.member.argmax(axis=0) if len(roots)
                else np.zeros(0, dtype=int))  # (C,) a member of each cluster
+        # Closed: narrower than the safety filter lets a robot through, its radius plus the
+        # filter's margin on both sides (0.24 m). A gap between that and the orbits' 0.28 m is
+        # tight but open: plain mission 40's row has a slot through a 0.27 m one (by the
+        # arena's top edge), and with it closed that robot stood south of the post for 20.6 s.
+        closed = 2.0 * (float(self.robot_radius.max(initial=0.0)) + PAIR_MARGIN_M)
         toward = np.concatenate([wall_bound_sides(self.obstacles.circles, self.obstacles.rects,
-                                                  gap), np.zeros(n_r, dtype=complex)])
+                                                  closed), np.zeros(n_r, dtype=complex)])
         self._wall_dir = toward[one] * (size == 1)  # (C,) 0: not a post alone by a wall
         self._wall_bound = self._wall_dir != 0.0
         self._any_wall_bound = bool(self._wall_bound.any())

@@ -251,6 +251,17 @@ def test_a_post_against_a_wall_keeps_its_open_side_through_a_flip():
     assert field.side[0, 0] == before[0, 0] and field.side[1, 1] == -before[1, 1]
 
 
+def test_a_gap_a_robot_can_squeeze_through_is_left_open():
+    """Only a gap narrower than the safety filter lets a robot through (its width plus the
+    filter's 3 cm on both sides, 0.24 m) binds the post's side; a 0.27 m one, tight for the
+    field's orbits but open, is passed by h x u (plain mission 40's row had a slot in one)."""
+    wall = np.array([[0.0, 3.0, 4.0, 4.0]])  # the arena's top edge
+    for gap, bound in ((0.23, True), (0.27, False)):
+        post = np.array([[2.0, 3.0 - gap - 0.08, 0.08]])
+        field = ObstacleField(post, wall, np.full(1, R))
+        assert bool(field._wall_bound[0]) == bound
+
+
 # ---------------------------------------------------------------------------- safety filter
 
 
