@@ -1,24 +1,30 @@
 """The avoidance stage's resolutions reach the run's log (summary.json's `deadlocks`) beside
-the supervisor's, in the fast dry run (held time, deterministic)."""
+the supervisor's, in the fast dry run (held time, deterministic); and a post by the arena's
+edge no longer needs them (docs/control.md §5b, "Posts against a wall")."""
 
 import json
+from pathlib import Path
 
 from nxtform.cli import main
 
-MISSION = "tests/scenario/missions/pocket_by_a_post.yaml"
+MISSIONS = Path("tests/scenario/missions")
+
+
+def fly_summary(mission: str, seed: int, duration_s: float, out: Path) -> dict:
+    """summary.json of a `fly --dry-run --sim direct --fast` flight of a mission here."""
+    code = main(["fly", "--mission", str(MISSIONS / mission), "--seed", str(seed),
+                 "--duration", str(duration_s), "--dry-run", "--sim", "direct", "--fast",
+                 "--quiet", "--out", str(out)])
+    assert code == 0
+    return json.loads((out / "summary.json").read_text())
 
 
 def test_a_cornered_robot_and_the_breakers_flip_are_resolutions_in_the_summary(tmp_path):
     # r2 (robot 1) stands in the pocket between a post and the lost r1: the breaker flips its
     # side at 25.4 s, and at 26.5 s it is cornered and drives out along its way out, r3
     # (robot 2) backing off out of it; the supervisor's own rule speaks between them.
-    out = tmp_path / "run"
-    code = main(["fly", "--mission", MISSION, "--seed", "27", "--duration", "27", "--dry-run",
-                 "--sim", "direct", "--fast", "--quiet", "--out", str(out)])
-    assert code == 0
-    lines = [(d["t_s"], d["detail"]) for d in json.loads(
-        (out / "summary.json").read_text())["deadlocks"]]
-    assert lines[:5] == [
+    s = fly_summary("pocket_by_a_post.yaml", 27, 27.0, tmp_path / "run")
+    assert [(d["t_s"], d["detail"]) for d in s["deadlocks"]][:5] == [
         (24.8, "robot 2 stalled, rejoins its route 2.8 s back"),
         (25.433, "robot 1 held 90 ticks by the safety filter without progress: passes its "
                  "obstacles the other way"),
@@ -27,3 +33,15 @@ def test_a_cornered_robot_and_the_breakers_flip_are_resolutions_in_the_summary(t
         (26.533, "robot 1 cornered against 2 obstacles: drives out along its way out"),
         (26.533, "robot 2 backs off out of a cornered robot's way out"),
     ]
+
+
+def test_the_post_by_the_edge_is_passed_on_its_open_side(tmp_path):
+    # Plain mission 96's r1 took the 0.185 m gap between a post and the arena's edge, was
+    # cornered there at 17.9 s and flipped round by the breaker at 19.6 s; now the field
+    # passes the post on its open side and neither is needed.
+    s = fly_summary("post_by_the_edge.yaml", 96, 24.0, tmp_path / "run")
+    stage_lines = [d for d in s["deadlocks"]
+                   if "cornered" in d["detail"] or "held 90 ticks" in d["detail"]]
+    assert stage_lines == [], stage_lines
+    # the safety filter keeps 3 cm from obstacles, less the pose noise of a few millimetres
+    assert s["collisions"] == 0 and s["min_obstacle_clearance_m"] >= 0.025

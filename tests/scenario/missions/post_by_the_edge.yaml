@@ -1,7 +1,7 @@
 # tools/scenarios.py plain mission 96 (seed 96): a row of four on the figure-eight; r1 passed
 # the first post on its east side, into the 0.185 m gap between it and the arena's edge, where
 # it was cornered at 17.9 s and the breaker flipped its side at 19.6 s. Now the field passes a
-# post against a wall on its open side. tests/scenario/test_post_by_a_wall.py flies it with
+# post against a wall on its open side. tests/scenario/test_stage_events.py flies it with
 # --seed 96.
 name: post-by-the-edge
 robots: 4
