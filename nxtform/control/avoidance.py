@@ -360,7 +360,10 @@ class ObstacleField:
     w^2-weighted mean of their orbit headings, blended with theta_d by the largest weight.
 
     `nearest`: the nearest-point memo its obstacles keep (`NearestShare`), to share with the
-    escape and the safety filter of the same ticks; its own when not given.
+    escape and the safety filter of the same ticks; its own when not given. `posts`: how many
+    of `circles`, first, are posts, the only ones a wall binds (the others, robots standing
+    lost, come and go: bound, a lost robot by a corridor's flank held hard mission 15's r8
+    26.4 s against 12.9); None: all.
     """
 
     def __init__(
@@ -375,6 +378,7 @@ class ObstacleField:
         release_band: float = 0.2,
         cluster_gap_m: float | None = None,
         nearest: NearestShare | None = None,
+        posts: int | None = None,
     ) -> None:
         if margin_m < 0 or influence_m <= 0 or k <= 0 or release_band <= 0:
             raise ValueError("margin must be >= 0; influence, k and release band > 0")
@@ -443,6 +447,8 @@ class ObstacleField:
         closed = 2.0 * (float(self.robot_radius.max(initial=0.0)) + PAIR_MARGIN_M)
         toward = np.concatenate([wall_bound_sides(self.obstacles.circles, self.obstacles.rects,
                                                   closed), np.zeros(n_r, dtype=complex)])
+        if posts is not None:  # the circles after them are robots standing lost: not bound
+            toward[posts:len(self.obstacles.circles)] = 0.0
         self._wall_dir = toward[one] * (size == 1)  # (C,) 0: not a post alone by a wall
         self._wall_bound = self._wall_dir != 0.0
         self._any_wall_bound = bool(self._wall_bound.any())

@@ -159,7 +159,7 @@ class AvoidanceStage:
                 self._field = ObstacleField(circles, self.walls, self.radius,
                                             margin_m=self.margin_m,
                                             cluster_gap_m=self.cluster_gap_m,
-                                            nearest=self._nearest)
+                                            nearest=self._nearest, posts=len(self.circles))
                 self._field_key = key
             assert self._field is not None
             self._break_deadlocks(out.e_l, active)

@@ -262,6 +262,16 @@ def test_a_gap_a_robot_can_squeeze_through_is_left_open():
         assert bool(field._wall_bound[0]) == bound
 
 
+def test_a_robot_standing_lost_by_a_wall_does_not_bind_its_side():
+    """The circles after the `posts` first are robots standing lost (the avoidance stage's
+    map): they come and go, and a wall never binds their side; a post's it does."""
+    wall = np.array([[0.0, 3.0, 4.0, 4.0]])
+    circles = np.array([[1.0, 2.8, 0.08], [3.0, 2.8, R]])  # a post, a lost robot: 0.12 m
+    field = ObstacleField(circles, wall, np.full(2, R), posts=1)
+    assert field._wall_bound[:2].tolist() == [True, False]
+    assert ObstacleField(circles, wall, np.full(2, R))._wall_bound[:2].tolist() == [True, True]
+
+
 # ---------------------------------------------------------------------------- safety filter
 
 
