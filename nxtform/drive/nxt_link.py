@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import select
 import struct
@@ -179,6 +180,7 @@ class NxtLink:
         backoff_s: tuple[float, float] = (0.1, 2.0),
         keep_log: int = 0,
         clock_ns: Callable[[], int] = time.monotonic_ns,
+        last_brake_s: float = 1.0,
     ) -> None:
         for key, value in (("lease_s", lease_s), ("connect_timeout_s", connect_timeout_s),
                            ("battery_period_s", battery_period_s), ("heartbeat_s", heartbeat_s),
@@ -215,6 +217,11 @@ class NxtLink:
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_w, False)
         self._closing = threading.Event()
+        # Asked to close while down (a reply timed out, a connect under way), a link that was
+        # up once connects once more to brake the motors, until this (wall time) at most:
+        # firmware with the lease stops them anyway, older firmware runs on until told.
+        self.last_brake_s = float(last_brake_s)
+        self._close_by = math.inf
         self._thread: threading.Thread | None = None
         self._session: _Session | None = None
         self._pending: _Pending | None = None
@@ -236,6 +243,7 @@ class NxtLink:
         self.errors = 0
         self.reconnects = 0
         self.connect_failures = 0
+        self.last_brakes = 0  # brakes written by a connect made to close (see last_brake_s)
         self.battery_mv: int | None = None
         self.lease_supported: bool | None = None
         self.last_error: str | None = None
@@ -296,6 +304,8 @@ class NxtLink:
     def request_close(self) -> None:
         """Ask the thread to end (it brakes on its way out) and return at once; `close()` then
         waits for it. A link asked to close does not take a new brake in `close()`."""
+        if not self._closing.is_set():
+            self._close_by = time.monotonic() + self.last_brake_s
         self._closing.set()
         self._wake()
 
@@ -366,6 +376,7 @@ class NxtLink:
             "errors": self.errors,
             "reconnects": self.reconnects,
             "connect_failures": self.connect_failures,
+            "last_brakes": self.last_brakes,
             "rtt_ms": {
                 "n": len(rtt),
                 "p50": float(np.percentile(rtt, 50)) if rtt else None,
@@ -414,6 +425,11 @@ class NxtLink:
                     self._mark_down(exc)
         finally:
             session, self._session = self._session, None
+            if session is None and self._ever_up and time.monotonic() < self._close_by:
+                with contextlib.suppress(Exception):
+                    if self._open_session():  # the last brake's connect (bounded)
+                        session, self._session = self._session, None
+                        self.last_brakes += 1
             if session is not None:
                 with contextlib.suppress(*LINK_ERRORS):
                     session.left.brake()
@@ -459,7 +475,11 @@ class NxtLink:
         threading.Thread(target=work, name=f"connect-{self.name}", daemon=True).start()
         t_end = time.monotonic() + self.connect_timeout_s
         while not done.wait(0.05):
-            if self._closing.is_set() or time.monotonic() > t_end:
+            if self._closing.is_set():
+                # Closing: a link that was up once lets the connect finish, by `_close_by`,
+                # to brake the motors; one never up has nothing running to brake.
+                t_end = min(t_end, self._close_by if self._ever_up else 0.0)
+            if time.monotonic() > t_end:
                 abandoned.set()
                 if done.is_set() and "session" in box:
                     with contextlib.suppress(Exception):

@@ -155,7 +155,7 @@ def test_exception_in_the_tick_brakes_every_motor(world, tmp_path, monkeypatch):
 
     def tick(self, t):
         calls["n"] += 1
-        if calls["n"] == 45:
+        if calls["n"] == 15:  # half a second in: the robots driving, the watchdog quiet
             raise RuntimeError("injected fault")
         return original(self, t)
 
