@@ -350,6 +350,28 @@ def test_request_close_ends_the_thread_and_brakes_on_its_way_out(farm, fleet):
     assert time.monotonic() - t0 < 0.1 and link.state == "closed"
 
 
+@pytest.mark.parametrize("last_brake_s", [2.0, 0.0])
+def test_a_link_closed_while_down_connects_once_more_to_brake(farm, fleet, last_brake_s):
+    """The brick stalls while its robot drives: the link goes down (no reply within 0.4 s)
+    and is closed then, as a run ending at that moment closes it. It connects once more,
+    once the stall is over, and brakes both motors; with no time for that (`last_brake_s`
+    0) the brick keeps its last command, power 50."""
+    link = link_for(farm, fleet.robots[0], last_brake_s=last_brake_s)
+    server = farm.server("r1")
+    link.command(50, 50)
+    assert wait_for(lambda: len(sets(server)) >= 2)
+    server.stall(0.8)
+    assert wait_for(lambda: not link.up, 3.0), link.stats()
+    link.close(3.0)
+    assert link.state == "closed"
+    time.sleep(1.0)  # the stall over: anything on its way has landed
+    modes = {a.port: a.telegram[4] for a in sets(server)}  # 0x07: ON|BRAKE|REGULATED
+    if last_brake_s:
+        assert modes == {1: 0x07, 2: 0x07} and link.stats()["last_brakes"] == 1
+    else:
+        assert modes[1] != 0x07 and modes[2] != 0x07 and link.stats()["last_brakes"] == 0
+
+
 class PlainSock:
     """A socket as nxt-python's Brick needs it (send, recv, close, type, bsize) with no fd."""
 
