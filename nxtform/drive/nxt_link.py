@@ -244,6 +244,7 @@ class NxtLink:
         self.reconnects = 0
         self.connect_failures = 0
         self.last_brakes = 0  # brakes written by a connect made to close (see last_brake_s)
+        self._up_while_closing = False
         self.battery_mv: int | None = None
         self.lease_supported: bool | None = None
         self.last_error: str | None = None
@@ -429,7 +430,8 @@ class NxtLink:
                 with contextlib.suppress(Exception):
                     if self._open_session():  # the last brake's connect (bounded)
                         session, self._session = self._session, None
-                        self.last_brakes += 1
+            if session is not None and self._up_while_closing:
+                self.last_brakes += 1
             if session is not None:
                 with contextlib.suppress(*LINK_ERRORS):
                     session.left.brake()
@@ -497,6 +499,7 @@ class NxtLink:
         s: _Session = box["session"]
         now = self.clock_ns()
         self._session, self._pending = s, None
+        self._up_while_closing = self._closing.is_set()  # for the last brake's count
         self.lease_supported = s.lease
         self.battery_mv = s.battery_mv
         self.last_contact = now
