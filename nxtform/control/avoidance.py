@@ -363,7 +363,8 @@ class ObstacleField:
     escape and the safety filter of the same ticks; its own when not given. `posts`: how many
     of `circles`, first, are posts, the only ones a wall binds (the others, robots standing
     lost, come and go: bound, a lost robot by a corridor's flank held hard mission 15's r8
-    26.4 s against 12.9); None: all.
+    26.4 s against 12.9); None: all. `pass_margin_m`: the safety filter's margin, which a
+    robot keeps on both sides of a gap it passes (the wall rule's closed gap).
     """
 
     def __init__(
@@ -379,6 +380,7 @@ class ObstacleField:
         cluster_gap_m: float | None = None,
         nearest: NearestShare | None = None,
         posts: int | None = None,
+        pass_margin_m: float = PAIR_MARGIN_M,
     ) -> None:
         if margin_m < 0 or influence_m <= 0 or k <= 0 or release_band <= 0:
             raise ValueError("margin must be >= 0; influence, k and release band > 0")
@@ -444,7 +446,7 @@ class ObstacleField:
         # filter's margin on both sides (0.24 m). A gap between that and the orbits' 0.28 m is
         # tight but open: plain mission 40's row has a slot through a 0.27 m one (by the
         # arena's top edge), and with it closed that robot stood south of the post for 20.6 s.
-        closed = 2.0 * (float(self.robot_radius.max(initial=0.0)) + PAIR_MARGIN_M)
+        closed = 2.0 * (float(self.robot_radius.max(initial=0.0)) + pass_margin_m)
         toward = np.concatenate([wall_bound_sides(self.obstacles.circles, self.obstacles.rects,
                                                   closed), np.zeros(n_r, dtype=complex)])
         if posts is not None:  # the circles after them are robots standing lost: not bound
@@ -498,8 +500,8 @@ class ObstacleField:
 
         The way out of a trap the side rule walked into (a gap too narrow for the robot):
         the stage calls it for a robot that the safety filter has held without progress
-        toward its slot for a while. A cluster against a wall keeps its side: the other one
-        is the gap.
+        toward its slot for a while. A post alone against a wall keeps its side: the other
+        one is the gap.
         """
         robots = np.asarray(robots, dtype=bool)
         self.cluster_side[robots] *= np.where(self._wall_kept[robots], 1.0, -1.0)

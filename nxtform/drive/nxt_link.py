@@ -430,12 +430,11 @@ class NxtLink:
                 with contextlib.suppress(Exception):
                     if self._open_session():  # the last brake's connect (bounded)
                         session, self._session = self._session, None
-            if session is not None and self._up_while_closing:
-                self.last_brakes += 1
             if session is not None:
                 with contextlib.suppress(*LINK_ERRORS):
                     session.left.brake()
                     session.right.brake()
+                    self.last_brakes += self._up_while_closing  # counted once written
                 with contextlib.suppress(*LINK_ERRORS):
                     session.brick.close()
             self._state = CLOSED

@@ -159,7 +159,8 @@ class AvoidanceStage:
                 self._field = ObstacleField(circles, self.walls, self.radius,
                                             margin_m=self.margin_m,
                                             cluster_gap_m=self.cluster_gap_m,
-                                            nearest=self._nearest, posts=len(self.circles))
+                                            nearest=self._nearest, posts=len(self.circles),
+                                            pass_margin_m=self.safety.d_margin)
                 self._field_key = key
             assert self._field is not None
             self._break_deadlocks(out.e_l, active)
