@@ -1074,7 +1074,12 @@ class SafetyFilter:
     heading it steers for (`apply`'s `heading`) does not close on the binding constraint and
     it already turns toward it at least as fast as the bias would; biased, a robot sent back
     out of a gap at a wall's corner was turned back into it each time its turn swept across
-    the post, and stayed.
+    the post, and stayed. Against a constraint that stands (a post, a wall, a lost robot), a
+    robot driving forwards whose steered-for heading closes on it less than its travel does
+    now is biased toward that heading, the way the field turns it, not to its right: biased
+    away from the field's turn, a robot in a pocket by a post and a lost robot had its turn
+    flip sign every other tick for seconds (`toward_field`; two robots that both move keep
+    the right-hand rule, which is what lets them slide past each other).
 
     `nearest`: the nearest-point memo to share with the `ObstacleField` of the same ticks
     (`NearestShare`), so that poses the field has just taken are not measured again.
@@ -1089,6 +1094,7 @@ class SafetyFilter:
         yield_share: float = 0.25,
         ahead_sin: float = 0.26,
         leaving_turn: bool = True,
+        toward_field: bool = True,
         nearest: NearestShare | None = None,
     ) -> None:
         if d_margin < 0 or horizon_s <= 0 or not 0.0 <= yield_share <= 0.5:
@@ -1101,6 +1107,9 @@ class SafetyFilter:
         self.ahead_sin = float(ahead_sin)
         # False biases a leaving robot's turn like any other (comparisons; see `apply`).
         self.leaving_turn = bool(leaving_turn)
+        # False biases a robot held by a standing constraint to its right, whatever heading it
+        # steers for (comparisons; see `apply`).
+        self.toward_field = bool(toward_field)
         n = len(self.radius)
         self.pair_min = self.radius[:, None] + self.radius[None, :] + self.d_margin
         self._rows = np.arange(n)
@@ -1368,12 +1377,28 @@ class SafetyFilter:
         # safe, and that turn may sweep across the constraint on the way, where the bias
         # turned it back, tick after tick, its turn flipping sign (missions 191 and 197 of the
         # hard sweep). A robot turning slower (one standing head-on, or held on its orbit at
-        # the filter's distance) is biased as before: that is what gets it moving.
+        # the filter's distance) is biased: that is what gets it moving.
         keep = np.zeros(n, dtype=bool)
-        if heading is not None and self.leaving_turn:
-            zd = uc[self._rows, j] * np.exp(1j * np.asarray(heading, dtype=float))
-            keep = ((zd.real * forward < self.ahead_sin)
-                    & (np.abs(w0) >= self.turn_bias))
+        if heading is not None and (self.leaving_turn or self.toward_field):
+            steer_for = np.asarray(heading, dtype=float)
+            zd = uc[self._rows, j] * np.exp(1j * steer_for)
+            if self.leaving_turn:
+                keep = ((zd.real * forward < self.ahead_sin)
+                        & (np.abs(w0) >= self.turn_bias))
+            if self.toward_field:
+                # Toward the field: held by a constraint that stands (an obstacle, or a robot
+                # not flown), driving forwards, with the heading it steers for closing on that
+                # constraint less than its travel now (cos against u), a robot is biased
+                # toward that heading. Mission 27's r2, in the pocket between a post and a
+                # lost robot, faced the lost one; the field sent it round under it (a turn
+                # of +4.5 rad/s across its bearing), the bias turned it back (-1.5), and the
+                # speed `steer_to_heading` gives came and went at 90 degrees of heading
+                # error: the turn flipped sign every other tick for 4 s.
+                toward = wrap(steer_for - th)
+                standing = (j >= n) | ~active[np.minimum(j, n - 1)]
+                opens = ((zd.real * forward < z0[self._rows, j].real) & (forward > 0.0)
+                         & standing & (np.abs(toward) > 1e-3))
+                side = np.where(opens, np.copysign(self.turn_bias, toward), side)
         w1 = w0 + np.where(receding | keep, 0.0, 1.0 - f) * (side - w0)
         # A row's cmax depends on its own turn rate only: the rows whose w1 has w0's bits
         # keep theirs, and only the turned ones (the limited robots, a few of the team) are

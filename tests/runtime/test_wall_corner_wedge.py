@@ -36,7 +36,8 @@ WEDGED = (2.98, 1.28, 1.5)  # in the gap between the lower post and the wall, fa
 BELOW = (2.95, 1.10, 1.5)  # below the gap, its slot straight up through it
 
 
-def fly(start, seconds=40.0, route_gap_m=None, leaving_turn=True, escape=True):
+def fly(start, seconds=40.0, route_gap_m=None, leaving_turn=True, escape=True,
+        toward_field=True):
     """One robot on a slot that ends in the corridor's mouth, (3.2, 1.706), flown as a
     Flight tick does (supervisor references -> law -> avoidance field -> saturation -> safety
     filter) on held time. Its distance to the slot each tick, its closest clearance to the
@@ -46,6 +47,7 @@ def fly(start, seconds=40.0, route_gap_m=None, leaving_turn=True, escape=True):
     sup = Supervisor(path, one, "column", 1, ARENA, robot_radius=R, route_gap_m=route_gap_m)
     stage = AvoidanceStage(np.full(1, R), ARENA, 3.0, escape=escape)
     stage.safety.leaving_turn = leaving_turn
+    stage.safety.toward_field = toward_field
     ctrl = VectorFieldController()
     bases = DriveBases(np.full(1, 0.028), np.full(1, 0.12))
     pose = np.array([start], dtype=float)
@@ -90,7 +92,9 @@ def test_the_posts_close_the_gap_to_the_wall_for_routing():
 def test_a_held_robot_whose_heading_leads_away_keeps_its_turn():
     """At the filter's distance from a post ahead, driving on: biased to its right as
     before, unless the heading it steers for leads away from the post (it is turning to
-    leave): then its own turn (left, toward that heading) stands."""
+    leave): then its own turn (left, toward that heading) stands. Turning slower than the
+    bias, it is biased toward that heading (the post stands; tests/runtime/
+    test_pocket_turn.py), and to its right with that rule off."""
     f = SafetyFilter(np.full(1, R))
     pose = np.array([[0.0, 0.0, 0.0]])
     circle = np.array([[0.12 + 0.05, 0.0, 0.05]])  # surface 0.12 ahead: room 0
@@ -103,6 +107,9 @@ def test_a_held_robot_whose_heading_leads_away_keeps_its_turn():
     assert w_old[0] == pytest.approx(-1.5)
     slow = (pose, np.full(1, 0.1), np.full(1, 0.5), np.ones(1, bool), circle)
     _, w_slow, _ = f.apply(*slow, heading=np.full(1, 0.6 * math.pi))  # turning slower
+    assert w_slow[0] == pytest.approx(1.5)
+    f.toward_field = False
+    _, w_slow, _ = f.apply(*slow, heading=np.full(1, 0.6 * math.pi))
     assert w_slow[0] == pytest.approx(-1.5)
 
 
@@ -115,12 +122,17 @@ def test_a_robot_at_the_wall_corner_is_not_left_wedged(start):
 
 def test_without_either_part_the_wedged_robot_stays_in_the_gap():
     """The test above is not vacuous, and both parts are needed. With the gap closed for
-    routing but every held robot biased, the robot sent out of the gap never turns round:
-    pinned between the post and the wall its turn flips sign on most of its 1200 ticks, the
-    missions' symptom. With the filter's rule but the route seeing walls only, its route
-    still runs through the gap. (The stage's escape for cornered robots, which gets it out of
-    the gap's narrow cone by itself, is off here: it is tested in test_gap_standoff.py.)"""
-    err, _, flips = fly(WEDGED, leaving_turn=False, escape=False)
+    routing but every held robot biased to its right, the robot sent out of the gap never
+    turns round: pinned between the post and the wall its turn flips sign on most of its 1200
+    ticks, the missions' symptom. With the filter's rules but the route seeing walls only, its
+    route still runs through the gap. (The stage's escape for cornered robots, which gets it
+    out of the gap's narrow cone by itself, is off here: it is tested in
+    test_gap_standoff.py.) Either of the filter's rules turns it round: a held robot leaving
+    keeps its own turn, and one held by what stands is biased toward the heading it steers
+    for (test_pocket_turn.py), which here is the same turn."""
+    err, _, flips = fly(WEDGED, leaving_turn=False, escape=False, toward_field=False)
     assert err[-1] > 0.3 and flips > 900
+    err, _, _ = fly(WEDGED, leaving_turn=False, escape=False)
+    assert err[-150:].max() < 0.02
     err, _, _ = fly(WEDGED, route_gap_m=0.0, escape=False)
     assert err[-1] > 0.3
