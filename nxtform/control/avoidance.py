@@ -1281,6 +1281,44 @@ class SafetyFilter:
         np.multiply(pairs, inv_share, out=pairs, where=closing & closing.T)
         return ratio
 
+    def _turn_bias(self, uc_j: Array, z0_j: Array, th: Array, forward: Array, w0: Array,
+                   standing: Array, heading: Array | None) -> tuple[Array, Array]:
+        """Per robot, if the filter holds it: the turn rate of its bias, and whether it keeps
+        its own turn instead. `uc_j` is conj(u) toward the constraint that binds it, `z0_j`
+        that times its travel direction, `standing` whether that constraint stands (an
+        obstacle or a robot not flown), `heading` the heading it steers for (`apply`)."""
+        # Turn away: right (negative) unless the binding constraint is clearly on the right
+        # (h x u = -Im z0_j < -ahead_sin).
+        side = np.where(z0_j.imag > self.ahead_sin, self.turn_bias, -self.turn_bias)
+        keep = np.zeros(len(th), dtype=bool)
+        if heading is None or not (self.leaving_turn or self.toward_field):
+            return side, keep
+        steer_for = np.asarray(heading, dtype=float)
+        zd = uc_j * np.exp(1j * steer_for)  # real: cos of the steered-for heading against u
+        if self.leaving_turn:
+            # Leaving: a held robot whose steered-for heading does not close on the binding
+            # constraint (cos under ahead_sin: away from it, or along it; a robot the field
+            # sends back out of a gap at a wall's corner) and that turns toward it at least
+            # as fast as the bias would keeps its own turn: turning in place is always safe,
+            # and that turn may sweep across the constraint on the way, where the bias turned
+            # it back, tick after tick, its turn flipping sign (missions 191 and 197 of the
+            # hard sweep). A robot turning slower (one standing head-on, or held on its orbit
+            # at the filter's distance) is biased: that is what gets it moving.
+            keep = (zd.real * forward < self.ahead_sin) & (np.abs(w0) >= self.turn_bias)
+        if self.toward_field:
+            # Toward the field: held by a constraint that stands, driving forwards, with the
+            # steered-for heading closing on it less than its travel now, a robot is biased
+            # toward that heading. Mission 27's r2, in the pocket between a post and a lost
+            # robot, faced the lost one; the field sent it round under it (a turn of +4.5
+            # rad/s across its bearing), the bias turned it back (-1.5), and the speed
+            # `steer_to_heading` gives came and went at 90 degrees of heading error: the turn
+            # flipped sign every other tick for 4 s.
+            toward = wrap(steer_for - th)
+            opens = ((zd.real * forward < z0_j.real) & (forward > 0.0) & standing
+                     & (np.abs(toward) > 1e-3))
+            side = np.where(opens, np.copysign(self.turn_bias, toward), side)
+        return side, keep
+
     def apply(
         self,
         poses: Array,
@@ -1336,7 +1374,6 @@ class SafetyFilter:
         # z0 = exp(i delta0), delta0 = travel angle - angle of u.
         forward = np.copysign(1.0, v0)  # +-1: the travel direction along the heading
         z0 = uc * (np.exp(1j * th) * forward)[:, None]
-        s0 = z0.imag
         reach = reach[:, None]
 
         def cmax_of(z0: Array, w: Array) -> Array:
@@ -1364,41 +1401,12 @@ class SafetyFilter:
         # Speed factor f = room / need of the binding constraint (within 1e-300 m of it).
         f = 1.0 / np.maximum(worst, 1.0)
         j = ratio.argmax(axis=1)
-        # Turn away: right (negative) unless the binding constraint is clearly on the right
-        # (h x u = -s0 < -ahead_sin); robots not limited (f = 1) keep w.
-        side = np.where(s0[self._rows, j] > self.ahead_sin, self.turn_bias, -self.turn_bias)
         # No bias behind a neighbour that drives away (its own need toward i is negative): that
         # is following, not a deadlock, and turning away would keep i from getting past it.
         receding = (j < n) & (ratio[np.minimum(j, n - 1), self._rows] < 0.0)
-        # Leaving: a held robot whose heading it steers for (`heading`, the field's) does not
-        # close on the binding constraint (cos under ahead_sin: away from it, or along it; a
-        # robot the field sends back out of a gap at a wall's corner) and that turns toward
-        # it at least as fast as the bias would keeps its own turn: turning in place is always
-        # safe, and that turn may sweep across the constraint on the way, where the bias
-        # turned it back, tick after tick, its turn flipping sign (missions 191 and 197 of the
-        # hard sweep). A robot turning slower (one standing head-on, or held on its orbit at
-        # the filter's distance) is biased: that is what gets it moving.
-        keep = np.zeros(n, dtype=bool)
-        if heading is not None and (self.leaving_turn or self.toward_field):
-            steer_for = np.asarray(heading, dtype=float)
-            zd = uc[self._rows, j] * np.exp(1j * steer_for)
-            if self.leaving_turn:
-                keep = ((zd.real * forward < self.ahead_sin)
-                        & (np.abs(w0) >= self.turn_bias))
-            if self.toward_field:
-                # Toward the field: held by a constraint that stands (an obstacle, or a robot
-                # not flown), driving forwards, with the heading it steers for closing on that
-                # constraint less than its travel now (cos against u), a robot is biased
-                # toward that heading. Mission 27's r2, in the pocket between a post and a
-                # lost robot, faced the lost one; the field sent it round under it (a turn
-                # of +4.5 rad/s across its bearing), the bias turned it back (-1.5), and the
-                # speed `steer_to_heading` gives came and went at 90 degrees of heading
-                # error: the turn flipped sign every other tick for 4 s.
-                toward = wrap(steer_for - th)
-                standing = (j >= n) | ~active[np.minimum(j, n - 1)]
-                opens = ((zd.real * forward < z0[self._rows, j].real) & (forward > 0.0)
-                         & standing & (np.abs(toward) > 1e-3))
-                side = np.where(opens, np.copysign(self.turn_bias, toward), side)
+        standing = (j >= n) | ~active[np.minimum(j, n - 1)]  # an obstacle, or a robot not flown
+        side, keep = self._turn_bias(uc[self._rows, j], z0[self._rows, j], th, forward, w0,
+                                     standing, heading)
         w1 = w0 + np.where(receding | keep, 0.0, 1.0 - f) * (side - w0)
         # A row's cmax depends on its own turn rate only: the rows whose w1 has w0's bits
         # keep theirs, and only the turned ones (the limited robots, a few of the team) are
