@@ -1122,6 +1122,9 @@ class SafetyFilter:
         # The obstacles' nearest-point memo, shared with the field of the same tick if given.
         self._nearest = NearestShare() if nearest is None else nearest
         self._set_obstacles(Obstacles(None, None, self._nearest))
+        # Per robot, after `apply`: the column (the N robots, then the obstacles: circles,
+        # then rectangles) of the constraint that limited its speed, -1 if none did.
+        self.binding = np.full(n, -1)
 
     def _set_obstacles(self, obs: Obstacles) -> None:
         """Precompute d_min for every constraint column: the N robots first, then the K
@@ -1347,6 +1350,8 @@ class SafetyFilter:
         n = len(v_in)
         if n != len(self.radius):
             raise ValueError(f"expected {len(self.radius)} robots, got {n}")
+        # Per robot: the constraint column that bound it (`binding`), -1 where none did.
+        self.binding = np.full(n, -1)
         active = np.asarray(active, dtype=bool)
         poses = _as_xy(poses)
         if not np.isfinite(poses.sum()):
@@ -1419,4 +1424,6 @@ class SafetyFilter:
         worst = self._overrun(cmax * reach, inv_room, inv_share).max(axis=1)
         # Room 0 (closer than d_min already) leaves a factor of about 1e-300: make it a stop.
         v1 = np.where(worst < 1e250, v0 / np.maximum(worst, 1.0), 0.0)
-        return v1, w1, (v1 != v_in) | (w1 != w_in)
+        limited = (v1 != v_in) | (w1 != w_in)
+        self.binding = np.where(limited & (f < 1.0), j, -1)
+        return v1, w1, limited

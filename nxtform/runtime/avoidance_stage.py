@@ -99,6 +99,8 @@ class AvoidanceStage:
         self._best = np.full(n, np.inf)
         self._stall = np.zeros(n, dtype=int)
         self._limited = np.zeros(n, dtype=bool)
+        # Held by an obstacle (not by a flown robot) on the last tick: only those ticks count.
+        self._by_obstacle = np.zeros(n, dtype=bool)
         self.flips = 0
         # The heading each robot steers for at the last `steer` (the field's), for the
         # filter: a held robot whose heading leads away from what binds it keeps its turn.
@@ -273,13 +275,18 @@ class AvoidanceStage:
         counted while it flew its slot). Reaching its slot is progress too. Only flown
         robots count: a lost one is held still by the filter while its slot moves on,
         which is no deadlock, and it starts counting afresh when it is flown again.
+
+        A held tick counts only when an obstacle holds the robot (`guard`'s `_by_obstacle`):
+        the flip changes the sides of obstacles, not of neighbours. Counted for a robot held
+        behind a neighbour, it flipped plain mission 172's r2 three quarters of the way round
+        a post that had not held it once, and sent it back the long way (RMS 28 cm).
         """
         assert self._field is not None
         e = np.asarray(e_l, dtype=float)
         flown = np.asarray(active, dtype=bool)
         progressed = (e < self._best - self.progress_m) | (e <= self.progress_m) | ~flown
         self._best = np.where(progressed | (self._stall == 0), e, self._best)
-        held = self._limited & (e > self.progress_m)
+        held = self._limited & self._by_obstacle & (e > self.progress_m)
         self._stall = np.where(progressed, 0, self._stall + held)
         due = self._stall >= self.stall_ticks
         if not due.any():
@@ -303,5 +310,22 @@ class AvoidanceStage:
         v, w, limited = self.safety.apply(poses, v, w, active, self.circles, self.walls,
                                           priority, heading)
         self._limited = np.asarray(limited, dtype=bool).copy()
+        # Held by an obstacle (what the breaker counts): the constraint that bound it is a
+        # post, a wall or the arena's edge, or a robot standing lost (an obstacle of the
+        # field's map), not a flown robot.
+        bind = self.safety.binding
+        n = len(bind)
+        flown = np.asarray(active, dtype=bool)
+        self._by_obstacle = (bind >= n) | ((bind >= 0) & ~flown[np.clip(bind, 0, n - 1)])
+        # Or held by a neighbour while pressed against an obstacle (within `tight_m` of its
+        # filter distance): caught between the two, which a side flip may undo (the gap
+        # standoff of tests/runtime/test_gap_standoff.py: r5 in the gap's mouth, held by r4).
+        pinch = (bind >= 0) & ~self._by_obstacle
+        if pinch.any() and self._field is not None and self._field.obstacles.n:
+            obs = self._field.obstacles
+            _, gap = obs._memo(poses).nearest(obs)
+            tight = (gap - (self.radius + self.safety.d_margin)[:, None]
+                     < self.tight_m).any(axis=1)
+            self._by_obstacle |= pinch & tight
         self._v_sent = np.asarray(v, dtype=float).copy()
         return v, w, limited

@@ -479,7 +479,11 @@ class Supervisor:
         if dw is None or v < 1e-6:
             return
         p = dw.params
-        team = self.present & ~back
+        # The team is the robots flying their slots: one waiting for its own entry point or
+        # held back along its route is not on the team's way (hard mission 145: r5, waiting
+        # 0.25 m from r2 when r2 was restored, hid r2's track, and r2's entry point was taken
+        # 23.9 s back; it never re-joined).
+        team = self.present & ~back & ~dw.waiting & (dw.lag(t) <= 0.0)
         rear = float(self.offsets[self.present, 0].min())
         circles = np.vstack([dw.circles,
                              np.column_stack([poses[~self.present, :2],

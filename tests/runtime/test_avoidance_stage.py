@@ -298,3 +298,37 @@ def test_only_flown_robots_count_as_stalled():
         assert limited == 200  # held by the filter every tick, both ways
         flips.append(stage.flips)
     assert flips[0] == 0 and flips[1] >= 1
+
+
+def test_a_robot_held_behind_a_flown_neighbour_is_not_flipped_round_a_post():
+    """The breaker flips the sides of obstacles, so it counts the ticks an obstacle holds a
+    robot, not those a flown neighbour does (tools/scenarios.py plain mission 172: r2, held
+    behind r5 on the same orbit round a post for 83 of its 90 ticks, was flipped 3/4 of the
+    way round and sent back the long way, and r4, held by r2, the same: RMS 28 cm). Held by
+    a neighbour while pressed against an obstacle (caught between the two, the gap standoff
+    of tests/runtime/test_gap_standoff.py) still counts, and so does a lost robot."""
+    out = ControlOutput(np.full(2, 0.2), np.zeros(2), np.full(2, 1.0), np.zeros(2),
+                        np.zeros(2))
+
+    def flips(pose_1, post, active=(True, True)):
+        stage = AvoidanceStage(np.full(2, R), None, 3.0)
+        stage.add_obstacle(*post)
+        poses = np.array([[0.0, 0.0, 0.0], pose_1])
+        act = np.array(active)
+        held = 0
+        for _ in range(200):
+            v, w = stage.steer(poses, out, act)
+            # robot 1 stands (its own command zero); robot 0 is sent on into it
+            v[1], w[1] = 0.0, 0.0
+            held += int(stage.guard(poses, v, w, act)[2][0])
+        assert held >= 90  # robot 0 held (until the flip turns it away, where one comes)
+        return stage.flips, held
+
+    ahead = [0.2, 0.0, 0.0]  # robot 1 0.2 m ahead, inside the filter's 0.21 m
+    # a post ahead on the left, its surface 0.2 m beyond the filter's distance: the field's
+    # side about it engaged, the post not what holds robot 0
+    assert flips(ahead, (0.3, 0.25, 0.05)) == (0, 200)
+    # robot 1 lost: an obstacle of the map, flipped
+    assert flips(ahead, (0.3, 0.25, 0.05), active=(True, False))[0] >= 1
+    # pressed against the post (within `tight_m` of its filter distance), held by robot 1
+    assert flips(ahead, (0.05, 0.22, 0.09))[0] >= 1

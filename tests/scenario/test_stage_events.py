@@ -19,34 +19,31 @@ def fly_summary(mission: str, seed: int, duration_s: float, out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-def test_the_breakers_flips_are_resolutions_in_the_summary(tmp_path):
-    # r2 (robot 1) stands in the pocket between a post and the lost r1, r3 (robot 2) beside
-    # it: the breaker flips their sides at 25.4 and 25.9 s, the supervisor's own rule
-    # speaking before them. r2 then turns the way the field sends it, under r1, and is no
-    # longer cornered there (at 26.5 s it was, the filter's bias having turned it back each
-    # time it turned out: tests/runtime/test_pocket_turn.py).
+def test_a_cornered_robot_and_the_breakers_flip_are_resolutions_in_the_summary(tmp_path):
+    # r2 (robot 1) stands in the pocket between a post and the lost r1: at 27.3 s it is
+    # cornered and drives out along its way out, and at 29.2 s the breaker flips its side;
+    # the supervisor's own rule speaks between them. (Until session 15 the breaker counted
+    # the ticks r3 held it too, and flipped r2 at 25.4 s and r3 at 25.9 s: docs/control.md
+    # §5b, "The breaker counts what an obstacle holds".)
     s = fly_summary("pocket_by_a_post.yaml", 27, 27.0, tmp_path / "run")
-    lines = [(d["t_s"], d["detail"]) for d in s["deadlocks"]]
-    assert lines[:3] == [
+    assert [(d["t_s"], d["detail"]) for d in s["deadlocks"]][:4] == [
         (24.8, "robot 2 stalled, rejoins its route 2.8 s back"),
-        (25.433, "robot 1 held 90 ticks by the safety filter without progress: passes its "
-                 "obstacles the other way"),
-        (25.933, "robot 2 held 90 ticks by the safety filter without progress: passes its "
+        (27.3, "robot 1 cornered against 2 obstacles: drives out along its way out"),
+        (28.967, "robot 1 stalled, its route is in sight (stall 1)"),
+        (29.233, "robot 1 held 90 ticks by the safety filter without progress: passes its "
                  "obstacles the other way"),
     ]
-    assert not [d for d in lines if d[0] < 30.0 and "cornered" in d[1]], lines
 
 
-def test_a_cornered_robot_and_the_one_making_way_are_resolutions_in_the_summary(tmp_path):
-    # Hard mission 61's corridor mouth: after the re-plan at 19.0 s, r5 (robot 4) is cornered
-    # against the posts and drives out along its way out, r1 (robot 0) backing off out of it.
+def test_a_robot_making_way_for_a_cornered_one_is_a_resolution_in_the_summary(tmp_path):
+    # Hard mission 61's corridor mouth: at 19.8 s r5 (robot 4) is cornered against the posts
+    # and drives out along its way out, and r7 (robot 6) backs off out of it.
     s = fly_summary("corridor_mouth_knot.yaml", 61, 22.0, tmp_path / "run")
     lines = [(d["t_s"], d["detail"]) for d in s["deadlocks"]]
-    assert lines[7:11] == [
-        (19.033, "robots 1 stalled: slot assignment re-planned"),
-        (19.467, "robot 0 stalled, rejoins its route 4.0 s back"),
-        (19.533, "robot 4 cornered against 2 obstacles: drives out along its way out"),
-        (19.533, "robot 0 backs off out of a cornered robot's way out"),
+    assert lines[5:8] == [
+        (19.8, "robot 1 stalled, rejoins its route 13.5 s back"),
+        (19.8, "robot 4 cornered against 2 obstacles: drives out along its way out"),
+        (19.8, "robot 6 backs off out of a cornered robot's way out"),
     ], lines
 
 

@@ -1,7 +1,7 @@
 # tools/scenarios.py --hard-every 2 mission 61 (seed 61): a row of seven meets a corridor
-# with two posts at its mouth, and two robots are lost at once at 14.9 s. At 19.5 s r5 is
-# cornered against the posts and the arena's lost robots and drives out along its way out,
-# r1 backing off out of it, between the breaker's flips and the supervisor's own rule.
+# with two posts at its mouth, and two robots are lost at once at 14.9 s. At 19.8 s r5 is
+# cornered against the posts and drives out along its way out, r7 backing off out of it,
+# among the supervisor's re-joins and re-plans.
 # tests/scenario/test_stage_events.py flies it with --seed 61 (22 s of it).
 robots: 7
 formation: row

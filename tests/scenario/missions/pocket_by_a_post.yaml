@@ -1,8 +1,7 @@
 # tools/scenarios.py plain mission 27 (seed 27): a row of four on the figure-eight. r1 is lost
 # at 24.6 s 0.21 m from the post at (2.953, 0.807), surface to surface, and r2 stands in the
-# pocket between them: the breaker flips its side at 25.4 s (and r3's at 25.9 s). Until
-# session 15 r2 was cornered there at 26.5 s, the filter's bias turning it back each time the
-# field turned it out; now it turns the way the field sends it.
+# pocket between them: at 27.3 s it is cornered and drives out along its way out, and at
+# 29.2 s the breaker flips its side.
 # tests/scenario/test_stage_events.py flies it with --seed 27.
 name: pocket-by-a-post
 robots: 4
