@@ -1024,8 +1024,7 @@ def escape_cones(obstacles: Obstacles, xy: Array, clearance: Array, tight_m: Arr
 
 
 def steer_to_heading(
-    out: ControlOutput, poses: Array, theta_new: Array, weight: Array, k_theta: float = 3.0,
-    aligned: Array | None = None,
+    out: ControlOutput, poses: Array, theta_new: Array, weight: Array, k_theta: float = 3.0
 ) -> tuple[Array, Array]:
     """Commands that follow the blended heading, from the path controller's own output.
 
@@ -1034,18 +1033,11 @@ def steer_to_heading(
     on the blended heading instead, so with weight 0 this returns exactly (out.v, out.w). The
     forward speed is scaled by cos of the new heading error where the obstacle field rules,
     so a robot turns onto its orbit before it drives along it. `k_theta` must be the
-    controller's. `aligned` (N,): robots whose field's share goes at the law's speed once
-    aligned (`out.v_aligned`) where that is the larger and they drive forwards: turned away
-    from its slot by an obstacle, a robot is otherwise driven at the law's creep floor, as if
-    it were ahead of its slot (docs/control.md 5b).
+    controller's.
     """
     err = wrap(poses[:, 2] - theta_new)
     w = (1.0 - weight) * (out.w + k_theta * out.e_theta) - k_theta * err
     v = out.v * (1.0 - weight + weight * np.maximum(np.cos(err), 0.0))
-    if aligned is not None and out.v_aligned is not None and aligned.any():
-        fast = aligned & (out.v >= 0.0) & (out.v_aligned > out.v)
-        v_fast = out.v * (1.0 - weight) + out.v_aligned * weight * np.maximum(np.cos(err), 0.0)
-        v = np.where(fast, v_fast, v)
     return v, w
 
 

@@ -40,17 +40,12 @@ class AvoidanceStage:
     way out (centre within the filter's distance plus `make_way_m`, on the way-out side)
     backs off away from it meanwhile.
 
-    Held by an obstacle for `aligned_after_ticks` of those ticks (a second), a robot the
-    field steers is driven at the law's speed as if it headed along its path's field
-    (`ControlOutput.v_aligned`), not at the creep floor the law gives a robot turned away from
-    its slot, until it progresses or is flipped: standing in a pocket, it gets out of it.
-
     Each flip, escape and backing off is a line of `events` (`take_events`), for the run's
     log of deadlock resolutions beside the supervisor's.
 
     `neighbours` False leaves the other robots to the filter alone; `cluster_gap_m`,
-    `stall_ticks`, `aligned_after_ticks` and `escape` are there to turn the clustering, the
-    breaker, the speed once aligned and the cornered robots' escape off in comparisons.
+    `stall_ticks` and `escape` are there to turn the clustering, the breaker and the
+    cornered robots' escape off in comparisons.
     """
 
     def __init__(
@@ -63,7 +58,6 @@ class AvoidanceStage:
         cluster_gap_m: float | None = None,
         neighbours: bool = True,
         stall_ticks: int = 90,
-        aligned_after_ticks: int = 30,
         progress_m: float = 0.05,
         escape: bool = True,
         escape_ticks: int = 15,
@@ -101,9 +95,6 @@ class AvoidanceStage:
         # passes the obstacles it is engaged with on their other side.
         n = len(self.radius)
         self.stall_ticks = int(stall_ticks)
-        # Held by an obstacle this many ticks without progress (the breaker's count), a robot
-        # the field steers drives at the law's speed once aligned (`steer_to_heading`).
-        self.aligned_after_ticks = int(aligned_after_ticks)
         self.progress_m = float(progress_m)
         self._best = np.full(n, np.inf)
         self._stall = np.zeros(n, dtype=int)
@@ -199,8 +190,7 @@ class AvoidanceStage:
         if weight.max() <= 0.0:
             v, w = out.v, out.w
         else:
-            v, w = steer_to_heading(out, poses, theta, weight, self.k_theta,
-                                    aligned=self._stall >= self.aligned_after_ticks)
+            v, w = steer_to_heading(out, poses, theta, weight, self.k_theta)
         return self._escape(poses, v, w, active)
 
     def _escape(self, poses: Array, v: Array, w: Array, active: Array) -> tuple[Array, Array]:

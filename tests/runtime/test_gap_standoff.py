@@ -41,14 +41,13 @@ OUTSIDE = (2.169, 2.585, -2.03)
 PATH = ((1.45, 2.2), (1.25, 2.2))
 
 
-def fly(seconds=40.0, escape=True, trapped=TRAPPED, aligned_after_ticks=30):
+def fly(seconds=40.0, escape=True, trapped=TRAPPED):
     """The two robots flown as a Flight tick does (supervisor references -> law -> field ->
     saturation -> safety filter) on held time: each tick's distances to the slots `(K, 2)`,
     the closest post clearance, the closest pair distance and the stage's events."""
     column = {"column": FormationSpec("column", "column", spacing_m=0.3)}
     sup = Supervisor(WaypointPath(list(PATH), 0.05), column, "column", 2, ARENA, robot_radius=R)
-    stage = AvoidanceStage(np.full(2, R), ARENA, 3.0, escape=escape,
-                           aligned_after_ticks=aligned_after_ticks)
+    stage = AvoidanceStage(np.full(2, R), ARENA, 3.0, escape=escape)
     ctrl = VectorFieldController()
     bases = DriveBases(np.full(2, 0.028), np.full(2, 0.12))
     pose = np.array([trapped, OUTSIDE], dtype=float)
@@ -111,43 +110,23 @@ def test_the_bridge_keeps_the_field_from_leading_into_the_gap(monkeypatch):
     assert headings_into_gap(-1.0).min() > 0.85  # before: into the gap, within 32 degrees
 
 
-def test_the_standoff_at_the_gap_resolves():
-    err, clear, pair, events = fly()
-    done = np.nonzero((err < 0.05).all(axis=1))[0]
-    assert len(done) and done[0] * DT < 30.0  # both on their slots within 30 s (24.3 s)
-    assert err[-150:].max() < 0.02  # and there for the last 5 s
-    # They start inside the filter's distances (3 cm from both posts, 0.207 m apart): the
-    # filter lets them only open those, never close them further.
-    assert clear >= R + 0.0268 - 1e-4
-    assert pair >= 0.2067 - 1e-4 and pair < D_MIN
-    # the escape is in the run's log of resolutions: r5 cornered, r4 backing off
-    assert "robot 0 cornered against 2 obstacles: drives out along its way out" in events
-    assert "robot 1 backs off out of a cornered robot's way out" in events
-
-
-def test_without_the_speed_once_aligned_the_standoff_stays():
-    """The test above is not vacuous for the speed once aligned: at the law's creep floor, r5
-    driven out of the gap's mouth is taken back in, and neither robot is on its slot at
-    45 s (with the breaker counting what an obstacle holds and the bias toward the field)."""
-    err, _, _, _ = fly(45.0, aligned_after_ticks=10**9)
-    assert not (err < 0.05).all(axis=1).any()
-
-
-# 16 starts about r5's, within 1 cm and 0.1 rad: which of them resolve is a knot's outcome
-# (the escape, the breaker's flips and the re-joins), and one start shows only which way one
-# draw goes (docs/control.md, 5b).
+# r5's start and 16 starts about it, within 1 cm and 0.1 rad: which of them resolve is a knot's
+# outcome (the escape, the breaker's flips and the re-joins), and one start alone showed only
+# which way one draw went (docs/control.md, 5b and 5c).
 NEAR = [(TRAPPED[0] + dx, TRAPPED[1] + dy, TRAPPED[2] + dth)
         for dx in (-0.01, 0.01) for dy in (-0.01, 0.01) for dth in (-0.1, 0.0, 0.1, 0.05)]
 
 
-def test_the_standoff_at_the_gap_resolves_from_most_starts_near_it():
-    """Both robots on their slots within 45 s from 14 of the 16 starts (session 14: 5; with
-    the breaker counting what an obstacle holds and the bias toward the field, before the
-    speed once aligned: 6)."""
+def test_the_standoff_at_the_gap_resolves_from_most_starts():
+    """Both robots on their slots within 45 s from 6 of the 16 starts near mission 108's (5
+    before the breaker counted only what an obstacle holds and the bias turned toward the
+    field against what stands; either rule alone 9, the two together 6, and the start of 45 s
+    itself no longer within 60 s: the knot goes another way)."""
     resolved = 0
     for start in NEAR:
         err, clear, pair, _ = fly(45.0, trapped=start)
-        resolved += bool((err < 0.05).all(axis=1).any())
+        done = np.nonzero((err < 0.05).all(axis=1))[0]
+        resolved += bool(len(done))
         # Started inside the filter's distances (2-4 cm from both posts, 0.19-0.22 m apart),
         # the filter lets them only open those, never close them further.
         xy = np.array([start[:2], OUTSIDE[:2]])
@@ -155,7 +134,17 @@ def test_the_standoff_at_the_gap_resolves_from_most_starts_near_it():
         pair0 = math.hypot(start[0] - OUTSIDE[0], start[1] - OUTSIDE[1])
         assert clear >= min(clear0, R + 0.03) - 1e-4
         assert pair >= min(pair0, D_MIN) - 1e-4
-    assert resolved >= 14
+    assert resolved >= 6
+
+
+def test_the_cornered_robot_leaves_along_its_way_out():
+    """From mission 108's start: r5 cornered and driving out along its way out, r4 backing off
+    out of it, both in the stage's log of resolutions."""
+    _, clear, pair, events = fly(10.0)
+    assert clear >= R + 0.0268 - 1e-4
+    assert pair >= 0.2067 - 1e-4 and pair < D_MIN
+    assert "robot 0 cornered against 2 obstacles: drives out along its way out" in events
+    assert "robot 1 backs off out of a cornered robot's way out" in events
 
 
 def test_without_the_escape_the_robots_stay_in_the_standoff():

@@ -37,7 +37,7 @@ BELOW = (2.95, 1.10, 1.5)  # below the gap, its slot straight up through it
 
 
 def fly(start, seconds=40.0, route_gap_m=None, leaving_turn=True, escape=True,
-        toward_field=True, aligned_after_ticks=30):
+        toward_field=True):
     """One robot on a slot that ends in the corridor's mouth, (3.2, 1.706), flown as a
     Flight tick does (supervisor references -> law -> avoidance field -> saturation -> safety
     filter) on held time. Its distance to the slot each tick, its closest clearance to the
@@ -45,8 +45,7 @@ def fly(start, seconds=40.0, route_gap_m=None, leaving_turn=True, escape=True,
     path = WaypointPath([(3.0, 1.706), (3.2, 1.706)], 0.087)
     one = {"column": FormationSpec("column", "column", spacing_m=0.3)}
     sup = Supervisor(path, one, "column", 1, ARENA, robot_radius=R, route_gap_m=route_gap_m)
-    stage = AvoidanceStage(np.full(1, R), ARENA, 3.0, escape=escape,
-                           aligned_after_ticks=aligned_after_ticks)
+    stage = AvoidanceStage(np.full(1, R), ARENA, 3.0, escape=escape)
     stage.safety.leaving_turn = leaving_turn
     stage.safety.toward_field = toward_field
     ctrl = VectorFieldController()
@@ -122,21 +121,18 @@ def test_a_robot_at_the_wall_corner_is_not_left_wedged(start):
 
 
 def test_without_either_part_the_wedged_robot_stays_in_the_gap():
-    """The test above is not vacuous. With the gap closed for routing but every held robot
-    biased to its right, the robot sent out of the gap never turns round: pinned between the
-    post and the wall its turn flips sign on most of its 1200 ticks, the missions' symptom.
-    Either of the filter's rules turns it round: a held robot leaving keeps its own turn, and
-    one held by what stands is biased toward the heading it steers for (test_pocket_turn.py),
-    which here is the same turn. With the filter's rules but the route seeing walls only, its
-    route still runs through the gap: at the creep floor it stays there, and at the law's
-    speed once aligned (held by the post a second: the stage's rule) it gets out anyway.
-    (The stage's escape for cornered robots, which gets it out of the gap's narrow cone by
-    itself, is off here: it is tested in test_gap_standoff.py.)"""
+    """The test above is not vacuous, and both parts are needed. With the gap closed for
+    routing but every held robot biased to its right, the robot sent out of the gap never
+    turns round: pinned between the post and the wall its turn flips sign on most of its 1200
+    ticks, the missions' symptom. With the filter's rules but the route seeing walls only, its
+    route still runs through the gap. (The stage's escape for cornered robots, which gets it
+    out of the gap's narrow cone by itself, is off here: it is tested in
+    test_gap_standoff.py.) Either of the filter's rules turns it round: a held robot leaving
+    keeps its own turn, and one held by what stands is biased toward the heading it steers
+    for (test_pocket_turn.py), which here is the same turn."""
     err, _, flips = fly(WEDGED, leaving_turn=False, escape=False, toward_field=False)
     assert err[-1] > 0.3 and flips > 900
     err, _, _ = fly(WEDGED, leaving_turn=False, escape=False)
     assert err[-150:].max() < 0.02
-    err, _, _ = fly(WEDGED, route_gap_m=0.0, escape=False, aligned_after_ticks=10**9)
-    assert err[-1] > 0.3
     err, _, _ = fly(WEDGED, route_gap_m=0.0, escape=False)
-    assert err[-150:].max() < 0.02
+    assert err[-1] > 0.3
