@@ -1124,7 +1124,8 @@ class SafetyFilter:
         self._set_obstacles(Obstacles(None, None, self._nearest))
         # Per robot, after `apply`: the column (the N robots, then the obstacles: circles,
         # then rectangles) of the constraint that limited its speed, -1 if none did.
-        self.binding = np.full(n, -1)
+        self._unbound = np.full(n, -1)  # never written into
+        self.binding = self._unbound
 
     def _set_obstacles(self, obs: Obstacles) -> None:
         """Precompute d_min for every constraint column: the N robots first, then the K
@@ -1351,7 +1352,7 @@ class SafetyFilter:
         if n != len(self.radius):
             raise ValueError(f"expected {len(self.radius)} robots, got {n}")
         # Per robot: the constraint column that bound it (`binding`), -1 where none did.
-        self.binding = np.full(n, -1)
+        self.binding = self._unbound
         active = np.asarray(active, dtype=bool)
         poses = _as_xy(poses)
         if not np.isfinite(poses.sum()):

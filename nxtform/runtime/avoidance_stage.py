@@ -100,7 +100,8 @@ class AvoidanceStage:
         self._stall = np.zeros(n, dtype=int)
         self._limited = np.zeros(n, dtype=bool)
         # Held by an obstacle (not by a flown robot) on the last tick: only those ticks count.
-        self._by_obstacle = np.zeros(n, dtype=bool)
+        self._nobody = np.zeros(n, dtype=bool)  # never written into
+        self._by_obstacle = self._nobody
         self.flips = 0
         # The heading each robot steers for at the last `steer` (the field's), for the
         # filter: a held robot whose heading leads away from what binds it keeps its turn.
@@ -310,22 +311,28 @@ class AvoidanceStage:
         v, w, limited = self.safety.apply(poses, v, w, active, self.circles, self.walls,
                                           priority, heading)
         self._limited = np.asarray(limited, dtype=bool).copy()
-        # Held by an obstacle (what the breaker counts): the constraint that bound it is a
-        # post, a wall or the arena's edge, or a robot standing lost (an obstacle of the
-        # field's map), not a flown robot.
         bind = self.safety.binding
+        # Nothing held it (most ticks): none held by an obstacle, without the arrays below.
+        self._by_obstacle = (self._held_by_obstacle(poses, active, bind) if bind.max() >= 0
+                             else self._nobody)
+        self._v_sent = np.asarray(v, dtype=float).copy()
+        return v, w, limited
+
+    def _held_by_obstacle(self, poses: Array, active: Array, bind: Array) -> Array:
+        """Per robot, whether an obstacle held it this tick (what the breaker counts): the
+        constraint that bound it (the filter's `binding`) is a post, a wall or the arena's
+        edge, or a robot standing lost (an obstacle of the field's map), not a flown robot;
+        or a flown robot bound it while it is pressed against an obstacle (within `tight_m`
+        of its filter distance): caught between the two, which a side flip may undo (the gap
+        standoff of tests/runtime/test_gap_standoff.py: r5 in the gap's mouth, held by r4)."""
         n = len(bind)
         flown = np.asarray(active, dtype=bool)
-        self._by_obstacle = (bind >= n) | ((bind >= 0) & ~flown[np.clip(bind, 0, n - 1)])
-        # Or held by a neighbour while pressed against an obstacle (within `tight_m` of its
-        # filter distance): caught between the two, which a side flip may undo (the gap
-        # standoff of tests/runtime/test_gap_standoff.py: r5 in the gap's mouth, held by r4).
-        pinch = (bind >= 0) & ~self._by_obstacle
+        by_obstacle = (bind >= n) | ((bind >= 0) & ~flown[np.clip(bind, 0, n - 1)])
+        pinch = (bind >= 0) & ~by_obstacle
         if pinch.any() and self._field is not None and self._field.obstacles.n:
             obs = self._field.obstacles
             _, gap = obs._memo(poses).nearest(obs)
             tight = (gap - (self.radius + self.safety.d_margin)[:, None]
                      < self.tight_m).any(axis=1)
-            self._by_obstacle |= pinch & tight
-        self._v_sent = np.asarray(v, dtype=float).copy()
-        return v, w, limited
+            by_obstacle |= pinch & tight
+        return by_obstacle
