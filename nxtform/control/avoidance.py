@@ -1123,9 +1123,12 @@ class SafetyFilter:
         self._nearest = NearestShare() if nearest is None else nearest
         self._set_obstacles(Obstacles(None, None, self._nearest))
         # Per robot, after `apply`: the column (the N robots, then the obstacles: circles,
-        # then rectangles) of the constraint that limited its speed, -1 if none did.
+        # then rectangles) of the constraint that limited its speed, -1 if none did; and
+        # whether that constraint stands (an obstacle, or a robot not flown).
         self._unbound = np.full(n, -1)  # never written into
+        self._nobody = np.zeros(n, dtype=bool)  # never written into
         self.binding = self._unbound
+        self.bound_by_standing = self._nobody
 
     def _set_obstacles(self, obs: Obstacles) -> None:
         """Precompute d_min for every constraint column: the N robots first, then the K
@@ -1352,7 +1355,7 @@ class SafetyFilter:
         if n != len(self.radius):
             raise ValueError(f"expected {len(self.radius)} robots, got {n}")
         # Per robot: the constraint column that bound it (`binding`), -1 where none did.
-        self.binding = self._unbound
+        self.binding, self.bound_by_standing = self._unbound, self._nobody
         active = np.asarray(active, dtype=bool)
         poses = _as_xy(poses)
         if not np.isfinite(poses.sum()):
@@ -1426,5 +1429,7 @@ class SafetyFilter:
         # Room 0 (closer than d_min already) leaves a factor of about 1e-300: make it a stop.
         v1 = np.where(worst < 1e250, v0 / np.maximum(worst, 1.0), 0.0)
         limited = (v1 != v_in) | (w1 != w_in)
-        self.binding = np.where(limited & (f < 1.0), j, -1)
+        bound = limited & (f < 1.0)
+        self.binding = np.where(bound, j, -1)
+        self.bound_by_standing = bound & standing
         return v1, w1, limited

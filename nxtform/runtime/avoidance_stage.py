@@ -313,21 +313,19 @@ class AvoidanceStage:
         self._limited = np.asarray(limited, dtype=bool).copy()
         bind = self.safety.binding
         # Nothing held it (most ticks): none held by an obstacle, without the arrays below.
-        self._by_obstacle = (self._held_by_obstacle(poses, active, bind) if bind.max() >= 0
+        self._by_obstacle = (self._held_by_obstacle(poses, bind) if bind.max() >= 0
                              else self._nobody)
         self._v_sent = np.asarray(v, dtype=float).copy()
         return v, w, limited
 
-    def _held_by_obstacle(self, poses: Array, active: Array, bind: Array) -> Array:
+    def _held_by_obstacle(self, poses: Array, bind: Array) -> Array:
         """Per robot, whether an obstacle held it this tick (what the breaker counts): the
-        constraint that bound it (the filter's `binding`) is a post, a wall or the arena's
-        edge, or a robot standing lost (an obstacle of the field's map), not a flown robot;
-        or a flown robot bound it while it is pressed against an obstacle (within `tight_m`
-        of its filter distance): caught between the two, which a side flip may undo (the gap
+        constraint that bound it (the filter's `binding`) stands (`bound_by_standing`: a
+        post, a wall or the arena's edge, or a robot standing lost), not a flown robot; or a
+        flown robot bound it while it is pressed against an obstacle (within `tight_m` of its
+        filter distance): caught between the two, which a side flip may undo (the gap
         standoff of tests/runtime/test_gap_standoff.py: r5 in the gap's mouth, held by r4)."""
-        n = len(bind)
-        flown = np.asarray(active, dtype=bool)
-        by_obstacle = (bind >= n) | ((bind >= 0) & ~flown[np.clip(bind, 0, n - 1)])
+        by_obstacle = self.safety.bound_by_standing.copy()
         pinch = (bind >= 0) & ~by_obstacle
         if pinch.any() and self._field is not None and self._field.obstacles.n:
             obs = self._field.obstacles
