@@ -494,6 +494,40 @@ class ObstacleField:
         self._hold[:] = 0
         self._wall_kept[:] = False
 
+    def carry_sides(self, old: ObstacleField, moved_m: float = 0.05) -> None:
+        """Take over the sides robots chose on `old`, the field this one replaces: each of
+        this field's clusters keeps, per robot, the side of an old cluster it shares an
+        obstacle with (a circle of the same radius within `moved_m`, a rectangle the same).
+
+        The stage builds a new field whenever a robot is lost, coasts while lost, comes back
+        or a post is put down; started afresh, every robot chose its sides again where it
+        stood: mid-way round a post, `--sim full` mission 13's r2 turned back the long way
+        when the lost r1 came back, and crawled off its slot for 20.9 s."""
+        if len(old.robot_radius) != len(self.robot_radius) or not old.cluster_side.any():
+            return
+        n_c = len(self.obstacles.circles)
+        match = np.full(self.obstacles.n, -1)  # per new obstacle: the old one it is, or -1
+        oc = old.obstacles.circles
+        for j, (x, y, r) in enumerate(self.obstacles.circles.tolist()):
+            if len(oc):
+                d = np.hypot(oc[:, 0] - x, oc[:, 1] - y) + np.where(
+                    np.abs(oc[:, 2] - r) < 1e-9, 0.0, np.inf)
+                k = int(d.argmin())
+                if d[k] <= moved_m:
+                    match[j] = k
+        orects = old.obstacles.rects.tolist()
+        for j, rect in enumerate(self.obstacles.rects.tolist()):
+            if rect in orects:
+                match[n_c + j] = len(oc) + orects.index(rect)
+        for c in range(self.cluster_side.shape[1]):
+            olds = old.label[match[self.member[:, c] & (match >= 0)]]
+            for o in np.unique(olds).tolist():  # the first old cluster a robot chose a side on
+                take = (self.cluster_side[:, c] == 0.0) & (old.cluster_side[:, o] != 0.0)
+                self.cluster_side[take, c] = old.cluster_side[take, o]
+                self._wall_kept[take, c] = old._wall_kept[take, o]
+        self.side = self.cluster_side[:, self.label]
+        self._hold = old._hold.copy()
+
     def flip(self, robots: Array, hold: int = 90) -> None:
         """Pass every cluster these robots (bool `(N,)`) are engaged with on the other side,
         held for `hold` blends whatever h x u says (a released cluster still forgets it).

@@ -159,12 +159,14 @@ class AvoidanceStage:
                                                 + self.walls.tobytes())
             self._key_of = (circles, self.walls)
             if key != self._field_key:
-                self._field = ObstacleField(circles, self.walls, self.radius,
-                                            margin_m=self.margin_m,
-                                            cluster_gap_m=self.cluster_gap_m,
-                                            nearest=self._nearest, posts=len(self.circles),
-                                            pass_margin_m=self.safety.d_margin)
-                self._field_key = key
+                field = ObstacleField(circles, self.walls, self.radius,
+                                      margin_m=self.margin_m,
+                                      cluster_gap_m=self.cluster_gap_m,
+                                      nearest=self._nearest, posts=len(self.circles),
+                                      pass_margin_m=self.safety.d_margin)
+                if self._field is not None:  # robots keep passing what they passed
+                    field.carry_sides(self._field)
+                self._field, self._field_key = field, key
             assert self._field is not None
             self._break_deadlocks(out.e_l, active)
             # The field bends the way a robot travels: for one reversing (parking at the end
