@@ -146,6 +146,33 @@ def test_side_is_hysteretic_on_a_noisy_head_on_approach():
     assert f.side[0, 0] == -sides[0]
 
 
+def test_a_rebuilt_field_keeps_the_sides_chosen_on_the_one_it_replaces():
+    """The stage rebuilds the field when a robot is lost, coasts or comes back: a robot
+    passing a post keeps the side it chose, though from where it stands now it would choose
+    the other (`--sim full` mission 13: r2 turned back the long way round two posts)."""
+    post, lost = [0.0, 0.0, 0.1], [2.0, 1.0, R]
+    pose = np.array([[-0.4, 0.0, 0.0], [3.0, 2.5, 0.0]])
+    now = np.array([math.radians(-10.0), 0.0])
+    old = ObstacleField(np.array([post, lost]), None, np.full(2, R), posts=1)
+    old.blend(pose, np.array([math.radians(20.0), 0.0]))
+    chosen = old.side[0, 0]
+    old.blend(pose, now)
+    assert chosen != 0.0 and old.side[0, 0] == chosen  # held by the hysteresis
+    for circles in ([post], [post, [2.01, 1.0, R]]):  # the robot back; still lost, coasting
+        fresh = ObstacleField(np.array(circles), None, np.full(2, R), posts=1)
+        fresh.blend(pose, now)
+        assert fresh.side[0, 0] == -chosen  # chosen afresh: the other side
+        kept = ObstacleField(np.array(circles), None, np.full(2, R), posts=1)
+        kept.carry_sides(old)
+        kept.blend(pose, now)
+        assert kept.side[0, 0] == chosen
+    # An obstacle that is not one of the old field's (another post) starts afresh.
+    other = ObstacleField(np.array([[0.0, 0.0, 0.12]]), None, np.full(2, R))
+    other.carry_sides(old)
+    other.blend(pose, now)
+    assert other.side[0, 0] == -chosen
+
+
 def test_blend_is_per_robot():
     """Vectorised over robots: the same as blending each robot alone."""
     circles = np.array([[0.0, 0.0, 0.1], [0.6, 0.3, 0.15]])
