@@ -144,6 +144,11 @@ class Obstacles:
             return z / d, d - self.rad
         return self._inside(xy, z, d)
 
+    def nearest_shared(self, xy: Array) -> tuple[Array, Array]:
+        """`nearest`, taken from this tick's memo when the same points were asked already
+        (by the field, the escape or the safety filter sharing this `NearestShare`)."""
+        return self._memo(xy).nearest(self)
+
     def _memo(self, xy: Array) -> _Nearest:
         """The offsets (and `nearest`, on demand) of these points, shared by the calls of a
         tick on the same points and boxes (the last ones kept, see `_Nearest`)."""
@@ -607,7 +612,7 @@ class ObstacleField:
         """`Obstacles.nearest` `(N, J + B)` over the obstacles and then the bridges: unit
         vector toward the nearest point of each bridge's segment, and the distance to it less
         the bridge's radius (negative inside the capsule)."""
-        u, s = self.obstacles._memo(xy).nearest(self.obstacles)
+        u, s = self.obstacles.nearest_shared(xy)
         if len(self._bridge_r) == 0:
             return u, s
         p = xy[:, :2].view(np.complex128)[:, :1]  # (N, 1)

@@ -331,7 +331,7 @@ class AvoidanceStage:
         pinch = (bind >= 0) & ~by_obstacle
         if pinch.any() and self._field is not None and self._field.obstacles.n:
             obs = self._field.obstacles
-            _, gap = obs._memo(poses).nearest(obs)
+            _, gap = obs.nearest_shared(poses)
             tight = (gap - (self.radius + self.safety.d_margin)[:, None]
                      < self.tight_m).any(axis=1)
             by_obstacle |= pinch & tight
