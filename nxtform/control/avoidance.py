@@ -1063,7 +1063,8 @@ def escape_cones(obstacles: Obstacles, xy: Array, clearance: Array, tight_m: Arr
 
 
 def steer_to_heading(
-    out: ControlOutput, poses: Array, theta_new: Array, weight: Array, k_theta: float = 3.0
+    out: ControlOutput, poses: Array, theta_new: Array, weight: Array, k_theta: float = 3.0,
+    aligned: Array | None = None,
 ) -> tuple[Array, Array]:
     """Commands that follow the blended heading, from the path controller's own output.
 
@@ -1072,11 +1073,20 @@ def steer_to_heading(
     on the blended heading instead, so with weight 0 this returns exactly (out.v, out.w). The
     forward speed is scaled by cos of the new heading error where the obstacle field rules,
     so a robot turns onto its orbit before it drives along it. `k_theta` must be the
-    controller's.
+    controller's. `aligned` (N,) bool: robots whose field share runs at `out.v_aligned`, the
+    law's speed as if headed along its path's field, where that is the larger and they drive
+    forwards (the avoidance stage's, for robots held a while: the law's own speed, cut by
+    the heading error the field causes, had them crawl round posts).
     """
     err = wrap(poses[:, 2] - theta_new)
     w = (1.0 - weight) * (out.w + k_theta * out.e_theta) - k_theta * err
     v = out.v * (1.0 - weight + weight * np.maximum(np.cos(err), 0.0))
+    if aligned is not None and out.v_aligned is not None and aligned.any():
+        # The field's share at the speed once aligned, where that is the larger, for robots
+        # driving forwards.
+        fast = aligned & (out.v >= 0.0) & (out.v_aligned > out.v)
+        v_fast = out.v * (1.0 - weight) + out.v_aligned * weight * np.maximum(np.cos(err), 0.0)
+        v = np.where(fast, v_fast, v)
     return v, w
 
 

@@ -38,6 +38,9 @@ class ControlOutput:
     e_y: Array  # lateral offset from the slot's path, m
     # Robots whose reference stands (the end of a path: they park on it); None: not known.
     standing: Array | None = None
+    # The speed the law gives each robot as if it headed along the field's theta_d (its
+    # creep floor and sign applied; a parking robot's own v); None: not known.
+    v_aligned: Array | None = None
 
 
 class Controller(Protocol):
@@ -189,17 +192,8 @@ class VectorFieldController:
             cq = np.cos(theta_c - theta_t - f.tau)
             inv_cos = cq / np.maximum(cq * cq, self.cos_floor**2)
             v_c = f.radius_ratio * (speed_t - self.k_l * s_arc + u_v) * inv_cos
-        floored = np.zeros(n, dtype=bool)
-        if not self.reverse_allowed:
-            off = np.minimum(1.0, np.abs(f.e_y) / self.creep_offset_m)
-            floor = speed_t * (self.creep + (1.0 - self.creep) * off)
-            below = v_c < floor
-            if stands:
-                floored = ~standing & below
-                v_c = np.where(standing, v_c, np.maximum(v_c, floor))
-            else:
-                floored = below
-                v_c = np.maximum(v_c, floor)
+        v_al = self._aligned_speed(f, theta_t, speed_t, s_arc, u_v, v_c)
+        v_c, v_al, floored = self._creep_floor(f, speed_t, standing, stands, v_c, v_al)
 
         # V2: heading error to the field, and the field's rate along the robot's motion.
         rel = theta_c - theta_t
@@ -216,11 +210,38 @@ class VectorFieldController:
         e_y = f.e_y
         if sign is not None:
             v_c = sign * v_c
+            v_al = sign * v_al
             e_y = sign * e_y
         if stands:
             assert phi is not None
             v_c, w_c, e_theta = self._park(poses, refs, standing, phi, e_l, v_c, w_c, e_theta)
-        return ControlOutput(v_c, w_c, e_l, e_theta, e_y, standing)
+            v_al = np.where(standing, v_c, v_al)
+        return ControlOutput(v_c, w_c, e_l, e_theta, e_y, standing, v_al)
+
+    def _creep_floor(self, f: vectorfield.FieldSample, speed_t: Array, standing: Array,
+                     stands: bool, v_c: Array, v_al: Array) -> tuple[Array, Array, Array]:
+        """(v, v_aligned, floored): both speeds raised to the creep floor (unless
+        `reverse_allowed`), robots parking on a standing target left as they are; `floored`,
+        where the law's own speed was raised (the integrators' anti-windup)."""
+        if self.reverse_allowed:
+            return v_c, v_al, np.zeros(len(v_c), dtype=bool)
+        off = np.minimum(1.0, np.abs(f.e_y) / self.creep_offset_m)
+        floor = speed_t * (self.creep + (1.0 - self.creep) * off)
+        below = v_c < floor
+        if stands:
+            return (np.where(standing, v_c, np.maximum(v_c, floor)),
+                    np.where(standing, v_al, np.maximum(v_al, floor)), ~standing & below)
+        return np.maximum(v_c, floor), np.maximum(v_al, floor), below
+
+    def _aligned_speed(self, f: vectorfield.FieldSample, theta_t: Array, speed_t: Array,
+                       s_arc: Array, u_v: Array | float, v_c: Array) -> Array:
+        """The arc law's speed for a robot heading along the field's theta_d (the seed's law:
+        its own speed)."""
+        if self.speed_law == "seed":
+            return v_c
+        cq = np.cos(f.theta_d - theta_t - f.tau)
+        inv_cos = cq / np.maximum(cq * cq, self.cos_floor**2)
+        return f.radius_ratio * (speed_t - self.k_l * s_arc + u_v) * inv_cos
 
     def _park(self, poses: Array, refs: Array, standing: Array, phi: Array, e_l: Array,
               v_c: Array, w_c: Array, e_theta: Array) -> tuple[Array, Array, Array]:
@@ -291,9 +312,9 @@ def _small_team_law(law: VectorFieldController, poses: Array, refs: Array,
     rows = [team.robot(i, u_w, u_v, dwell, dts) for i in range(n)]
     if law.integral and dts is not None:
         law.u_w, law.u_v, law.dwell = np.array(u_w), np.array(u_v), np.array(dwell)
-    v, w, e_theta, e_y = zip(*rows, strict=True)
+    v, w, e_theta, e_y, v_al = zip(*rows, strict=True)
     return ControlOutput(np.array(v), np.array(w), np.array(team.e_l), np.array(e_theta),
-                         np.array(e_y), np.array(team.standing, dtype=bool))
+                         np.array(e_y), np.array(team.standing, dtype=bool), np.array(v_al))
 
 
 def _per_robot(dt: float | Array, n: int) -> list[float]:
@@ -382,8 +403,9 @@ class _SmallTeam:
         self.d.append(math.sqrt(a * a + b * b))
 
     def robot(self, i: int, u_w: list[float], u_v: list[float], dwell: list[float],
-              dts: list[float] | None) -> tuple[float, float, float, float]:
-        """Robot i's (v, w, e_theta, e_y); its integrators in the lists stepped by dts[i]."""
+              dts: list[float] | None) -> tuple[float, float, float, float, float]:
+        """Robot i's (v, w, e_theta, e_y, v_aligned); its integrators in the lists stepped by
+        dts[i]."""
         law, cos = self.law, math.cos
         sp, k, d, st, centre = (self.speed_t[i], self.kappa[i], self.d[i], self.standing[i],
                                 self.at_centre[i])
@@ -415,6 +437,12 @@ class _SmallTeam:
             cq = cos(theta_c - theta_t - tau)
             inv_cos = cq / max(cq * cq, law.cos_floor**2)
             v_c = d * (sp - law.k_l * s_arc + uv) * inv_cos
+        if law.speed_law == "seed":
+            v_al = v_c
+        else:
+            cq_al = cos(theta_d - theta_t - tau)
+            inv_al = cq_al / max(cq_al * cq_al, law.cos_floor**2)
+            v_al = d * (sp - law.k_l * s_arc + uv) * inv_al
         floored = False
         if not law.reverse_allowed:
             off = min(1.0, abs(self.e_y[i]) / law.creep_offset_m)
@@ -422,6 +450,7 @@ class _SmallTeam:
             floored = v_c < floor and not st
             if not st:
                 v_c = max(v_c, floor)
+                v_al = max(v_al, floor)
         # V2: the turn rate.
         rel = theta_c - theta_t
         ddx = v_c * cos(rel) - sp + w_t * self.dyt[i]
@@ -433,10 +462,11 @@ class _SmallTeam:
                 self._integrate(i, dts[i], e_theta, s_arc, floored, u_w, u_v, dwell)
         e_y = self.e_y[i]
         if self.flipped:
-            v_c, e_y = self.sign[i] * v_c, self.sign[i] * e_y
+            v_c, e_y, v_al = self.sign[i] * v_c, self.sign[i] * e_y, self.sign[i] * v_al
         if st:
             v_c, w_c, e_theta = self._park(i)
-        return v_c, w_c, e_theta, e_y
+            v_al = v_c
+        return v_c, w_c, e_theta, e_y, v_al
 
     def _integrate(self, i: int, dt: float, e_theta: float, s_arc: float, floored: bool,
                    u_w: list[float], u_v: list[float], dwell: list[float]) -> None:

@@ -30,6 +30,9 @@ class AvoidanceStage:
     """Obstacle field (posts clustered), neighbour field and safety filter for N robots of
     radii `radius`, with a deadlock breaker: a robot the filter holds without progress toward
     its slot for `stall_ticks` ticks passes the obstacles it is engaged with the other way.
+A robot the field steers that the filter has held `aligned_after` ticks of that count drives
+the field's share of its speed at the law's speed once aligned with its path's field, not at
+the crawl the law gives it while the field turns it away (docs/control.md §5b).
 
     Cornered robots (`_escape`): one the filter has let stand (under `still_m_s`) for
     `escape_ticks` ticks in a row, tight (within `tight_m` of the filter's distance) against
@@ -44,8 +47,9 @@ class AvoidanceStage:
     log of deadlock resolutions beside the supervisor's.
 
     `neighbours` False leaves the other robots to the filter alone; `cluster_gap_m`,
-    `stall_ticks` and `escape` are there to turn the clustering, the breaker and the
-    cornered robots' escape off in comparisons.
+    `stall_ticks`, `aligned_after` (None: never) and `escape` are there to turn the
+    clustering, the breaker, the aligned speed and the cornered robots' escape off in
+    comparisons.
     """
 
     def __init__(
@@ -58,6 +62,7 @@ class AvoidanceStage:
         cluster_gap_m: float | None = None,
         neighbours: bool = True,
         stall_ticks: int = 90,
+        aligned_after: int | None = 30,
         progress_m: float = 0.05,
         escape: bool = True,
         escape_ticks: int = 15,
@@ -95,6 +100,9 @@ class AvoidanceStage:
         # passes the obstacles it is engaged with on their other side.
         n = len(self.radius)
         self.stall_ticks = int(stall_ticks)
+        # Held this many of those ticks, a robot the field steers drives the field's share at
+        # the law's speed once aligned (None: never).
+        self.aligned_after = aligned_after
         self.progress_m = float(progress_m)
         self._best = np.full(n, np.inf)
         self._stall = np.zeros(n, dtype=int)
@@ -193,7 +201,9 @@ class AvoidanceStage:
         if weight.max() <= 0.0:
             v, w = out.v, out.w
         else:
-            v, w = steer_to_heading(out, poses, theta, weight, self.k_theta)
+            aligned = (None if self.aligned_after is None
+                       else self._stall >= self.aligned_after)
+            v, w = steer_to_heading(out, poses, theta, weight, self.k_theta, aligned=aligned)
         return self._escape(poses, v, w, active)
 
     def _escape(self, poses: Array, v: Array, w: Array, active: Array) -> tuple[Array, Array]:

@@ -49,7 +49,7 @@ LAWS = [dict(speed_law=law, reverse_allowed=rev, integral=integral)
 
 
 def assert_same_output(one, out, rows=slice(None)) -> None:
-    for name in ("v", "w", "e_l", "e_theta", "e_y", "standing"):
+    for name in ("v", "w", "e_l", "e_theta", "e_y", "standing", "v_aligned"):
         assert same(getattr(one, name), getattr(out, name)[rows]), name
 
 

@@ -118,10 +118,9 @@ NEAR = [(TRAPPED[0] + dx, TRAPPED[1] + dy, TRAPPED[2] + dth)
 
 
 def test_the_standoff_at_the_gap_resolves_from_most_starts():
-    """Both robots on their slots within 45 s from 6 of the 16 starts near mission 108's (5
-    before the breaker counted only what an obstacle holds and the bias turned toward the
-    field against what stands; either rule alone 9, the two together 6, and the start of 45 s
-    itself no longer within 60 s: the knot goes another way)."""
+    """Both robots on their slots within 45 s from 14 of the 16 starts near mission 108's,
+    in 22-41 s (session 16: driving the field's share at the speed once aligned after a
+    second held; 6 of 16 before it, with session 15's two rules, 5 before those)."""
     resolved = 0
     for start in NEAR:
         err, clear, pair, _ = fly(45.0, trapped=start)
@@ -134,7 +133,9 @@ def test_the_standoff_at_the_gap_resolves_from_most_starts():
         pair0 = math.hypot(start[0] - OUTSIDE[0], start[1] - OUTSIDE[1])
         assert clear >= min(clear0, R + 0.03) - 1e-4
         assert pair >= min(pair0, D_MIN) - 1e-4
-    assert resolved >= 6
+    assert resolved >= 12
+    err, _, _, _ = fly(45.0)  # and from mission 108's own start (24.3 s; none within 60 s before)
+    assert len(np.nonzero((err < 0.05).all(axis=1))[0])
 
 
 def test_the_cornered_robot_leaves_along_its_way_out():

@@ -37,7 +37,7 @@ BELOW = (2.95, 1.10, 1.5)  # below the gap, its slot straight up through it
 
 
 def fly(start, seconds=40.0, route_gap_m=None, leaving_turn=True, escape=True,
-        toward_field=True):
+        toward_field=True, aligned_after=30):
     """One robot on a slot that ends in the corridor's mouth, (3.2, 1.706), flown as a
     Flight tick does (supervisor references -> law -> avoidance field -> saturation -> safety
     filter) on held time. Its distance to the slot each tick, its closest clearance to the
@@ -45,7 +45,7 @@ def fly(start, seconds=40.0, route_gap_m=None, leaving_turn=True, escape=True,
     path = WaypointPath([(3.0, 1.706), (3.2, 1.706)], 0.087)
     one = {"column": FormationSpec("column", "column", spacing_m=0.3)}
     sup = Supervisor(path, one, "column", 1, ARENA, robot_radius=R, route_gap_m=route_gap_m)
-    stage = AvoidanceStage(np.full(1, R), ARENA, 3.0, escape=escape)
+    stage = AvoidanceStage(np.full(1, R), ARENA, 3.0, escape=escape, aligned_after=aligned_after)
     stage.safety.leaving_turn = leaving_turn
     stage.safety.toward_field = toward_field
     ctrl = VectorFieldController()
@@ -129,10 +129,14 @@ def test_without_either_part_the_wedged_robot_stays_in_the_gap():
     out of the gap's narrow cone by itself, is off here: it is tested in
     test_gap_standoff.py.) Either of the filter's rules turns it round: a held robot leaving
     keeps its own turn, and one held by what stands is biased toward the heading it steers
-    for (test_pocket_turn.py), which here is the same turn."""
+    for (test_pocket_turn.py), which here is the same turn. And the speed once aligned, for a
+    robot held a second (AvoidanceStage's `aligned_after`), gets it out even with the route
+    seeing walls only: it drives along the field's turn instead of crawling through it."""
     err, _, flips = fly(WEDGED, leaving_turn=False, escape=False, toward_field=False)
     assert err[-1] > 0.3 and flips > 900
     err, _, _ = fly(WEDGED, leaving_turn=False, escape=False)
     assert err[-150:].max() < 0.02
-    err, _, _ = fly(WEDGED, route_gap_m=0.0, escape=False)
+    err, _, _ = fly(WEDGED, route_gap_m=0.0, escape=False, aligned_after=None)
     assert err[-1] > 0.3
+    err, _, _ = fly(WEDGED, route_gap_m=0.0, escape=False)
+    assert err[-150:].max() < 0.02

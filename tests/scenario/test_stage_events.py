@@ -19,19 +19,26 @@ def fly_summary(mission: str, seed: int, duration_s: float, out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-def test_a_cornered_robot_and_the_breakers_flip_are_resolutions_in_the_summary(tmp_path):
-    # r2 (robot 1) stands in the pocket between a post and the lost r1: at 27.3 s it is
-    # cornered and drives out along its way out, and at 29.2 s the breaker flips its side;
-    # the supervisor's own rule speaks between them. (Until session 15 the breaker counted
-    # the ticks r3 held it too, and flipped r2 at 25.4 s and r3 at 25.9 s: docs/control.md
-    # §5b, "The breaker counts what an obstacle holds".)
-    s = fly_summary("pocket_by_a_post.yaml", 27, 27.0, tmp_path / "run")
-    assert [(d["t_s"], d["detail"]) for d in s["deadlocks"]][:4] == [
-        (24.8, "robot 2 stalled, rejoins its route 2.8 s back"),
-        (27.3, "robot 1 cornered against 2 obstacles: drives out along its way out"),
-        (28.967, "robot 1 stalled, its route is in sight (stall 1)"),
-        (29.233, "robot 1 held 90 ticks by the safety filter without progress: passes its "
+def test_the_breakers_flip_is_a_resolution_in_the_summary(tmp_path):
+    # Plain mission 133: the filter holds r3 (robot 2) by the posts 90 ticks without progress,
+    # and at 23.8 s the breaker flips its side; the supervisor then has it rejoin its route.
+    s = fly_summary("flip_round_posts.yaml", 133, 25.0, tmp_path / "run")
+    assert [(d["t_s"], d["detail"]) for d in s["deadlocks"]] == [
+        (23.833, "robot 2 held 90 ticks by the safety filter without progress: passes its "
                  "obstacles the other way"),
+        (24.733, "robot 2 stalled, rejoins its route 8.0 s back"),
+    ]
+
+
+def test_the_pocket_by_a_post_no_longer_needs_the_stages_resolutions(tmp_path):
+    # r2 (robot 1) in the pocket between a post and the lost r1: until session 16 it was
+    # cornered at 27.3 s and flipped by the breaker at 29.2 s (docs/control.md §5b, "The
+    # breaker counts what an obstacle holds"); held a second, it now drives the field's turn
+    # at the speed once aligned and leaves, the supervisor's own rule speaking once.
+    s = fly_summary("pocket_by_a_post.yaml", 27, 27.0, tmp_path / "run")
+    assert [(d["t_s"], d["detail"]) for d in s["deadlocks"]] == [
+        (24.8, "robot 2 stalled, rejoins its route 2.8 s back"),
+        (28.967, "robot 1 stalled, its route is in sight (stall 1)"),
     ]
 
 
@@ -41,7 +48,7 @@ def test_a_robot_making_way_for_a_cornered_one_is_a_resolution_in_the_summary(tm
     s = fly_summary("corridor_mouth_knot.yaml", 61, 22.0, tmp_path / "run")
     lines = [(d["t_s"], d["detail"]) for d in s["deadlocks"]]
     assert lines[5:8] == [
-        (19.8, "robot 1 stalled, rejoins its route 13.5 s back"),
+        (19.8, "robot 1 stalled, rejoins its route 14.8 s back"),
         (19.8, "robot 4 cornered against 2 obstacles: drives out along its way out"),
         (19.8, "robot 6 backs off out of a cornered robot's way out"),
     ], lines

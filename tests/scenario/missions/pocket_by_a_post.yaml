@@ -1,7 +1,9 @@
 # tools/scenarios.py plain mission 27 (seed 27): a row of four on the figure-eight. r1 is lost
 # at 24.6 s 0.21 m from the post at (2.953, 0.807), surface to surface, and r2 stands in the
-# pocket between them: at 27.3 s it is cornered and drives out along its way out, and at
-# 29.2 s the breaker flips its side.
+# pocket between them. Until session 16 it was cornered at 27.3 s and drove out along its
+# way out, and the breaker flipped its side at 29.2 s; driving the field's share at the speed
+# once aligned after a second held (AvoidanceStage's `aligned_after`), it leaves by the
+# field's turn and neither is needed.
 # tests/scenario/test_stage_events.py flies it with --seed 27.
 name: pocket-by-a-post
 robots: 4
