@@ -30,9 +30,11 @@ class AvoidanceStage:
     """Obstacle field (posts clustered), neighbour field and safety filter for N robots of
     radii `radius`, with a deadlock breaker: a robot the filter holds without progress toward
     its slot for `stall_ticks` ticks passes the obstacles it is engaged with the other way.
-A robot the field steers that the filter has held `aligned_after` ticks of that count drives
-the field's share of its speed at the law's speed once aligned with its path's field, not at
-the crawl the law gives it while the field turns it away (docs/control.md §5b).
+    A robot the field steers that the filter has held `aligned_after` ticks of that count
+    drives the field's share of its speed at the law's speed once aligned with its path's
+    field, not at the crawl the law gives it while the field turns it away (docs/control.md
+    §5c). A field rebuilt when the map changes (a robot lost, coasting or back, a post put
+    down) keeps the sides robots chose on the one it replaces (`ObstacleField.carry_sides`).
 
     Cornered robots (`_escape`): one the filter has let stand (under `still_m_s`) for
     `escape_ticks` ticks in a row, tight (within `tight_m` of the filter's distance) against
