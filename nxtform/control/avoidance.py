@@ -510,16 +510,14 @@ class ObstacleField:
         when the lost r1 came back, and crawled off its slot for 20.9 s."""
         if len(old.robot_radius) != len(self.robot_radius) or not old.cluster_side.any():
             return
-        n_c = len(self.obstacles.circles)
+        nc, oc = self.obstacles.circles, old.obstacles.circles
+        n_c = len(nc)
         match = np.full(self.obstacles.n, -1)  # per new obstacle: the old one it is, or -1
-        oc = old.obstacles.circles
-        for j, (x, y, r) in enumerate(self.obstacles.circles.tolist()):
-            if len(oc):
-                d = np.hypot(oc[:, 0] - x, oc[:, 1] - y) + np.where(
-                    np.abs(oc[:, 2] - r) < 1e-9, 0.0, np.inf)
-                k = int(d.argmin())
-                if d[k] <= moved_m:
-                    match[j] = k
+        if n_c and len(oc):
+            d = np.hypot(nc[:, None, 0] - oc[None, :, 0], nc[:, None, 1] - oc[None, :, 1])
+            d[np.abs(nc[:, None, 2] - oc[None, :, 2]) >= 1e-9] = np.inf  # another radius
+            k = d.argmin(axis=1)
+            match[:n_c] = np.where(d[np.arange(n_c), k] <= moved_m, k, -1)
         orects = old.obstacles.rects.tolist()
         for j, rect in enumerate(self.obstacles.rects.tolist()):
             if rect in orects:

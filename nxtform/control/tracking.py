@@ -183,16 +183,15 @@ class VectorFieldController:
         u_v = (self.u_v * ~standing if stands else self.u_v) if self.integral else 0.0
         if self.speed_law == "seed":
             assert phi is not None
-            cq = np.cos(theta_c - phi)
-            inv_cos = cq / np.maximum(cq * cq, self.cos_floor**2)
-            v_c = (speed_t * np.cos(theta_t - phi) + self.k_l * e_l) * inv_cos + u_v
+            v_c = ((speed_t * np.cos(theta_t - phi) + self.k_l * e_l)
+                   * self._inv_cos(theta_c - phi) + u_v)
+            v_al = v_c  # the speed once aligned: the seed's law has no other
         else:
             # The follower's concentric circle is D times the target's, so it must go D times
-            # faster.
-            cq = np.cos(theta_c - theta_t - f.tau)
-            inv_cos = cq / np.maximum(cq * cq, self.cos_floor**2)
-            v_c = f.radius_ratio * (speed_t - self.k_l * s_arc + u_v) * inv_cos
-        v_al = self._aligned_speed(f, theta_t, speed_t, s_arc, u_v, v_c)
+            # faster; aligned with the field (heading theta_d), at its 1/cos.
+            pace = f.radius_ratio * (speed_t - self.k_l * s_arc + u_v)
+            v_c = pace * self._inv_cos(theta_c - theta_t - f.tau)
+            v_al = pace * self._inv_cos(f.theta_d - theta_t - f.tau)
         v_c, v_al, floored = self._creep_floor(f, speed_t, standing, stands, v_c, v_al)
 
         # V2: heading error to the field, and the field's rate along the robot's motion.
@@ -233,15 +232,11 @@ class VectorFieldController:
                     np.where(standing, v_al, np.maximum(v_al, floor)), ~standing & below)
         return np.maximum(v_c, floor), np.maximum(v_al, floor), below
 
-    def _aligned_speed(self, f: vectorfield.FieldSample, theta_t: Array, speed_t: Array,
-                       s_arc: Array, u_v: Array | float, v_c: Array) -> Array:
-        """The arc law's speed for a robot heading along the field's theta_d (the seed's law:
-        its own speed)."""
-        if self.speed_law == "seed":
-            return v_c
-        cq = np.cos(f.theta_d - theta_t - f.tau)
-        inv_cos = cq / np.maximum(cq * cq, self.cos_floor**2)
-        return f.radius_ratio * (speed_t - self.k_l * s_arc + u_v) * inv_cos
+    def _inv_cos(self, angle: Array) -> Array:
+        """1 / cos(angle), regularised where |cos| < `cos_floor` (it goes back to 0 through
+        cos / cos_floor^2 instead of blowing up, sign kept)."""
+        cq = np.cos(angle)
+        return cq / np.maximum(cq * cq, self.cos_floor**2)
 
     def _park(self, poses: Array, refs: Array, standing: Array, phi: Array, e_l: Array,
               v_c: Array, w_c: Array, e_theta: Array) -> tuple[Array, Array, Array]:
@@ -429,20 +424,18 @@ class _SmallTeam:
         e_theta = _wrap1(theta_c - theta_d)
         keep = 0.0 if st else 1.0
         uv = (u_v[i] * keep if self.stands else u_v[i]) if law.integral else 0.0
+        floor2 = law.cos_floor**2
         if law.speed_law == "seed":
             cq = cos(theta_c - self.phi[i])
-            inv_cos = cq / max(cq * cq, law.cos_floor**2)
+            inv_cos = cq / max(cq * cq, floor2)
             v_c = (sp * cos(theta_t - self.phi[i]) + law.k_l * self.e_l[i]) * inv_cos + uv
-        else:
-            cq = cos(theta_c - theta_t - tau)
-            inv_cos = cq / max(cq * cq, law.cos_floor**2)
-            v_c = d * (sp - law.k_l * s_arc + uv) * inv_cos
-        if law.speed_law == "seed":
             v_al = v_c
         else:
-            cq_al = cos(theta_d - theta_t - tau)
-            inv_al = cq_al / max(cq_al * cq_al, law.cos_floor**2)
-            v_al = d * (sp - law.k_l * s_arc + uv) * inv_al
+            pace = d * (sp - law.k_l * s_arc + uv)
+            cq = cos(theta_c - theta_t - tau)
+            v_c = pace * (cq / max(cq * cq, floor2))
+            cq = cos(theta_d - theta_t - tau)  # aligned with the field
+            v_al = pace * (cq / max(cq * cq, floor2))
         floored = False
         if not law.reverse_allowed:
             off = min(1.0, abs(self.e_y[i]) / law.creep_offset_m)
